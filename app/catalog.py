@@ -44,8 +44,13 @@ class PolicyInfo:
     reason: str | None = None  # why it is unavailable
 
     def to_json(self) -> dict[str, Any]:
-        return {"name": self.name, "kind": self.kind, "modes": self.modes,
-                "available": self.available, "reason": self.reason}
+        return {
+            "name": self.name,
+            "kind": self.kind,
+            "modes": self.modes,
+            "available": self.available,
+            "reason": self.reason,
+        }
 
 
 class Catalog:
@@ -86,9 +91,7 @@ class Catalog:
             if lib is None:
                 raise OrepackError("the user library is empty: draw or upload an ore first")
             return lib
-        raise OrepackError(
-            f"unknown library {name!r}; known: {', '.join(self.library_names())}"
-        )
+        raise OrepackError(f"unknown library {name!r}; known: {', '.join(self.library_names())}")
 
     def instances_of(self, library: str) -> list[Instance]:
         return [i for i in self.instances.values() if i.library == library]
@@ -112,19 +115,26 @@ class Catalog:
         out = []
         for name in self.library_names():
             lib = self.library(name)
-            out.append({
-                "name": name,
-                "source": "user" if name == USER_LIBRARY else "sample",
-                "unit_length_mm": lib.unit_length_mm,
-                "bins": {k: list(v) for k, v in lib.bins.items()},
-                "default_bin": list(lib.default_bin),
-                "ores": [
-                    {"id": o.id, "rows": o.rows, "kind": o.kind, "area": o.area,
-                     "train_only": o.train_only}
-                    for o in lib.ores
-                ],
-                "instances": [i.to_json() for i in self.instances_of(name)],
-            })
+            out.append(
+                {
+                    "name": name,
+                    "source": "user" if name == USER_LIBRARY else "sample",
+                    "unit_length_mm": lib.unit_length_mm,
+                    "bins": {k: list(v) for k, v in lib.bins.items()},
+                    "default_bin": list(lib.default_bin),
+                    "ores": [
+                        {
+                            "id": o.id,
+                            "rows": o.rows,
+                            "kind": o.kind,
+                            "area": o.area,
+                            "train_only": o.train_only,
+                        }
+                        for o in lib.ores
+                    ],
+                    "instances": [i.to_json() for i in self.instances_of(name)],
+                }
+            )
         return out
 
     # ------------------------------------------------------------------ policies
@@ -161,8 +171,9 @@ class Catalog:
 
     def policies_json(self) -> list[dict[str, Any]]:
         out = [p.to_json() for p in self.policies.values()]
-        out += [PolicyInfo(f, "checkpoint", ["op1s", "op2s"]).to_json()
-                for f in self.checkpoint_files()]
+        out += [
+            PolicyInfo(f, "checkpoint", ["op1s", "op2s"]).to_json() for f in self.checkpoint_files()
+        ]
         return out
 
     def resolve_policy(self, name: Any) -> str:

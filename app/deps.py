@@ -42,8 +42,10 @@ async def blocking(lab: Lab, fn: Callable[..., Any], *args: Any) -> Any:
         out = fn(*args)
         if isinstance(out, Response):
             # how long the work itself took and how long it waited for a worker
-            out.headers["Server-Timing"] = (f"work;dur={1000 * (time.perf_counter() - t):.2f}, "
-                                            f"queue;dur={1000 * (t - t_in):.2f}")
+            out.headers["Server-Timing"] = (
+                f"work;dur={1000 * (time.perf_counter() - t):.2f}, "
+                f"queue;dur={1000 * (t - t_in):.2f}"
+            )
         return out
 
     return await anyio.to_thread.run_sync(timed, limiter=lab.limiter)
@@ -53,5 +55,8 @@ def fast_json(content: Any, status_code: int = 200) -> Response:
     """A JSON response encoded with ``json.dumps`` directly: the states are plain lists and
     numbers, and FastAPI's generic ``jsonable_encoder`` walks every NFM value (about 15x
     slower; it dominated the step latency under load)."""
-    return Response(json.dumps(content, separators=(",", ":")), status_code=status_code,
-                    media_type="application/json")
+    return Response(
+        json.dumps(content, separators=(",", ":")),
+        status_code=status_code,
+        media_type="application/json",
+    )

@@ -5,8 +5,17 @@ from __future__ import annotations
 
 from orepack.errors import OrepackError
 
-__all__ = ["OrepackError", "NotFound", "Conflict", "TooLarge", "Unsupported", "LabFull",
-           "Unavailable", "LabStartupError", "status_of"]
+__all__ = [
+    "OrepackError",
+    "NotFound",
+    "Conflict",
+    "TooLarge",
+    "Unsupported",
+    "LabFull",
+    "Unavailable",
+    "LabStartupError",
+    "status_of",
+]
 
 
 class NotFound(OrepackError):

@@ -9,8 +9,9 @@ import numpy as np
 __all__ = ["nfm_montage", "action_strip", "cell_factor", "FIT_RGB"]
 
 FIT_RGB = np.array([20, 184, 166], np.uint8)  # teal: NFM = 0, the ore fits with this corner
-_OVER = np.array([[253, 231, 170], [244, 160, 90], [200, 70, 90], [110, 30, 110], [45, 15, 70]],
-                 np.float64)  # light -> dark as the overlap fraction grows to 1
+_OVER = np.array(
+    [[253, 231, 170], [244, 160, 90], [200, 70, 90], [110, 30, 110], [45, 15, 70]], np.float64
+)  # light -> dark as the overlap fraction grows to 1
 _BG = np.array([246, 247, 249], np.uint8)
 _GRID = np.array([225, 228, 232], np.uint8)
 _HI = np.array([255, 196, 0], np.uint8)  # the chosen action
@@ -39,10 +40,10 @@ def _enlarge(rgb: np.ndarray, f: int, grid: bool = True) -> np.ndarray:
 def _box(img: np.ndarray, r0: int, c0: int, r1: int, c1: int, rgb, t: int = 2) -> None:
     """Outline rows r0..r1, columns c0..c1 (pixels, exclusive ends) in place."""
     r1, c1 = min(r1, img.shape[0]), min(c1, img.shape[1])
-    img[r0:r0 + t, c0:c1] = rgb
-    img[r1 - t:r1, c0:c1] = rgb
-    img[r0:r1, c0:c0 + t] = rgb
-    img[r0:r1, c1 - t:c1] = rgb
+    img[r0 : r0 + t, c0:c1] = rgb
+    img[r1 - t : r1, c0:c1] = rgb
+    img[r0:r1, c0 : c0 + t] = rgb
+    img[r0:r1, c1 - t : c1] = rgb
 
 
 def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4) -> None:
@@ -52,8 +53,11 @@ def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4)
 
 
 def nfm_montage(
-    nfm: np.ndarray, unique: np.ndarray | None = None, chosen: tuple[int, int, int] | None = None,
-    ore_shapes: list[tuple[int, int]] | None = None, target: int = 150,
+    nfm: np.ndarray,
+    unique: np.ndarray | None = None,
+    chosen: tuple[int, int, int] | None = None,
+    ore_shapes: list[tuple[int, int]] | None = None,
+    target: int = 150,
 ) -> np.ndarray:
     """The four no-fit matrices in a 2x2 montage, RGB uint8.
 
@@ -77,7 +81,7 @@ def nfm_montage(
         rgb = np.where((v <= 1e-6)[..., None], FIT_RGB, _overlap_rgb(v))
         if unique is not None and not unique[k]:
             rgb = (0.35 * rgb + 0.65 * 235).astype(np.uint8)
-        img[top + head:top + head + ph, left:left + pw] = _enlarge(rgb, f)
+        img[top + head : top + head + ph, left : left + pw] = _enlarge(rgb, f)
         tag = f"k={k}  {90 * k} deg"
         if unique is not None and not unique[k]:
             tag += "  (same as earlier)"
@@ -85,13 +89,24 @@ def nfm_montage(
         if chosen is not None and chosen[0] == k and ore_shapes is not None:
             _, x, y = chosen
             h, w = ore_shapes[k]
-            _box(img, top + head + x * f, left + y * f, top + head + (x + h) * f,
-                 left + (y + w) * f, _HI, t=max(2, f // 4))
+            _box(
+                img,
+                top + head + x * f,
+                left + y * f,
+                top + head + (x + h) * f,
+                left + (y + w) * f,
+                _HI,
+                t=max(2, f // 4),
+            )
     return img
 
 
 def action_strip(
-    mask: np.ndarray, weights: np.ndarray | None, chosen: int | None, W: int, target: int = 300,
+    mask: np.ndarray,
+    weights: np.ndarray | None,
+    chosen: int | None,
+    W: int,
+    target: int = 300,
 ) -> np.ndarray:
     """The 4W actions as a 4 x W strip (rows: rotation k, columns: y): masked actions grey,
     allowed ones green shaded by ``weights`` (probabilities or normalised scores), the

@@ -136,8 +136,14 @@ class Lab:
 
     # ------------------------------------------------------------------ sessions and games
     def new_session(
-        self, owner: str, library: str, instance: str | None, bin: str | None, mode: str,
-        policy: str | None, seed: int | None,
+        self,
+        owner: str,
+        library: str,
+        instance: str | None,
+        bin: str | None,
+        mode: str,
+        policy: str | None,
+        seed: int | None,
     ) -> Session:
         lib = self.catalog.library(library)
         inst = self.catalog.instance(library, instance)
@@ -152,8 +158,14 @@ class Lab:
         return s
 
     def new_game(
-        self, owner: str, player: str, library: str, instance: str | None, mode: str,
-        policy: str | None, seed: int | None,
+        self,
+        owner: str,
+        player: str,
+        library: str,
+        instance: str | None,
+        mode: str,
+        policy: str | None,
+        seed: int | None,
     ) -> Game:
         lib = self.catalog.library(library)
         inst = self.catalog.instance(library, instance)
@@ -178,14 +190,25 @@ class Lab:
         if self.leaderboard is None:
             raise Unavailable("the leaderboard is not open")
         h, a = g.human, g.agent
-        self.leaderboard.add(GameRecord(
-            id=g.id, player=g.player, library=h.library.name, instance=h.instance,
-            bin=f"{h.bin[0]}x{h.bin[1]}", mode=h.mode, policy=a.policy_name, seed=h.seed,
-            human_pd=float(h.info["pd"]), agent_pd=float(a.info["pd"]),
-            human_placed=int(h.info["placed"]), agent_placed=int(a.info["placed"]),
-            human_misfits=int(h.info["misfits"]), agent_misfits=int(a.info["misfits"]),
-            finished_at=time.time(),
-        ))
+        self.leaderboard.add(
+            GameRecord(
+                id=g.id,
+                player=g.player,
+                library=h.library.name,
+                instance=h.instance,
+                bin=f"{h.bin[0]}x{h.bin[1]}",
+                mode=h.mode,
+                policy=a.policy_name,
+                seed=h.seed,
+                human_pd=float(h.info["pd"]),
+                agent_pd=float(a.info["pd"]),
+                human_placed=int(h.info["placed"]),
+                agent_placed=int(a.info["placed"]),
+                human_misfits=int(h.info["misfits"]),
+                agent_misfits=int(a.info["misfits"]),
+                finished_at=time.time(),
+            )
+        )
         g.recorded = True
 
 

@@ -118,8 +118,10 @@ async def _sweep(lab: Lab) -> None:
 def _announce(lab: Lab, seconds: float) -> None:
     s = lab.settings
     host = s.host if s.host not in ("0.0.0.0", "::") else "localhost"
-    lines = [f"orepack lab ready in {seconds:.1f} s",
-             f"  pages and API  http://{host}:{lab.bound_port or s.port}/   (API docs at /docs)"]
+    lines = [
+        f"orepack lab ready in {seconds:.1f} s",
+        f"  pages and API  http://{host}:{lab.bound_port or s.port}/   (API docs at /docs)",
+    ]
     if lab.viser is not None:
         lines.append(f"  Viser view     http://{host}:{lab.viser.port}/")
     lines.append(f"  data           {s.data_dir.resolve()}")
@@ -162,15 +164,23 @@ def check_port_free(host: str, port: int, option: str = "--viser-port") -> None:
 
 def _bind_message(host: str, port: int, e: OSError, option: str) -> str:
     if e.errno == errno.EADDRINUSE:
-        return (f"port {port} on {host} is already in use (another lab or program); "
-                f"choose another with {option}")
+        return (
+            f"port {port} on {host} is already in use (another lab or program); "
+            f"choose another with {option}"
+        )
     if e.errno == errno.EACCES:
-        return f"no permission to bind port {port} on {host}; choose a port above 1024 with {option}"
+        return (
+            f"no permission to bind port {port} on {host}; choose a port above 1024 with {option}"
+        )
     return f"cannot bind {host}:{port} ({e.strerror or e}); check --host and {option}"
 
 
-def run_lab(host: str = "127.0.0.1", port: int = 8000, viser_port: int = 8080,
-            data_dir: str | Path | None = None) -> int:
+def run_lab(
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    viser_port: int = 8080,
+    data_dir: str | Path | None = None,
+) -> int:
     """Serve the lab until interrupted (what ``orepack lab`` runs).
 
     Args:
@@ -201,8 +211,9 @@ def run_lab(host: str = "127.0.0.1", port: int = 8000, viser_port: int = 8080,
 
         app = create_app(settings, announce=True)
         app.state.lab.bound_port = sock.getsockname()[1]
-        config = uvicorn.Config(app, log_level="warning", lifespan="on",
-                                timeout_graceful_shutdown=3)
+        config = uvicorn.Config(
+            app, log_level="warning", lifespan="on", timeout_graceful_shutdown=3
+        )
         server = uvicorn.Server(config)
         server.run(sockets=[sock])
     finally:

@@ -51,11 +51,13 @@ class ClientIdMiddleware:
                 headers = list(message.get("headers", []))
                 headers.append((b"x-content-type-options", b"nosniff"))
                 if new:
-                    headers.append((
-                        b"set-cookie",
-                        f"{CLIENT_COOKIE}={cid}; Path=/; HttpOnly; SameSite=Strict; "
-                        f"Max-Age=31536000".encode(),
-                    ))
+                    headers.append(
+                        (
+                            b"set-cookie",
+                            f"{CLIENT_COOKIE}={cid}; Path=/; HttpOnly; SameSite=Strict; "
+                            f"Max-Age=31536000".encode(),
+                        )
+                    )
                 message["headers"] = headers
             await send(message)
 
@@ -120,8 +122,15 @@ class BodyLimitMiddleware:
 
 async def _refuse(send: Send, status: int, detail: str) -> None:
     body = json.dumps({"detail": detail}).encode()
-    await send({"type": "http.response.start", "status": status,
-                "headers": [(b"content-type", b"application/json"),
-                            (b"content-length", str(len(body)).encode()),
-                            (b"connection", b"close")]})
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(body)).encode()),
+                (b"connection", b"close"),
+            ],
+        }
+    )
     await send({"type": "http.response.body", "body": body})

@@ -6,8 +6,17 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
-__all__ = ["SessionCreate", "StepRequest", "GameCreate", "MoveRequest", "OreCreate", "SessionOut",
-           "SessionState", "GameOut", "OreOut"]
+__all__ = [
+    "SessionCreate",
+    "StepRequest",
+    "GameCreate",
+    "MoveRequest",
+    "OreCreate",
+    "SessionOut",
+    "SessionState",
+    "GameOut",
+    "OreOut",
+]
 
 Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]
 
@@ -18,20 +27,24 @@ class _Body(BaseModel):
 
 class SessionCreate(_Body):
     library: str = Field("library1", max_length=64, description="sample library or 'user'")
-    instance: str | None = Field("S-5-1", max_length=64,
-                                 description="instance id, or null for every ore of the library")
+    instance: str | None = Field(
+        "S-5-1", max_length=64, description="instance id, or null for every ore of the library"
+    )
     bin: str | None = Field(None, max_length=16, description="LxW; default: the instance's bin")
     mode: Literal["op1s", "op2s"] = "op1s"
     policy: str | None = Field(
-        None, max_length=120,
+        None,
+        max_length=120,
         description="policy name, a checkpoint file of the user folder, 'human', or null for "
-                    "the lab's default")
+        "the lab's default",
+    )
     seed: Seed | None = Field(None, description="seed of the ore stream; random when null")
 
 
 class StepRequest(_Body):
     action: StrictInt | None = Field(
-        None, description="a = rotation*W + column; omit to let the policy decide")
+        None, description="a = rotation*W + column; omit to let the policy decide"
+    )
 
 
 class GameCreate(_Body):
@@ -60,7 +73,6 @@ class OreCreate(_Body):
     name: str = Field(..., max_length=40)
     rows: list[Annotated[str, Field(max_length=64)]] = Field(..., max_length=64)
     kind: Literal["drawn", "photo"] = "drawn"
-
 
 
 # ---------------------------------------------------------------------------- responses
@@ -93,10 +105,12 @@ class SessionState(BaseModel):
     nfm: list[list[list[float]]] | None = Field(description="4 x L x W no-fit matrices")
     mask: list[bool] = Field(description="4W booleans, a = rotation * W + column")
     probabilities: list[float] | None = Field(
-        description="the policy's pending decision over the 4W actions (learned / random)")
+        description="the policy's pending decision over the 4W actions (learned / random)"
+    )
     value: float | None = Field(description="the critic's value of the state (learned)")
     scores: list[float | None] | None = Field(
-        description="per-action heuristic scores (null where masked)")
+        description="per-action heuristic scores (null where masked)"
+    )
     action: int | None = Field(description="the action the policy will play on step {}")
     pending_cells: list[list[int]] | None = Field(description="cells that action fills")
     decision_ms: float | None

@@ -53,7 +53,7 @@ def _rows(m: np.ndarray | None) -> list[str] | None:
     m = np.asarray(m)
     text = (m.astype(bool).astype(np.uint8) + ord("0")).tobytes().decode("ascii")
     w = m.shape[1]
-    return [text[i:i + w] for i in range(0, len(text), w)]
+    return [text[i : i + w] for i in range(0, len(text), w)]
 
 
 def _ore_json(ore_id: str | None, m: np.ndarray | None) -> dict[str, Any] | None:
@@ -153,7 +153,9 @@ class Session:
             raise OrepackError(f"'action' must be an integer in 0..{4 * self.W - 1}")
         a = int(action)
         if not 0 <= a < 4 * self.W:
-            raise OrepackError(f"action {a} out of range 0..{4 * self.W - 1} (a = rotation*W + column)")
+            raise OrepackError(
+                f"action {a} out of range 0..{4 * self.W - 1} (a = rotation*W + column)"
+            )
         if self.done:
             raise Conflict("the episode is over; reset the session or start a new one")
         if not bool(self.info["action_mask"][a]):
@@ -218,7 +220,9 @@ class Session:
             "scores": _finite_or_none(d.scores) if d is not None else None,
             "action": int(d.action) if d is not None else None,
             "pending_cells": self.pending_cells(),
-            "decision_ms": round(self.decision_ms, 3) if d is not None and self.decision_ms else None,
+            "decision_ms": round(self.decision_ms, 3)
+            if d is not None and self.decision_ms
+            else None,
             "last_action": self.last_action,
             "last_cells": self.last_cells,
             "last_valid": self.last_valid,
@@ -307,8 +311,13 @@ class SessionStore:
         on_evict: called with each evicted object (outside the lock).
     """
 
-    def __init__(self, max_total: int, max_per_client: int, idle_s: float,
-                 on_evict: Callable[[Any], None] | None = None):
+    def __init__(
+        self,
+        max_total: int,
+        max_per_client: int,
+        idle_s: float,
+        on_evict: Callable[[Any], None] | None = None,
+    ):
         self.max_total = max_total
         self.max_per_client = max_per_client
         self.idle_s = idle_s
@@ -326,8 +335,10 @@ class SessionStore:
         gone: list[Session | Game] = []
         with self._lock:
             gone += self._evict_idle_locked()
-            mine = sorted((v for v in self._items.values() if v.owner == item.owner),
-                          key=lambda v: v.last_used)
+            mine = sorted(
+                (v for v in self._items.values() if v.owner == item.owner),
+                key=lambda v: v.last_used,
+            )
             while len(mine) >= self.max_per_client:
                 old = mine.pop(0)
                 gone.append(self._items.pop(old.id))
@@ -344,7 +355,11 @@ class SessionStore:
         leak between clients)."""
         with self._lock:
             item = self._items.get(id)
-            if item is None or item.owner != owner or (kind is not None and not isinstance(item, kind)):
+            if (
+                item is None
+                or item.owner != owner
+                or (kind is not None and not isinstance(item, kind))
+            ):
                 what = "game" if kind is Game else "session"
                 raise NotFound(f"no {what} {id!r} (it may have expired after being idle)")
             item.last_used = time.monotonic()

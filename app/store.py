@@ -214,8 +214,13 @@ class UserLibrary:
             return True
 
     def _write(self, ores: tuple[Ore, ...]) -> None:
-        lib = Library(name=USER_LIBRARY, ores=ores, unit_length_mm=40.0,
-                      bins={"default": self.bin}, source=str(self.path))
+        lib = Library(
+            name=USER_LIBRARY,
+            ores=ores,
+            unit_length_mm=40.0,
+            bins={"default": self.bin},
+            source=str(self.path),
+        )
         self.path.parent.mkdir(parents=True, exist_ok=True)
         text = json.dumps(lib.to_json(), indent=1) + "\n"
         fd, tmp = tempfile.mkstemp(prefix=".user_library.", suffix=".tmp", dir=self.path.parent)

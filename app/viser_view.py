@@ -33,17 +33,39 @@ log = logging.getLogger("orepack.lab")
 
 # Ore colours by pool index; no yellows: yellow is kept for the chosen and the last placement.
 PALETTE = [
-    (66, 133, 244), (234, 67, 53), (52, 168, 83), (171, 71, 188), (0, 172, 193),
-    (255, 112, 67), (92, 107, 192), (240, 98, 146), (38, 166, 154), (141, 110, 99),
-    (120, 144, 156), (124, 179, 66), (41, 182, 246), (236, 64, 122), (126, 87, 194),
-    (0, 137, 123), (198, 40, 40), (21, 101, 192), (46, 125, 50), (106, 27, 154),
+    (66, 133, 244),
+    (234, 67, 53),
+    (52, 168, 83),
+    (171, 71, 188),
+    (0, 172, 193),
+    (255, 112, 67),
+    (92, 107, 192),
+    (240, 98, 146),
+    (38, 166, 154),
+    (141, 110, 99),
+    (120, 144, 156),
+    (124, 179, 66),
+    (41, 182, 246),
+    (236, 64, 122),
+    (126, 87, 194),
+    (0, 137, 123),
+    (198, 40, 40),
+    (21, 101, 192),
+    (46, 125, 50),
+    (106, 27, 154),
 ]
 ALL_ORES = "(all ores)"
 HEIGHT = 0.6  # ore height in cells
 
 
-def extrude_cells(cells: np.ndarray, L: int, c: float, h: float, z0: float = 0.0,
-                  origin: tuple[float, float] = (0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+def extrude_cells(
+    cells: np.ndarray,
+    L: int,
+    c: float,
+    h: float,
+    z0: float = 0.0,
+    origin: tuple[float, float] = (0.0, 0.0),
+) -> tuple[np.ndarray, np.ndarray]:
     """A closed-looking mesh of cells ``(n, 2)`` (x, y) raised by ``h``: a top face per cell
     and a side face wherever the neighbour is not in the set (so an ore reads as one piece).
 
@@ -123,8 +145,9 @@ class LabViser:
                 f"choose another with --viser-port"
             )
         self.server, self.port = server, got
-        server.gui.configure_theme(control_width="large", show_share_button=False,
-                                   brand_color=(13, 148, 136))
+        server.gui.configure_theme(
+            control_width="large", show_share_button=False, brand_color=(13, 148, 136)
+        )
         # docked, not floating: the 3D canvas then ends where the panel begins
         server.gui.main_panel.dock_right()
         server.scene.set_up_direction("+z")
@@ -150,7 +173,8 @@ class LabViser:
         if full:
             client.gui.add_markdown(
                 f"**The lab view is full** ({self.lab.settings.viser_max_clients} tabs have "
-                "their own session). Close another tab and reload this one.")
+                "their own session). Close another tab and reload this one."
+            )
             return
         try:
             view = ClientView(self.lab, client)
@@ -207,19 +231,26 @@ class ClientView:
             with gui.add_folder("Setup"):
                 libs = cat.library_names()
                 self.g_library = gui.add_dropdown("Library", libs, initial_value="library1")
-                self.g_instance = gui.add_dropdown("Instance", self._instance_options("library1"),
-                                                   initial_value="S-5-1")
+                self.g_instance = gui.add_dropdown(
+                    "Instance", self._instance_options("library1"), initial_value="S-5-1"
+                )
                 self.g_bin = gui.add_text("Bin (LxW)", "", hint="empty: the instance's bin")
                 self.g_mode = gui.add_dropdown("Mode", ("op1s", "op2s"), initial_value="op1s")
-                self.g_policy = gui.add_dropdown("Policy", self._policy_options("op1s"),
-                                                 initial_value=self.lab.default_policy("op1s"))
+                self.g_policy = gui.add_dropdown(
+                    "Policy",
+                    self._policy_options("op1s"),
+                    initial_value=self.lab.default_policy("op1s"),
+                )
                 self.g_rescan = gui.add_button(
-                    "Rescan checkpoints and user library", icon="folder-search",
+                    "Rescan checkpoints and user library",
+                    icon="folder-search",
                     hint=f"offer the *.json checkpoints in {self.lab.settings.checkpoints_dir} "
-                         "and the ores saved on the Draw page since this tab opened")
+                    "and the ores saved on the Draw page since this tab opened",
+                )
                 self.g_seed = gui.add_number("Seed", 0, min=0, max=2**31 - 1, step=1)
-                self.g_new = gui.add_button("New episode", icon="refresh",
-                                            hint="apply the setup and start again")
+                self.g_new = gui.add_button(
+                    "New episode", icon="refresh", hint="apply the setup and start again"
+                )
             with gui.add_folder("Run"):
                 self.g_step = gui.add_button("Step", icon="player-track-next", color="teal")
                 self.g_play = gui.add_button("Play", icon="player-play")
@@ -228,23 +259,39 @@ class ClientView:
                 self.g_stats = gui.add_markdown("")
             with gui.add_folder("Decision"):
                 self.g_decision = gui.add_markdown("")
-                self.g_nfm = gui.add_image(np.full((8, 8, 3), 255, np.uint8),
-                                           label="No-fit matrix per rotation (teal = fits)",
-                                           format="png")
-                self.g_actions = gui.add_image(np.full((4, 8, 3), 255, np.uint8),
-                                               label="Actions a = kW + y (rows k, grey = masked)",
-                                               format="png")
+                self.g_nfm = gui.add_image(
+                    np.full((8, 8, 3), 255, np.uint8),
+                    label="No-fit matrix per rotation (teal = fits)",
+                    format="png",
+                )
+                self.g_actions = gui.add_image(
+                    np.full((4, 8, 3), 255, np.uint8),
+                    label="Actions a = kW + y (rows k, grey = masked)",
+                    format="png",
+                )
                 self.g_probs = gui.add_uplot(
-                    (np.zeros(2), np.zeros(2)), ({"label": "a"}, {"label": "p"}),
-                    scales={"x": {"time": False}}, title="Policy output over the 4W actions",
-                    aspect=2.0)
+                    (np.zeros(2), np.zeros(2)),
+                    ({"label": "a"}, {"label": "p"}),
+                    scales={"x": {"time": False}},
+                    title="Policy output over the 4W actions",
+                    aspect=2.0,
+                )
             with gui.add_folder("Packing density"):
                 self.g_pd = gui.add_uplot(
                     (np.zeros(1), np.zeros(1)),
-                    ({"label": "step"}, {"label": "PD", "stroke": "#0d9488", "width": 2,
-                                          "fill": "rgba(13,148,136,0.12)"}),
+                    (
+                        {"label": "step"},
+                        {
+                            "label": "PD",
+                            "stroke": "#0d9488",
+                            "width": 2,
+                            "fill": "rgba(13,148,136,0.12)",
+                        },
+                    ),
                     scales={"x": {"time": False}, "y": {"auto": False, "range": (0.0, 1.0)}},
-                    title="PD over steps", aspect=2.0)
+                    title="PD over steps",
+                    aspect=2.0,
+                )
             with gui.add_folder("Cell inspector"):
                 self.g_cell = gui.add_markdown("Click a cell of the bin to see its NFM values.")
         self.arm_tab = tabs.add_tab("Arm", icon="robot")
@@ -282,8 +329,11 @@ class ClientView:
         n = len(self.lab.catalog.checkpoint_files())
         lib = self.lab.user_library.library()
         self.client.add_notification(
-            "Rescanned", f"{n} checkpoint file(s) in {self.lab.settings.checkpoints_dir}; "
-            f"{len(lib.ores) if lib else 0} ore(s) in the user library", auto_close_seconds=4.0)
+            "Rescanned",
+            f"{n} checkpoint file(s) in {self.lab.settings.checkpoints_dir}; "
+            f"{len(lib.ores) if lib else 0} ore(s) in the user library",
+            auto_close_seconds=4.0,
+        )
 
     def _on_mode(self) -> None:
         mode = self.g_mode.value
@@ -306,14 +356,23 @@ class ClientView:
             if bin_text:
                 parse_bin(bin_text)
             lib = self.lab.catalog.library(self.g_library.value)
-            instance = self.lab.catalog.instance(self.g_library.value,
-                                                 None if inst == ALL_ORES else inst)
-            L, W = (parse_bin(bin_text) if bin_text else
-                    instance.bin if instance else lib.default_bin)
+            instance = self.lab.catalog.instance(
+                self.g_library.value, None if inst == ALL_ORES else inst
+            )
+            L, W = (
+                parse_bin(bin_text) if bin_text else instance.bin if instance else lib.default_bin
+            )
             pol = self.lab.catalog.make(self.g_policy.value, lib, self.g_mode.value, (L, W))
-            s = Session(lib, instance.id if instance else None, self.g_mode.value, pol,
-                        self.g_policy.value, int(self.g_seed.value), f"viser:{self.client.client_id}",
-                        bin=(L, W) if bin_text else None)
+            s = Session(
+                lib,
+                instance.id if instance else None,
+                self.g_mode.value,
+                pol,
+                self.g_policy.value,
+                int(self.g_seed.value),
+                f"viser:{self.client.client_id}",
+                bin=(L, W) if bin_text else None,
+            )
         except OrepackError as e:
             self._notify("Cannot start this setup", str(e))
             return
@@ -353,8 +412,9 @@ class ClientView:
             self.playing.set()
             self.g_play.label = "Pause"
             self.g_play.icon = "player-pause"
-            self._play_thread = threading.Thread(target=self._play, daemon=True,
-                                                 name="orepack-viser-play")
+            self._play_thread = threading.Thread(
+                target=self._play, daemon=True, name="orepack-viser-play"
+            )
             self._play_thread.start()
 
     def pause(self) -> None:
@@ -411,12 +471,21 @@ class ClientView:
         sc.configure_default_lights(enabled=True, cast_shadow=True)
         floor_cells = np.argwhere(np.ones((L, W), bool))
         V, F = extrude_cells(floor_cells, L, c, 0.02 * c, z0=-0.02 * c)
-        floor = sc.add_mesh_simple("/bin/floor", V, F, color=(236, 239, 243), flat_shading=True,
-                                   cast_shadow=False)
+        floor = sc.add_mesh_simple(
+            "/bin/floor", V, F, color=(236, 239, 243), flat_shading=True, cast_shadow=False
+        )
         floor.on_click(self._on_floor_click)
-        sc.add_grid("/bin/grid", width=W * c, height=L * c, cell_size=c, section_size=5 * c,
-                    position=(W * c / 2, L * c / 2, 0.001), cell_color=(205, 210, 218),
-                    section_color=(160, 168, 180), shadow_opacity=0.2)
+        sc.add_grid(
+            "/bin/grid",
+            width=W * c,
+            height=L * c,
+            cell_size=c,
+            section_size=5 * c,
+            position=(W * c / 2, L * c / 2, 0.001),
+            cell_color=(205, 210, 218),
+            section_color=(160, 168, 180),
+            shadow_opacity=0.2,
+        )
         t, hgt = 0.25 * c, 1.2 * c
         for name, dims, pos in (
             ("bottom", (W * c + 2 * t, t, hgt), (W * c / 2, -t / 2, hgt / 2 - 0.02 * c)),
@@ -424,19 +493,26 @@ class ClientView:
             ("left", (t, L * c, hgt), (-t / 2, L * c / 2, hgt / 2 - 0.02 * c)),
             ("right", (t, L * c, hgt), (W * c + t / 2, L * c / 2, hgt / 2 - 0.02 * c)),
         ):
-            sc.add_box(f"/bin/wall_{name}", color=(120, 130, 145), dimensions=dims,
-                       position=pos, opacity=0.35 if name == "bottom" else 0.55,
-                       cast_shadow=False)
-        sc.add_label("/bin/label_bottom", f"bottom wall (x = {L - 1})",
-                     position=(W * c / 2, -1.2 * c, 0.0))
+            sc.add_box(
+                f"/bin/wall_{name}",
+                color=(120, 130, 145),
+                dimensions=dims,
+                position=pos,
+                opacity=0.35 if name == "bottom" else 0.55,
+                cast_shadow=False,
+            )
+        sc.add_label(
+            "/bin/label_bottom", f"bottom wall (x = {L - 1})", position=(W * c / 2, -1.2 * c, 0.0)
+        )
         sc.add_label("/bin/label_top", "x = 0", position=(W * c / 2, L * c + 1.2 * c, 0.0))
         side = max(L, W) * c
         self._aim_camera((W * c * 0.5, -0.45 * side, 0.95 * side), (W * c * 0.5, L * c * 0.47, 0.0))
         self._ore_nodes = []
         self._frame_key = (L, W, c)
 
-    def _aim_camera(self, position: tuple[float, float, float],
-                    look_at: tuple[float, float, float]) -> None:
+    def _aim_camera(
+        self, position: tuple[float, float, float], look_at: tuple[float, float, float]
+    ) -> None:
         self._aim = (position, look_at)
         cam = self.client.camera
         if not self._camera_reported:
@@ -445,8 +521,9 @@ class ClientView:
         cam.position = position
         cam.look_at = look_at
 
-    def _draw_ore(self, name: str, m: np.ndarray | None, origin: tuple[float, float],
-                  color, label: str) -> None:
+    def _draw_ore(
+        self, name: str, m: np.ndarray | None, origin: tuple[float, float], color, label: str
+    ) -> None:
         sc = self.client.scene
         if m is None:
             sc.remove_by_name(name)
@@ -456,9 +533,15 @@ class ClientView:
         h = m.shape[0]
         V, F = extrude_cells(cells, h, self.cell, HEIGHT * self.cell, origin=origin)
         sc.add_mesh_simple(name, V, F, color=color, flat_shading=True)
-        sc.add_label(name + "_label", label,
-                     position=(origin[0] + m.shape[1] * self.cell / 2,
-                               origin[1] + h * self.cell + 0.6 * self.cell, 0.0))
+        sc.add_label(
+            name + "_label",
+            label,
+            position=(
+                origin[0] + m.shape[1] * self.cell / 2,
+                origin[1] + h * self.cell + 0.6 * self.cell,
+                0.0,
+            ),
+        )
 
     def _redraw(self, full: bool) -> None:
         """Redraw scene and panel from the session (``full``: also every placed ore)."""
@@ -475,20 +558,29 @@ class ClientView:
                 self._ore_nodes = []
                 todo = s.placements
             else:
-                todo = s.placements[len(self._ore_nodes):]
+                todo = s.placements[len(self._ore_nodes) :]
             if todo and self._ore_nodes:
                 # the previous "last" ore goes back to its own colour
-                self._ore_nodes[-1].color = self._color(s.placements[len(self._ore_nodes) - 1]["ore"])
+                self._ore_nodes[-1].color = self._color(
+                    s.placements[len(self._ore_nodes) - 1]["ore"]
+                )
             for i, p in enumerate(todo):
                 V, F = extrude_cells(np.array(p["cells"]), L, c, HEIGHT * c)
                 last = i == len(todo) - 1
                 color = self._color(p["ore"])
-                self._ore_nodes.append(sc.add_mesh_simple(
-                    f"/bin/ores/{len(self._ore_nodes)}", V, F,
-                    color=_brighten(color) if last else color, flat_shading=True))
+                self._ore_nodes.append(
+                    sc.add_mesh_simple(
+                        f"/bin/ores/{len(self._ore_nodes)}",
+                        V,
+                        F,
+                        color=_brighten(color) if last else color,
+                        flat_shading=True,
+                    )
+                )
             if s.placements:
-                seg = outline_segments(np.array(s.placements[-1]["cells"]), L, c,
-                                       HEIGHT * c + 0.002)
+                seg = outline_segments(
+                    np.array(s.placements[-1]["cells"]), L, c, HEIGHT * c + 0.002
+                )
                 sc.add_line_segments("/bin/last", seg, (255, 196, 0), thickness=0.12 * c)
             else:
                 sc.remove_by_name("/bin/last")
@@ -496,25 +588,47 @@ class ClientView:
             ghost = s.pending_cells()
             if ghost is not None and len(ghost):
                 V, F = extrude_cells(ghost, L, c, HEIGHT * c, z0=0.002)
-                sc.add_mesh_simple("/bin/ghost", V, F, color=(255, 214, 0), opacity=0.45,
-                                   flat_shading=True, cast_shadow=False, side="double")
-                sc.add_line_segments("/bin/ghost_outline",
-                                     outline_segments(np.asarray(ghost), L, c, HEIGHT * c + 0.004),
-                                     (234, 88, 12), thickness=0.08 * c)
+                sc.add_mesh_simple(
+                    "/bin/ghost",
+                    V,
+                    F,
+                    color=(255, 214, 0),
+                    opacity=0.45,
+                    flat_shading=True,
+                    cast_shadow=False,
+                    side="double",
+                )
+                sc.add_line_segments(
+                    "/bin/ghost_outline",
+                    outline_segments(np.asarray(ghost), L, c, HEIGHT * c + 0.004),
+                    (234, 88, 12),
+                    thickness=0.08 * c,
+                )
             else:
                 sc.remove_by_name("/bin/ghost")
                 sc.remove_by_name("/bin/ghost_outline")
             # current and next ore beside the bin
             # left of the bin: the panel covers the right side of the canvas
             m = info["ore_matrix"]
-            wide = max((mm.shape[1] for mm in (m, info["next_ore_matrix"]) if mm is not None),
-                       default=1)
+            wide = max(
+                (mm.shape[1] for mm in (m, info["next_ore_matrix"]) if mm is not None), default=1
+            )
             left = -(wide + 2.5) * c
-            self._draw_ore("/side/current", m, (left, L * c * 0.6),
-                           self._color(info["ore"]), f"current: {info['ore']}")
+            self._draw_ore(
+                "/side/current",
+                m,
+                (left, L * c * 0.6),
+                self._color(info["ore"]),
+                f"current: {info['ore']}",
+            )
             nxt = info["next_ore_matrix"] if s.mode == "op2s" else None
-            self._draw_ore("/side/next", nxt, (left, L * c * 0.2),
-                           self._color(info["next_ore"]), f"next: {info['next_ore']}")
+            self._draw_ore(
+                "/side/next",
+                nxt,
+                (left, L * c * 0.2),
+                self._color(info["next_ore"]),
+                f"next: {info['next_ore']}",
+            )
             self._redraw_panel()
 
     def _redraw_panel(self) -> None:
@@ -540,8 +654,10 @@ class ClientView:
             k, y = divmod(int(d.action), W)
             x = int(landing_np(s.obs["nfm"][k])[y])
             chosen = (k, x, y)
-            lines = [f"**{s.policy_name}** places **{info['ore']}** in rotation **k={k}** "
-                     f"({90 * k}°) at column **y={y}**, landing row **x={x}** (action a={d.action})."]
+            lines = [
+                f"**{s.policy_name}** places **{info['ore']}** in rotation **k={k}** "
+                f"({90 * k}°) at column **y={y}**, landing row **x={x}** (action a={d.action})."
+            ]
             if d.probabilities is not None:
                 lines.append(f"probability of this action: {float(d.probabilities[d.action]):.3f}")
             if d.value is not None:
@@ -552,15 +668,17 @@ class ClientView:
                 lines.append(f"decided in {s.decision_ms:.1f} ms")
             self.g_decision.content = "  \n".join(lines)
         else:
-            self.g_decision.content = ("The episode is over." if s.done else
-                                       "No decision (no ore to place).")
+            self.g_decision.content = (
+                "The episode is over." if s.done else "No decision (no ore to place)."
+            )
         uniq = unique_rotations(ore) if ore is not None else None
         self.g_nfm.image = nfm_montage(s.obs["nfm"], uniq, chosen, shapes)
         weights = None
         if d is not None:
             weights = d.probabilities if d.probabilities is not None else d.scores
-        self.g_actions.image = action_strip(info["action_mask"], weights,
-                                            d.action if d is not None else None, W)
+        self.g_actions.image = action_strip(
+            info["action_mask"], weights, d.action if d is not None else None, W
+        )
         a = np.arange(4 * W, dtype=np.float64)
         if d is not None and d.probabilities is not None:
             ys, lab = np.asarray(d.probabilities, np.float64), "probability"
@@ -574,9 +692,10 @@ class ClientView:
             ys, lab = np.zeros(4 * W), "none"
         self.g_probs.data = (a, ys)
         self.g_probs.scales = {"x": {"time": False, "auto": False, "range": (0.0, 4.0 * W - 1)}}
-        self.g_probs.series = ({"label": "action a"},
-                               {"label": lab, "stroke": "#2563eb", "width": 1.5,
-                                "points": {"show": True, "size": 4}})
+        self.g_probs.series = (
+            {"label": "action a"},
+            {"label": lab, "stroke": "#2563eb", "width": 1.5, "points": {"show": True, "size": 4}},
+        )
         hist = np.asarray(s.pd_history, np.float64)
         self.g_pd.data = (np.arange(len(hist), dtype=np.float64), hist)
         if self.selected is not None:
@@ -608,14 +727,20 @@ class ClientView:
         occ = bool(s.obs["bin"][x, y] > 0.5)
         rows = "\n".join(
             f"| k={k} ({90 * k}°) | {nfm[k]:.3f} | {'fits' if nfm[k] <= 1e-6 else 'overlaps'} |"
-            for k in range(4))
+            for k in range(4)
+        )
         self.g_cell.content = (
             f"Cell **x={x}, y={y}** is {'occupied' if occ else 'free'}. NFM of the current ore "
             f"({s.info['ore']}) with its reference corner here:\n\n| rotation | NFM | |\n"
-            f"|---|---|---|\n{rows}")
+            f"|---|---|---|\n{rows}"
+        )
         z = (HEIGHT * c if occ else 0.0) + 0.003
-        self.client.scene.add_line_segments("/bin/selected", outline_segments(
-            np.array([[x, y]]), L, c, z), (37, 99, 235), thickness=0.1 * c)
+        self.client.scene.add_line_segments(
+            "/bin/selected",
+            outline_segments(np.array([[x, y]]), L, c, z),
+            (37, 99, 235),
+            thickness=0.1 * c,
+        )
 
 
 def _brighten(rgb: tuple[int, int, int], f: float = 0.35) -> tuple[int, int, int]:
@@ -652,32 +777,44 @@ class ArmPanel:
         self.sim: Any = None
         self.lock = threading.Lock()
         self.playing = threading.Event()
-        self.reason = view.lab.simulator_status() if view.lab.settings.simulator else \
-            "the simulator is switched off (OREPACK_LAB_SIMULATOR=false)"
+        self.reason = (
+            view.lab.simulator_status()
+            if view.lab.settings.simulator
+            else "the simulator is switched off (OREPACK_LAB_SIMULATOR=false)"
+        )
         gui = view.client.gui
         self._nodes: dict[str, Any] = {}
         with view.arm_tab:
             if self.reason is not None:
                 self.g_status = gui.add_markdown(
                     f"**Simulator unavailable.** {self.reason}.\n\nThe packing view (tab "
-                    "*Pack*) works without it.")
+                    "*Pack*) works without it."
+                )
                 return
             self.g_status = gui.add_markdown(
                 "The Panda arm packs the *Pack* tab's setup in PyBullet: it looks at the ore "
                 "with its hand-eye camera, perceives the ore and the bin, lets the policy "
-                "decide and places the ore. The cell is mirrored behind the bin in the scene.")
+                "decide and places the ore. The cell is mirrored behind the bin in the scene."
+            )
             self.g_start = gui.add_button("Start arm episode", icon="robot", color="teal")
-            self.g_step = gui.add_button("Arm step (one ore)", icon="player-track-next",
-                                         disabled=True)
+            self.g_step = gui.add_button(
+                "Arm step (one ore)", icon="player-track-next", disabled=True
+            )
             self.g_play = gui.add_button("Run arm", icon="player-play", disabled=True)
             self.g_view = gui.add_button("Look at the arm", icon="eye", disabled=True)
             self.g_info = gui.add_markdown("")
-            self.g_ore = gui.add_image(np.full((8, 8, 3), 255, np.uint8),
-                                       label="hand-eye camera: ore on the pad", format="jpeg",
-                                       visible=False)
-            self.g_bin = gui.add_image(np.full((8, 8, 3), 255, np.uint8),
-                                       label="hand-eye camera: bin after placing",
-                                       format="jpeg", visible=False)
+            self.g_ore = gui.add_image(
+                np.full((8, 8, 3), 255, np.uint8),
+                label="hand-eye camera: ore on the pad",
+                format="jpeg",
+                visible=False,
+            )
+            self.g_bin = gui.add_image(
+                np.full((8, 8, 3), 255, np.uint8),
+                label="hand-eye camera: bin after placing",
+                format="jpeg",
+                visible=False,
+            )
         self.g_start.on_click(lambda _: self.start())
         self.g_step.on_click(lambda _: self.step())
         self.g_play.on_click(lambda _: self.toggle_play())
@@ -713,8 +850,7 @@ class ArmPanel:
             with self.lock:
                 pol = v.lab.catalog.make(v.g_policy.value, s.library, s.mode, s.env.bin_size)
                 self.sim = sim.SimSession()
-                self.sim.reset(s.library, s.instance, pol, s.seed, bin=s.env.bin_size,
-                               mode=s.mode)
+                self.sim.reset(s.library, s.instance, pol, s.seed, bin=s.env.bin_size, mode=s.mode)
                 self._mirror()
         except OrepackError as e:
             v._notify("The arm cannot start", str(e))
@@ -724,9 +860,11 @@ class ArmPanel:
         finally:
             self.g_start.disabled = False
         self.g_step.disabled = self.g_play.disabled = self.g_view.disabled = False
-        self.g_info.content = (f"Episode ready: {s.library.name}"
-                               f"{', ' + s.instance if s.instance else ''}, {s.mode}, "
-                               f"policy {v.g_policy.value}, seed {s.seed}.")
+        self.g_info.content = (
+            f"Episode ready: {s.library.name}"
+            f"{', ' + s.instance if s.instance else ''}, {s.mode}, "
+            f"policy {v.g_policy.value}, seed {s.seed}."
+        )
         self.look()
 
     def step(self) -> bool:
@@ -764,7 +902,8 @@ class ArmPanel:
             f"| PD (referee) | {100 * st.pd:.1f} % |\n"
             f"| time | {st.step_s:.2f} s (perceive {ph['perceive']:.2f}, decide "
             f"{ph['decide']:.3f}, move {ph['move']:.2f}) |\n"
-            f"| status | {'episode over' if st.done else 'running'} |")
+            f"| status | {'episode over' if st.done else 'running'} |"
+        )
 
     def toggle_play(self) -> None:
         if self.playing.is_set():
@@ -792,15 +931,21 @@ class ArmPanel:
         if "/arm" not in self._nodes:
             self._nodes["/arm"] = sc.add_frame("/arm", position=ARM_OFFSET, show_axes=False)
             # the cell's own 3 m floor would hide the bin view; a light grid stands in for it
-            self._nodes["/arm/grid"] = sc.add_grid("/arm/grid", width=1.6, height=1.6,
-                                                   cell_size=0.1, section_size=0.5,
-                                                   position=(0.3, 0.0, 0.0))
+            self._nodes["/arm/grid"] = sc.add_grid(
+                "/arm/grid",
+                width=1.6,
+                height=1.6,
+                cell_size=0.1,
+                section_size=0.5,
+                position=(0.3, 0.0, 0.0),
+            )
         seen = {"/arm", "/arm/grid"}
         for part in self.sim.link_poses(geometry=True):
             if part["name"] == "floor":
                 continue
-            name = "/arm/" + "".join(ch if ch.isalnum() or ch in "_-/" else "_"
-                                     for ch in str(part["name"]))
+            name = "/arm/" + "".join(
+                ch if ch.isalnum() or ch in "_-/" else "_" for ch in str(part["name"])
+            )
             seen.add(name)
             pos = tuple(float(v) for v in part["position"])
             wxyz = tuple(float(v) for v in part["quaternion_wxyz"])
@@ -820,21 +965,37 @@ class ArmPanel:
         kind = part.get("kind")
         dims = [float(v) for v in part.get("dimensions", (0.02, 0.02, 0.02))]
         if kind == "mesh" and "vertices" in part:
-            V = np.asarray(part["vertices"], np.float32) * np.asarray(part.get("scale", (1, 1, 1)),
-                                                                      np.float32)
-            return sc.add_mesh_simple(name, V, np.asarray(part["faces"], np.uint32), color=color,
-                                      opacity=opacity, position=pos, wxyz=wxyz, flat_shading=False)
+            V = np.asarray(part["vertices"], np.float32) * np.asarray(
+                part.get("scale", (1, 1, 1)), np.float32
+            )
+            return sc.add_mesh_simple(
+                name,
+                V,
+                np.asarray(part["faces"], np.uint32),
+                color=color,
+                opacity=opacity,
+                position=pos,
+                wxyz=wxyz,
+                flat_shading=False,
+            )
         if kind == "marker":
-            return sc.add_box(name, color=(30, 30, 30), dimensions=(dims[0], dims[0], 0.001),
-                              position=pos, wxyz=wxyz)
+            return sc.add_box(
+                name,
+                color=(30, 30, 30),
+                dimensions=(dims[0], dims[0], 0.001),
+                position=pos,
+                wxyz=wxyz,
+            )
         if kind == "sphere":
             return sc.add_icosphere(name, radius=dims[0], color=color, position=pos, wxyz=wxyz)
         if kind in ("cylinder", "capsule"):
-            return sc.add_cylinder(name, radius=dims[1], height=dims[0], color=color,
-                                   position=pos, wxyz=wxyz)
+            return sc.add_cylinder(
+                name, radius=dims[1], height=dims[0], color=color, position=pos, wxyz=wxyz
+            )
         box = dims if len(dims) == 3 else (dims[0],) * 3
-        return sc.add_box(name, color=color, dimensions=tuple(box), opacity=opacity,
-                          position=pos, wxyz=wxyz)
+        return sc.add_box(
+            name, color=color, dimensions=tuple(box), opacity=opacity, position=pos, wxyz=wxyz
+        )
 
     def close(self) -> None:
         self.pause()

@@ -62,7 +62,10 @@ def main() -> None:
     rng = np.random.default_rng(0)
     M = np.zeros((60, 80), np.uint8)
     M[35:, :] = rng.random((25, 80)) < 0.6
-    rows = ["| case | orepack (ms, median) | numpy einsum (ms, median) | speed-up |", "|---|---|---|---|"]
+    rows = [
+        "| case | orepack (ms, median) | numpy einsum (ms, median) | speed-up |",
+        "|---|---|---|---|",
+    ]
     for lib, oid in (("library1", "L1-19"), ("library2", "L2-S"), ("library2", "L2-Z")):
         ore = load_library(lib)[oid].matrix
         bank = KernelBank.build([ore])
@@ -71,10 +74,14 @@ def main() -> None:
         assert np.allclose(got.nfm, ref[0]) and np.array_equal(got.landing, ref[1])
         ours = median_ms(partial(analyse, M, ore), 200)
         base = median_ms(partial(einsum_nfm, M, ore), 50)
-        rows.append(f"| 60x80 bin, {oid} ({ore.shape[0]}x{ore.shape[1]}) | {ours:.3f} | {base:.3f} | {base / ours:.1f}x |")
+        rows.append(
+            f"| 60x80 bin, {oid} ({ore.shape[0]}x{ore.shape[1]}) | {ours:.3f} | {base:.3f} | {base / ours:.1f}x |"
+        )
     print("\n".join(rows))
 
-    print("\n| batched path (256 bins, 4 rotations each) | total ms | per bin (us) |\n|---|---|---|")
+    print(
+        "\n| batched path (256 bins, 4 rotations each) | total ms | per bin (us) |\n|---|---|---|"
+    )
     for lib, size in (("library1", (20, 20)), ("library2", (60, 60))):
         pool = load_library(lib).ores
         bank = KernelBank.build(pool)

@@ -45,7 +45,9 @@ def _net(library: str, mode: str) -> tuple[torch.nn.Module, str]:
     return ActorCritic(NetConfig(next_ore=mode == "op2s")).eval(), "fresh network"
 
 
-def _states(library: str, instance: str, n: int, seed: int = 0) -> list[tuple[np.ndarray, int, int]]:
+def _states(
+    library: str, instance: str, n: int, seed: int = 0
+) -> list[tuple[np.ndarray, int, int]]:
     """(bin, current ore index, next ore index) from random episodes."""
     e = PackEngine(library, instance, num_envs=1)
     rng = np.random.default_rng(seed)
@@ -65,27 +67,39 @@ def bench(library: str, instance: str, mode: str, repeats: int) -> dict:
     e = PackEngine(library, instance)
     ores = [o.matrix for o in e.pool]
     states = _states(library, instance, repeats)
-    res = {"library": library, "instance": instance, "bin": [e.L, e.W], "mode": mode, "model": which}
+    res = {
+        "library": library,
+        "instance": instance,
+        "bin": [e.L, e.W],
+        "mode": mode,
+        "model": which,
+    }
     for with_value in (False, True):
         times, cpu = [], []
         with torch.inference_mode():
             for b, cur, nxt in states:
                 t0, c0 = time.perf_counter(), time.thread_time()
                 a = analyse(b, ores[cur])
-                obs = {"bin": torch.from_numpy(b.astype(np.float32))[None],
-                       "nfm": torch.from_numpy(np.asarray(a.nfm, np.float32))[None],
-                       "action_mask": torch.from_numpy(a.mask)[None]}
+                obs = {
+                    "bin": torch.from_numpy(b.astype(np.float32))[None],
+                    "nfm": torch.from_numpy(np.asarray(a.nfm, np.float32))[None],
+                    "action_mask": torch.from_numpy(a.mask)[None],
+                }
                 if mode == "op2s":
                     obs["next_nfm"] = torch.from_numpy(
-                        np.asarray(analyse(b, ores[max(nxt, 0)]).nfm, np.float32))[None]
+                        np.asarray(analyse(b, ores[max(nxt, 0)]).nfm, np.float32)
+                    )[None]
                 out = net(obs, value=with_value)
                 int(out.logits.argmax())
                 times.append((time.perf_counter() - t0) * 1e3)
                 cpu.append((time.thread_time() - c0) * 1e3)
         t, c = np.array(times[10:]), np.array(cpu[10:])
         key = "with_value" if with_value else "actor_only"
-        res[key] = {"median_ms": round(float(np.median(t)), 3), "p95_ms": round(float(np.percentile(t, 95)), 3),
-                    "cpu_median_ms": round(float(np.median(c)), 3)}
+        res[key] = {
+            "median_ms": round(float(np.median(t)), 3),
+            "p95_ms": round(float(np.percentile(t, 95)), 3),
+            "cpu_median_ms": round(float(np.median(c)), 3),
+        }
     return res
 
 
@@ -96,19 +110,28 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    rows = [bench(lib, inst, mode, a.repeats) for lib, inst, mode in [
-        ("library1", "S-20-1", "op1s"), ("library1", "S-20-1", "op2s"),
-        ("library2", "E2", "op1s"), ("library2", "E2", "op2s"),
-    ]]
+    rows = [
+        bench(lib, inst, mode, a.repeats)
+        for lib, inst, mode in [
+            ("library1", "S-20-1", "op1s"),
+            ("library1", "S-20-1", "op2s"),
+            ("library2", "E2", "op1s"),
+            ("library2", "E2", "op2s"),
+        ]
+    ]
     if a.json:
         print(json.dumps(rows, indent=1))
         return
     print(f"load average {os.getloadavg()}; wall ms median / p95 (CPU-time median)")
     print(f"{'bin':>7} {'mode':5} {'model':20} {'actor only':>24} {'actor + value':>24}")
     for r in rows:
-        cells = [f"{v['median_ms']:6.2f} / {v['p95_ms']:6.2f} ({v['cpu_median_ms']:5.2f})"
-                 for v in (r["actor_only"], r["with_value"])]
-        print(f"{r['bin'][0]:>3}x{r['bin'][1]:<3} {r['mode']:5} {r['model']:20} {cells[0]:>24} {cells[1]:>24}")
+        cells = [
+            f"{v['median_ms']:6.2f} / {v['p95_ms']:6.2f} ({v['cpu_median_ms']:5.2f})"
+            for v in (r["actor_only"], r["with_value"])
+        ]
+        print(
+            f"{r['bin'][0]:>3}x{r['bin'][1]:<3} {r['mode']:5} {r['model']:20} {cells[0]:>24} {cells[1]:>24}"
+        )
 
 
 if __name__ == "__main__":

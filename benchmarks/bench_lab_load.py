@@ -42,17 +42,33 @@ def start_lab(data: str) -> tuple[subprocess.Popen, str, dict[str, float]]:
     port, vport = free_port(), free_port()
     t0 = time.perf_counter()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orepack.cli", "lab", "--port", str(port), "--viser-port",
-         str(vport), "--data-dir", data],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"})
+        [
+            sys.executable,
+            "-m",
+            "orepack.cli",
+            "lab",
+            "--port",
+            str(port),
+            "--viser-port",
+            str(vport),
+            "--data-dir",
+            data,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
+    )
     base = f"http://127.0.0.1:{port}"
     marks: dict[str, float] = {}
     deadline = t0 + 180
     while time.perf_counter() < deadline and len(marks) < 2:
         if proc.poll() is not None:
             raise SystemExit(f"the lab exited with {proc.returncode}")
-        for key, url in (("api_s", base + "/api/health"), ("viser_s", f"http://127.0.0.1:{vport}/")):
+        for key, url in (
+            ("api_s", base + "/api/health"),
+            ("viser_s", f"http://127.0.0.1:{vport}/"),
+        ):
             if key in marks:
                 continue
             try:
@@ -71,8 +87,10 @@ def client_loop(base: str, idx: int, policy: str, steps: int, out: dict, barrier
     codes: dict[int, int] = {}
     headers = {"X-Orepack-Client": f"bench-client-{idx:04d}"}
     with httpx.Client(base_url=base, headers=headers, timeout=30) as c:
-        r = c.post("/api/sessions", json={"library": "library1", "instance": "S-20-1",
-                                          "policy": policy, "seed": idx})
+        r = c.post(
+            "/api/sessions",
+            json={"library": "library1", "instance": "S-20-1", "policy": policy, "seed": idx},
+        )
         codes[r.status_code] = codes.get(r.status_code, 0) + 1
         if r.status_code != 201:
             out[idx] = {"lat": lat, "codes": codes, "error": r.text[:200], "work": [], "queue": []}
@@ -90,8 +108,11 @@ def client_loop(base: str, idx: int, policy: str, steps: int, out: dict, barrier
             lat.append(time.perf_counter() - t)
             codes[code] = codes.get(code, 0) + 1
             if code == 200:
-                timing = dict(p.strip().split(";dur=") for p in
-                              r.headers.get("server-timing", "").split(",") if ";dur=" in p)
+                timing = dict(
+                    p.strip().split(";dur=")
+                    for p in r.headers.get("server-timing", "").split(",")
+                    if ";dur=" in p
+                )
                 if "work" in timing:
                     work.append(float(timing["work"]))
                     queue.append(float(timing["queue"]))
@@ -122,8 +143,10 @@ def percentile(xs: list[float], q: float) -> float:
 def run(base: str, clients: int, steps: int, policy: str, pid: int | None = None) -> dict:
     out: dict[int, dict] = {}
     barrier = threading.Barrier(clients + 1)
-    threads = [threading.Thread(target=client_loop, args=(base, i, policy, steps, out, barrier))
-               for i in range(clients)]
+    threads = [
+        threading.Thread(target=client_loop, args=(base, i, policy, steps, out, barrier))
+        for i in range(clients)
+    ]
     for t in threads:
         t.start()
     barrier.wait()
@@ -142,19 +165,27 @@ def run(base: str, clients: int, steps: int, policy: str, pid: int | None = None
     work = [v for o in out.values() for v in o["work"]]
     queue = [v for o in out.values() for v in o["queue"]]
     return {
-        "clients": clients, "steps_per_client": steps, "policy": policy,
-        "requests": len(lat), "wall_s": round(wall, 2),
+        "clients": clients,
+        "steps_per_client": steps,
+        "policy": policy,
+        "requests": len(lat),
+        "wall_s": round(wall, 2),
         "steps_per_s": round(len(lat) / wall, 1) if wall else None,
-        "step_ms_p50": round(percentile(ms, 50), 1), "step_ms_p95": round(percentile(ms, 95), 1),
-        "step_ms_p99": round(percentile(ms, 99), 1), "step_ms_max": round(max(ms), 1) if ms else None,
+        "step_ms_p50": round(percentile(ms, 50), 1),
+        "step_ms_p95": round(percentile(ms, 95), 1),
+        "step_ms_p99": round(percentile(ms, 99), 1),
+        "step_ms_max": round(max(ms), 1) if ms else None,
         "step_ms_mean": round(statistics.fmean(ms), 1) if ms else None,
         # from the Server-Timing header: the step's own work, and its wait for a worker
         "server_work_ms_p50": round(percentile(work, 50), 2) if work else None,
         "server_work_ms_p99": round(percentile(work, 99), 2) if work else None,
         "server_queue_ms_p50": round(percentile(queue, 50), 1) if queue else None,
         # the lab process's own CPU per step: independent of how busy the machine is
-        "server_cpu_ms_per_step": (round(1000 * (cpu1 - cpu0) / len(lat), 2)
-                                   if cpu0 is not None and cpu1 is not None and lat else None),
+        "server_cpu_ms_per_step": (
+            round(1000 * (cpu1 - cpu0) / len(lat), 2)
+            if cpu0 is not None and cpu1 is not None and lat
+            else None
+        ),
         "status_codes": {str(k): v for k, v in sorted(codes.items())},
         "http_5xx": sum(v for k, v in codes.items() if k >= 500),
         "errors": [o["error"] for o in out.values() if "error" in o][:3],

@@ -75,15 +75,17 @@ def ore_set(name: str, n: int, seed0: int = 0):
         elif name == "rotated":
             m = random_ore(rng, (6, 6)).matrix
             rot = float(rng.uniform(-12, 12))
-            img, truth = synth_ore_photo(m, UNIT, MARKER, rng, outline="smooth",
-                                         ore_rotation_deg=rot, info=info)
+            img, truth = synth_ore_photo(
+                m, UNIT, MARKER, rng, outline="smooth", ore_rotation_deg=rot, info=info
+            )
             u = UNIT
         elif name == "rocks":
             u = 20.0
             size = rng.uniform(80, 250, 2)
             poly = rock_outline(rng, (float(size[0]), float(size[1])))
-            img, truth = synth_ore_photo(np.ones((1, 1), np.uint8), u, MARKER, rng,
-                                         outline_mm=poly, info=info)
+            img, truth = synth_ore_photo(
+                np.ones((1, 1), np.uint8), u, MARKER, rng, outline_mm=poly, info=info
+            )
         else:
             raise ValueError(name)
         yield img, truth, info["outline_mm"] / u, u
@@ -120,31 +122,41 @@ def bench_ores(n: int) -> list[dict]:
             miss0.append(int((T & ~P).sum()))
             outside0.append(float(C[T & ~P].sum() / C.sum()))
             extra0.append(float(P.sum() * u * u / (C.sum() * u * u) - 1))
-        rows.append({
-            "set": name, "photos": len(ious), "mean_iou": float(np.mean(ious)),
-            "exact_share": exact / len(ious), "errors": errors,
-            "ms_median": float(np.median(ms)), "ms_p95": float(np.percentile(ms, 95)),
-            "conservative_cells_missed_mean": float(np.mean(miss0)),
-            "conservative_area_outside_mean": float(np.mean(outside0)),
-            "conservative_area_outside_max": float(np.max(outside0)),
-            "conservative_area_excess_mean": float(np.mean(extra0)),
-        })
+        rows.append(
+            {
+                "set": name,
+                "photos": len(ious),
+                "mean_iou": float(np.mean(ious)),
+                "exact_share": exact / len(ious),
+                "errors": errors,
+                "ms_median": float(np.median(ms)),
+                "ms_p95": float(np.percentile(ms, 95)),
+                "conservative_cells_missed_mean": float(np.mean(miss0)),
+                "conservative_area_outside_mean": float(np.mean(outside0)),
+                "conservative_area_outside_max": float(np.max(outside0)),
+                "conservative_area_excess_mean": float(np.mean(extra0)),
+            }
+        )
     return rows
 
 
 def bench_bins(n: int) -> list[dict]:
     rows = []
-    cases = [("5-20 cells", (1280, 720), None, n), ("40x60", (1280, 720), (40, 60), max(5, n // 5)),
-             ("80x60", (1280, 720), (80, 60), max(5, n // 5)),
-             ("80x60", (1920, 1080), (80, 60), max(5, n // 5))]
+    cases = [
+        ("5-20 cells", (1280, 720), None, n),
+        ("40x60", (1280, 720), (40, 60), max(5, n // 5)),
+        ("80x60", (1280, 720), (80, 60), max(5, n // 5)),
+        ("80x60", (1920, 1080), (80, 60), max(5, n // 5)),
+    ]
     for name, size, shape, count in cases:
         correct = total = exact = errors = 0
         ms = []
         for s in range(count):
             rng = np.random.default_rng(1000 + s)
             L, W = shape or (int(rng.integers(5, 21)), int(rng.integers(5, 21)))
-            M, labels = random_bin_matrix(rng, (L, W), ore_size=(4, 4) if shape is None
-                                          else (10, 10))
+            M, labels = random_bin_matrix(
+                rng, (L, W), ore_size=(4, 4) if shape is None else (10, 10)
+            )
             img, truth = synth_bin_photo(M, rng, labels=labels, size=size)
             total += truth.size
             try:
@@ -155,10 +167,18 @@ def bench_bins(n: int) -> list[dict]:
             ms.append(p.ms)
             correct += int((p.matrix == truth).sum())
             exact += bool((p.matrix == truth).all())
-        rows.append({"set": name, "image": f"{size[0]}x{size[1]}", "photos": count,
-                     "cells_correct": correct / total, "exact_share": exact / count,
-                     "errors": errors, "ms_median": float(np.median(ms)) if ms else None,
-                     "ms_p95": float(np.percentile(ms, 95)) if ms else None})
+        rows.append(
+            {
+                "set": name,
+                "image": f"{size[0]}x{size[1]}",
+                "photos": count,
+                "cells_correct": correct / total,
+                "exact_share": exact / count,
+                "errors": errors,
+                "ms_median": float(np.median(ms)) if ms else None,
+                "ms_p95": float(np.percentile(ms, 95)) if ms else None,
+            }
+        )
     return rows
 
 
@@ -178,10 +198,16 @@ def make_figures(out: Path) -> None:
     b = perceive_bin(bimg, (10, 12))
     cv2.imwrite(str(out / "bin_photo.jpg"), bimg, q)
     cv2.imwrite(str(out / "bin_debug.jpg"), b.debug, q)
-    (out / "perception_examples.json").write_text(json.dumps({
-        "ore": {"truth": ["".join(map(str, r)) for r in truth], **p.to_json()},
-        "bin": {"truth": ["".join(map(str, r)) for r in btruth], **b.to_json()},
-    }, indent=1) + "\n")
+    (out / "perception_examples.json").write_text(
+        json.dumps(
+            {
+                "ore": {"truth": ["".join(map(str, r)) for r in truth], **p.to_json()},
+                "bin": {"truth": ["".join(map(str, r)) for r in btruth], **b.to_json()},
+            },
+            indent=1,
+        )
+        + "\n"
+    )
     print(f"figures written to {out}")
 
 
@@ -202,27 +228,37 @@ def main(argv: list[str] | None = None) -> int:
     ores = bench_ores(n)
     bins = bench_bins(n)
     print(f"\nOre photos (1280x720, OpenCV threads={a.threads})")
-    print(f"{'set':<9}{'photos':>7}{'mean IoU':>10}{'exact':>8}{'errors':>8}"
-          f"{'ms med':>9}{'ms p95':>9} | conservative: {'missed':>7}{'out mean':>10}"
-          f"{'out max':>9}{'excess':>8}")
+    print(
+        f"{'set':<9}{'photos':>7}{'mean IoU':>10}{'exact':>8}{'errors':>8}"
+        f"{'ms med':>9}{'ms p95':>9} | conservative: {'missed':>7}{'out mean':>10}"
+        f"{'out max':>9}{'excess':>8}"
+    )
     for r in ores:
-        print(f"{r['set']:<9}{r['photos']:>7}{r['mean_iou']:>10.4f}{r['exact_share']:>8.0%}"
-              f"{r['errors']:>8}{r['ms_median']:>9.1f}{r['ms_p95']:>9.1f} |"
-              f"{r['conservative_cells_missed_mean']:>22.2f}"
-              f"{100 * r['conservative_area_outside_mean']:>9.2f}%"
-              f"{100 * r['conservative_area_outside_max']:>8.2f}%"
-              f"{100 * r['conservative_area_excess_mean']:>7.0f}%")
-    print("  missed: cells the exact outline touches that the conservative matrix leaves out"
-          " (mean per photo);\n  out: share of the ore's true area in them; excess: matrix"
-          " area over the true area.")
+        print(
+            f"{r['set']:<9}{r['photos']:>7}{r['mean_iou']:>10.4f}{r['exact_share']:>8.0%}"
+            f"{r['errors']:>8}{r['ms_median']:>9.1f}{r['ms_p95']:>9.1f} |"
+            f"{r['conservative_cells_missed_mean']:>22.2f}"
+            f"{100 * r['conservative_area_outside_mean']:>9.2f}%"
+            f"{100 * r['conservative_area_outside_max']:>8.2f}%"
+            f"{100 * r['conservative_area_excess_mean']:>7.0f}%"
+        )
+    print(
+        "  missed: cells the exact outline touches that the conservative matrix leaves out"
+        " (mean per photo);\n  out: share of the ore's true area in them; excess: matrix"
+        " area over the true area."
+    )
     print("\nBin photos")
-    print(f"{'set':<12}{'image':>11}{'photos':>8}{'cells ok':>10}{'exact':>8}{'errors':>8}"
-          f"{'ms med':>9}{'ms p95':>9}")
+    print(
+        f"{'set':<12}{'image':>11}{'photos':>8}{'cells ok':>10}{'exact':>8}{'errors':>8}"
+        f"{'ms med':>9}{'ms p95':>9}"
+    )
     for r in bins:
         med = "-" if r["ms_median"] is None else f"{r['ms_median']:.1f}"
         p95 = "-" if r["ms_p95"] is None else f"{r['ms_p95']:.1f}"
-        print(f"{r['set']:<12}{r['image']:>11}{r['photos']:>8}{r['cells_correct']:>10.2%}"
-              f"{r['exact_share']:>8.0%}{r['errors']:>8}{med:>9}{p95:>9}")
+        print(
+            f"{r['set']:<12}{r['image']:>11}{r['photos']:>8}{r['cells_correct']:>10.2%}"
+            f"{r['exact_share']:>8.0%}{r['errors']:>8}{med:>9}{p95:>9}"
+        )
     print(f"\n({time.perf_counter() - t0:.0f} s in all)")
     if a.json:
         Path(a.json).write_text(json.dumps({"ores": ores, "bins": bins}, indent=1) + "\n")

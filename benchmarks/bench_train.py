@@ -28,17 +28,30 @@ from orepack.train import train
 
 def throughput(steps: int) -> list[dict]:
     rows = []
-    for algo, mode, lib, inst in [("mwrl", "op1s", "library1", None), ("ppo", "op2s", "library1", None),
-                                  ("ppo", "op1s", "library1", None),
-                                  ("mwrl", "op1s", "library2", "E2"), ("ppo", "op2s", "library2", "E2")]:
+    for algo, mode, lib, inst in [
+        ("mwrl", "op1s", "library1", None),
+        ("ppo", "op2s", "library1", None),
+        ("ppo", "op1s", "library1", None),
+        ("mwrl", "op1s", "library2", "E2"),
+        ("ppo", "op2s", "library2", "E2"),
+    ]:
         n = steps if lib == "library1" else max(steps // 4, 512)
         t0, c0 = time.perf_counter(), time.process_time()
         res = train(algo, mode, lib, inst, steps=n, seed=0, device="cpu", eval_episodes=0)
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-        rows.append({"algo": algo, "mode": mode, "library": lib, "bin": list(res["meta"]["env"]["bin"]),
-                     "steps": res["meta"]["steps"], "wall_s": round(wall, 1), "cpu_s": round(cpu, 1),
-                     "steps_per_s_wall": round(res["meta"]["steps"] / wall, 1),
-                     "steps_per_s_cpu": round(res["meta"]["steps"] / cpu, 1)})
+        rows.append(
+            {
+                "algo": algo,
+                "mode": mode,
+                "library": lib,
+                "bin": list(res["meta"]["env"]["bin"]),
+                "steps": res["meta"]["steps"],
+                "wall_s": round(wall, 1),
+                "cpu_s": round(cpu, 1),
+                "steps_per_s_wall": round(res["meta"]["steps"] / wall, 1),
+                "steps_per_s_cpu": round(res["meta"]["steps"] / cpu, 1),
+            }
+        )
         print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -49,14 +62,32 @@ def until_bottom_left(algo: str, max_steps: int, every: int) -> dict:
     bl = evaluate("bottom-left", "library1", "S-5-1", episodes=10, seed=0)["pd_mean"]
     mode = "op1s" if algo == "mwrl" else "op2s"
     with tempfile.TemporaryDirectory() as d:
-        train(algo, mode, "library1", None, steps=max_steps, seed=0, device="cpu", out=d, name="run",
-              eval_every=every, eval_instance="S-5-1", eval_episodes=0)
+        train(
+            algo,
+            mode,
+            "library1",
+            None,
+            steps=max_steps,
+            seed=0,
+            device="cpu",
+            out=d,
+            name="run",
+            eval_every=every,
+            eval_instance="S-5-1",
+            eval_episodes=0,
+        )
         rows = list(csv.DictReader((Path(d) / "run.csv").open()))
-    hit = next((r for r in rows if r["eval_pd"] not in ("", "nan") and float(r["eval_pd"]) > bl), None)
+    hit = next(
+        (r for r in rows if r["eval_pd"] not in ("", "nan") and float(r["eval_pd"]) > bl), None
+    )
     evals = [(int(r["step"]), float(r["eval_pd"])) for r in rows if r["eval_pd"] not in ("", "nan")]
-    return {"algo": algo, "bottom_left_pd": round(bl, 4), "evals": evals,
-            "beats_at_step": int(hit["step"]) if hit else None,
-            "beats_at_wall_s": float(hit["time_s"]) if hit else None}
+    return {
+        "algo": algo,
+        "bottom_left_pd": round(bl, 4),
+        "evals": evals,
+        "beats_at_step": int(hit["step"]) if hit else None,
+        "beats_at_wall_s": float(hit["time_s"]) if hit else None,
+    }
 
 
 def main() -> None:

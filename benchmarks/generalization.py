@@ -22,12 +22,20 @@ from orepack.train.common import greedy_eval
 from orepack.train.report import greedy_actor
 
 CASES = [
-    ("generalization", "E-1", None), ("generalization", "E-2", None),
-    ("library1", "S-10-1", "30x30"), ("library1", "S-10-1", "15x25"),
-    ("library2", "E1", None), ("library2", "E3", None),
+    ("generalization", "E-1", None),
+    ("generalization", "E-2", None),
+    ("library1", "S-10-1", "30x30"),
+    ("library1", "S-10-1", "15x25"),
+    ("library2", "E1", None),
+    ("library2", "E3", None),
 ]
-POLICIES = [("mwrl", "op1s"), ("ppo", "op2s"), ("bottom-left", "op1s"), ("greedy-contact", "op1s"),
-            ("greedy-reward", "op1s")]
+POLICIES = [
+    ("mwrl", "op1s"),
+    ("ppo", "op2s"),
+    ("bottom-left", "op1s"),
+    ("greedy-contact", "op1s"),
+    ("greedy-reward", "op1s"),
+]
 
 
 def main() -> None:
@@ -46,8 +54,19 @@ def main() -> None:
                 path, note = default_checkpoint(pol, lib, None, mode)
                 row[f"{pol} model"] = path.stem
                 net = LearnedPolicy.load(path).net
-                r = next(iter(greedy_eval(greedy_actor(net), lib, [inst], mode, parse_bin(b) if b else None,
-                                          episodes=a.episodes, seed=0).values()))
+                r = next(
+                    iter(
+                        greedy_eval(
+                            greedy_actor(net),
+                            lib,
+                            [inst],
+                            mode,
+                            parse_bin(b) if b else None,
+                            episodes=a.episodes,
+                            seed=0,
+                        ).values()
+                    )
+                )
                 row[f"{pol} dangerous"] = r["dangerous_rate"]
             else:
                 r = evaluate(pol, lib, inst, bin=b, mode="op1s", episodes=a.episodes, seed=0)
@@ -55,12 +74,16 @@ def main() -> None:
         rows.append(row)
         print(json.dumps(row), flush=True)
     if not a.json:
-        print("| library | instance | bin | mwrl (model) | ppo op2s (model) | bottom-left | greedy-contact | greedy-reward |")
+        print(
+            "| library | instance | bin | mwrl (model) | ppo op2s (model) | bottom-left | greedy-contact | greedy-reward |"
+        )
         print("|---|---|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['library']} | {r['instance']} | {r['bin']} | {r['mwrl']:.4f} ({r['mwrl model']}) | "
-                  f"{r['ppo']:.4f} ({r['ppo model']}) | "
-                  f"{r['bottom-left']:.4f} | {r['greedy-contact']:.4f} | {r['greedy-reward']:.4f} |")
+            print(
+                f"| {r['library']} | {r['instance']} | {r['bin']} | {r['mwrl']:.4f} ({r['mwrl model']}) | "
+                f"{r['ppo']:.4f} ({r['ppo model']}) | "
+                f"{r['bottom-left']:.4f} | {r['greedy-contact']:.4f} | {r['greedy-reward']:.4f} |"
+            )
 
 
 if __name__ == "__main__":

@@ -16,8 +16,13 @@ import torch
 from orepack.evaluate import evaluate
 from orepack.ores import load_instances
 
-POLICIES = [("random", "op1s"), ("bottom-left", "op1s"), ("greedy-contact", "op1s"),
-            ("greedy-reward", "op1s"), ("lookahead", "op2s")]
+POLICIES = [
+    ("random", "op1s"),
+    ("bottom-left", "op1s"),
+    ("greedy-contact", "op1s"),
+    ("greedy-reward", "op1s"),
+    ("lookahead", "op2s"),
+]
 
 
 def main() -> None:
@@ -25,8 +30,12 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="docs/heuristics.md")
-    ap.add_argument("--lookahead-episodes", type=int, default=None,
-                    help="fewer episodes for lookahead (about 10x the others' decision time)")
+    ap.add_argument(
+        "--lookahead-episodes",
+        type=int,
+        default=None,
+        help="fewer episodes for lookahead (about 10x the others' decision time)",
+    )
     a = ap.parse_args()
     torch.set_num_threads(1)
     insts = [i for i, v in load_instances().items() if v.library == "library1"]
@@ -43,17 +52,26 @@ def main() -> None:
             ms.setdefault(p, []).append(r["decision_ms_median"])
         lines.append(f"| {iid} | " + " | ".join(cells) + " |")
         print(lines[-1], flush=True)
-    lines.append("| decision ms (median over instances) | " + " | ".join(
-        f"{sorted(ms[p])[len(ms[p]) // 2]:.2f}" for p, _ in POLICIES) + " |")
+    lines.append(
+        "| decision ms (median over instances) | "
+        + " | ".join(f"{sorted(ms[p])[len(ms[p]) // 2]:.2f}" for p, _ in POLICIES)
+        + " |"
+    )
     text = (
         "# Heuristics on library 1\n\n"
         f"Mean ± std packing density over {a.episodes} episodes (seeds {a.seed}..{a.seed + a.episodes - 1}), "
-        + (f"lookahead over the first {a.lookahead_episodes} of them, "
-           if a.lookahead_episodes else "")
+        + (
+            f"lookahead over the first {a.lookahead_episodes} of them, "
+            if a.lookahead_episodes
+            else ""
+        )
         + "bin 20×20, zero dangerous actions for all (they only play masked actions).\n\n"
         "Produced by `.venv/bin/python benchmarks/heuristics_table.py"
-        + (f" --lookahead-episodes {a.lookahead_episodes}" if a.lookahead_episodes else "") + "` "
-        f"in {time.time() - t0:.0f} s on the 2-core development machine (shared with other jobs).\n\n" + "\n".join(lines) + "\n"
+        + (f" --lookahead-episodes {a.lookahead_episodes}" if a.lookahead_episodes else "")
+        + "` "
+        f"in {time.time() - t0:.0f} s on the 2-core development machine (shared with other jobs).\n\n"
+        + "\n".join(lines)
+        + "\n"
     )
     with open(a.out, "w") as f:
         f.write(text)

@@ -37,7 +37,9 @@ def _cached(policy: str, library: str, instance: str, mode: str, episodes: int, 
     key = f"{policy}|{library}|{instance}|{mode}|{episodes}|{bin}"
     if key not in cache:
         r = evaluate(policy, library, instance, bin=bin, mode=mode, episodes=episodes, seed=0)
-        cache[key] = {k: r[k] for k in ("pd_mean", "pd_std", "dangerous_rate", "decision_ms_median")}
+        cache[key] = {
+            k: r[k] for k in ("pd_mean", "pd_std", "dangerous_rate", "decision_ms_median")
+        }
         CACHE.parent.mkdir(exist_ok=True)
         CACHE.write_text(json.dumps(cache, indent=1))
     return cache[key]
@@ -51,14 +53,28 @@ def card(path: Path, episodes: int, command: str | None) -> str:
     insts = [i.id for i in load_instances().values() if i.library == lib]
     rows = []
     for inst in insts:
-        r = greedy_eval(greedy_actor(pol.net, pol.is_q), lib, [inst], mode, episodes=episodes,
-                        seed=0, use_nfm=pol.cfg.use_nfm)[inst]
+        r = greedy_eval(
+            greedy_actor(pol.net, pol.is_q),
+            lib,
+            [inst],
+            mode,
+            episodes=episodes,
+            seed=0,
+            use_nfm=pol.cfg.use_nfm,
+        )[inst]
         h = {p: _cached(p, lib, inst, "op1s", episodes) for p in HEURISTICS}
         rows.append((inst, r, h))
-        print(inst, round(r["pd_mean"], 4), {p: round(v["pd_mean"], 4) for p, v in h.items()}, flush=True)
+        print(
+            inst,
+            round(r["pd_mean"], 4),
+            {p: round(v["pd_mean"], 4) for p, v in h.items()},
+            flush=True,
+        )
     train = meta.get("train", {})
-    cmd = command or (f"orepack train --algo {meta['algo']} --mode {mode} --library {lib} "
-                      f"--steps {train.get('total_steps')} --seed {train.get('seed')} --device cpu --out runs/defaults")
+    cmd = command or (
+        f"orepack train --algo {meta['algo']} --mode {mode} --library {lib} "
+        f"--steps {train.get('total_steps')} --seed {train.get('seed')} --device cpu --out runs/defaults"
+    )
     lines = [
         f"# {path.stem}",
         "",

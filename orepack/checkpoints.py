@@ -26,7 +26,14 @@ from torch import nn
 from .errors import OrepackError
 from .nn import ActorCritic, NetConfig, QNetwork
 
-__all__ = ["Checkpoint", "save_checkpoint", "load_checkpoint", "checkpoint_paths", "build_network", "HEADS"]
+__all__ = [
+    "Checkpoint",
+    "save_checkpoint",
+    "load_checkpoint",
+    "checkpoint_paths",
+    "build_network",
+    "HEADS",
+]
 
 FORMAT = "orepack-checkpoint"
 VERSION = 1
@@ -119,15 +126,19 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
     if not jpath.exists():
         raise _refuse(jpath, "config file not found (a checkpoint is NAME.json + NAME.safetensors)")
     if not wpath.exists():
-        raise _refuse(wpath, "weights file not found (a checkpoint is NAME.json + NAME.safetensors)")
+        raise _refuse(
+            wpath, "weights file not found (a checkpoint is NAME.json + NAME.safetensors)"
+        )
     try:
         meta = json.loads(jpath.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise _refuse(jpath, f"not valid JSON ({e})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise _refuse(jpath, f"not an orepack checkpoint (needs \"format\": \"{FORMAT}\")")
+        raise _refuse(jpath, f'not an orepack checkpoint (needs "format": "{FORMAT}")')
     if meta.get("version") != VERSION:
-        raise _refuse(jpath, f"version {meta.get('version')!r} is not supported (expected {VERSION})")
+        raise _refuse(
+            jpath, f"version {meta.get('version')!r} is not supported (expected {VERSION})"
+        )
     for key in ("head", "network", "env", "tensors"):
         if key not in meta:
             raise _refuse(jpath, f"missing {key!r}")

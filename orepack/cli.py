@@ -26,8 +26,14 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_report
 
     kw = dict(
-        policy=a.policy, library=a.library, instance=a.instance, bin=a.bin, mode=a.mode,
-        episodes=a.episodes, seed=a.seed, notice=lambda m: print(m, file=sys.stderr),
+        policy=a.policy,
+        library=a.library,
+        instance=a.instance,
+        bin=a.bin,
+        mode=a.mode,
+        episodes=a.episodes,
+        seed=a.seed,
+        notice=lambda m: print(m, file=sys.stderr),
     )
     if sys.stderr.isatty():  # a progress bar for people, nothing for scripts
         from rich.progress import Progress
@@ -107,8 +113,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--json", action="store_true")
 
     sp = add("train", _cmd_train, "Train a learner and write a checkpoint.")
-    sp.add_argument("--algo", required=True,
-                    choices=["mwrl", "ppo", "dqn", "ddqn", "dueling", "qlearning"])
+    sp.add_argument(
+        "--algo", required=True, choices=["mwrl", "ppo", "dqn", "ddqn", "dueling", "qlearning"]
+    )
     sp.add_argument("--mode", choices=["op1s", "op2s"], required=True)
     sp.add_argument("--library", required=True)
     sp.add_argument("--instance", default=None)
@@ -143,10 +150,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--record", default=None, help="write PNG frames and a GIF here")
     sp.add_argument("--gui", action="store_true", help="open PyBullet's GUI (local use)")
     sp.add_argument("--bin", default=None, help="LxW (overrides the instance's bin)")
-    sp.add_argument("--max-steps", type=_positive, default=None,
-                    help="stop an episode after this many ores")
-    sp.add_argument("--mode", choices=["op1s", "op2s"], default=None,
-                    help="default: what the policy plays, OP-1s first")
+    sp.add_argument(
+        "--max-steps", type=_positive, default=None, help="stop an episode after this many ores"
+    )
+    sp.add_argument(
+        "--mode",
+        choices=["op1s", "op2s"],
+        default=None,
+        help="default: what the policy plays, OP-1s first",
+    )
 
     sp = add("import-esicup", _cmd_import_esicup, "Rasterize an ESICUP instance into a library.")
     sp.add_argument("file")

@@ -151,7 +151,9 @@ def convert(
     """
     where = source_file or "ESICUP data"
     if not isinstance(unit, int | float) or not math.isfinite(unit) or unit <= 0:
-        raise EsicupError(f"unit must be a positive number of instance units per cell, got {unit!r}")
+        raise EsicupError(
+            f"unit must be a positive number of instance units per cell, got {unit!r}"
+        )
     if not 0 < coverage <= 1:
         raise EsicupError(f"coverage must be in (0, 1], got {coverage!r}")
     if not isinstance(data, dict) or not isinstance(data.get("items"), list) or not data["items"]:
@@ -170,15 +172,17 @@ def convert(
         err = (int(m.sum()) - exact_cells) / exact_cells
         errors.append(abs(err))
         demand = item.get("demand", 1)
-        ores.append({
-            "id": oid,
-            "kind": "esicup",
-            "train_only": False,
-            "rows": ["".join("1" if v else "0" for v in r) for r in m],
-            "demand": int(demand) if isinstance(demand, int | float) else 1,
-            "area_units": round(_area(poly), 6),
-            "area_error": round(err, 4),
-        })
+        ores.append(
+            {
+                "id": oid,
+                "kind": "esicup",
+                "train_only": False,
+                "rows": ["".join("1" if v else "0" for v in r) for r in m],
+                "demand": int(demand) if isinstance(demand, int | float) else 1,
+                "area_units": round(_area(poly), 6),
+                "area_error": round(err, 4),
+            }
+        )
     mats = [np.array([[c == "1" for c in r] for r in o["rows"]]) for o in ores]
     if bin is None:
         mean_area = float(np.mean([m.sum() for m in mats]))
@@ -233,7 +237,10 @@ def preview(lib: dict, path: str | Path) -> None:
 
 
 def import_file(
-    file: str | Path, unit: float, out: str | Path, coverage: float = 0.5,
+    file: str | Path,
+    unit: float,
+    out: str | Path,
+    coverage: float = 0.5,
     bin: str | None = None,
 ) -> dict:
     """Read an ESICUP file, convert it and write ``out`` (JSON) and ``out`` with ``.png``."""
@@ -261,9 +268,13 @@ def import_file(
 
 def cli_import_esicup(args: argparse.Namespace) -> int:
     """``orepack import-esicup FILE --unit U --out LIB.json``."""
-    lib = import_file(args.file, args.unit, args.out,
-                      coverage=getattr(args, "coverage", None) or 0.5,
-                      bin=getattr(args, "bin", None))
+    lib = import_file(
+        args.file,
+        args.unit,
+        args.out,
+        coverage=getattr(args, "coverage", None) or 0.5,
+        bin=getattr(args, "bin", None),
+    )
     areas = [sum(r.count("1") for r in o["rows"]) for o in lib["ores"]]
     sides = [max(len(o["rows"]), len(o["rows"][0])) for o in lib["ores"]]
     L, W = lib["bins"]["default"]

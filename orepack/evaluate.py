@@ -14,7 +14,9 @@ from .policies import Policy, make_policy
 __all__ = ["evaluate", "run_episode", "format_report"]
 
 
-def run_episode(env: OrePackEnv, policy: Policy, seed: int, sequence: list[str] | None = None) -> dict:
+def run_episode(
+    env: OrePackEnv, policy: Policy, seed: int, sequence: list[str] | None = None
+) -> dict:
     """Play one episode; returns pd, placed, misfits, dangerous, steps and decision times."""
     options = {"sequence": sequence} if sequence is not None else None
     obs, info = env.reset(seed=seed, options=options)
@@ -28,8 +30,12 @@ def run_episode(env: OrePackEnv, policy: Policy, seed: int, sequence: list[str] 
         obs, _, term, trunc, info = env.step(d.action)
         done = term or trunc
     return {
-        "pd": info["pd"], "placed": info["placed"], "misfits": info["misfits"],
-        "dangerous": info["dangerous"], "steps": info["steps"], "decision_ms": times,
+        "pd": info["pd"],
+        "placed": info["placed"],
+        "misfits": info["misfits"],
+        "dangerous": info["dangerous"],
+        "steps": info["steps"],
+        "decision_ms": times,
     }
 
 
@@ -58,9 +64,17 @@ def evaluate(
         OrepackError: unknown policy, library, instance, or a bad bin.
     """
     env = OrePackEnv(library=library, instance=instance, bin=bin, mode=mode)
-    pol = policy if not isinstance(policy, str) else make_policy(
-        policy, library=env.engine.library, mode=mode, bin=env.bin_size, notice=notice,
-        instance=env.engine.instance,
+    pol = (
+        policy
+        if not isinstance(policy, str)
+        else make_policy(
+            policy,
+            library=env.engine.library,
+            mode=mode,
+            bin=env.bin_size,
+            notice=notice,
+            instance=env.engine.instance,
+        )
     )
     runs = []
     for i in range(episodes):

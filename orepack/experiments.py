@@ -71,9 +71,9 @@ __all__ = [
 PAPER: dict[str, Any] = {
     "decision_ms": {"mwrl": 530.0, "toledo": 16270.0},
     "note": "The paper's table values are not available here; only the decision times quoted "
-            "in issue 7 (MWRL 0.53 s, Toledo 16.27 s) are known. The paper's libraries differ "
-            "from ours (its figures of them are not available), so only orderings and ratios "
-            "could compare anyway.",
+    "in issue 7 (MWRL 0.53 s, Toledo 16.27 s) are known. The paper's libraries differ "
+    "from ours (its figures of them are not available), so only orderings and ratios "
+    "could compare anyway.",
 }
 
 
@@ -96,18 +96,28 @@ class Profile:
     """Albano beam width (run with width 1 as well, the better plan kept)"""
     albano_nodes: int = 400
     """Albano node budget per width (deterministic), then width 1"""
-    train_steps: dict[str, int] = field(default_factory=lambda: {"library1": 20_000, "library2": 5_000})
+    train_steps: dict[str, int] = field(
+        default_factory=lambda: {"library1": 20_000, "library2": 5_000}
+    )
     """env steps per learner, per training library (the same for every learner)"""
     train_eval_episodes: int = 10
     """episodes of the trainers' own end-of-run evaluation (not used in the tables)"""
     timing_episodes: int = 3
     """episodes played one decision at a time to measure decision time (batch 1)"""
-    tables: dict[str, list[str]] = field(default_factory=lambda: {
-        "table1": ["S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1"],
-        "table2": ["E1", "E2", "E3"],
-        "table3": ["E-1", "E-2"],
-        "table4": ["ESICUP-jakobs2", "ESICUP-fu", "ESICUP-shapes0", "ESICUP-swim", "ESICUP-blaz1"],
-    })
+    tables: dict[str, list[str]] = field(
+        default_factory=lambda: {
+            "table1": ["S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1"],
+            "table2": ["E1", "E2", "E3"],
+            "table3": ["E-1", "E-2"],
+            "table4": [
+                "ESICUP-jakobs2",
+                "ESICUP-fu",
+                "ESICUP-shapes0",
+                "ESICUP-swim",
+                "ESICUP-blaz1",
+            ],
+        }
+    )
     """instances of each table"""
     timing_instances: tuple[str, str] = ("S-10-1", "E2")
     """a 20x20 and a 60x60 instance for the decision-time table"""
@@ -126,30 +136,58 @@ class Profile:
 
 
 PROFILES: dict[str, Profile] = {
-    "full": Profile("full", episodes=100, toledo_time=10.0,
-                    train_steps={"library1": 15_000, "library2": 4_000}),
+    "full": Profile(
+        "full", episodes=100, toledo_time=10.0, train_steps={"library1": 15_000, "library2": 4_000}
+    ),
     "quick": Profile(
-        "quick", episodes=4, toledo_time=0.5, albano_beam=1, albano_nodes=40,
-        train_steps={"library1": 512, "library2": 128}, train_eval_episodes=1,
-        timing_episodes=1, smoke=True, episode_caps={"lookahead": (2, 0)},
+        "quick",
+        episodes=4,
+        toledo_time=0.5,
+        albano_beam=1,
+        albano_nodes=40,
+        train_steps={"library1": 512, "library2": 128},
+        train_eval_episodes=1,
+        timing_episodes=1,
+        smoke=True,
+        episode_caps={"lookahead": (2, 0)},
         toledo_terms=300_000,
         tables={
             "table1": ["S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1"],
             "table2": ["E1", "E2", "E3"],
             "table3": ["E-1", "E-2"],
-            "table4": ["ESICUP-jakobs2", "ESICUP-fu", "ESICUP-shapes0", "ESICUP-swim",
-                       "ESICUP-blaz1"],
+            "table4": [
+                "ESICUP-jakobs2",
+                "ESICUP-fu",
+                "ESICUP-shapes0",
+                "ESICUP-swim",
+                "ESICUP-blaz1",
+            ],
         },
     ),
     "tiny": Profile(
-        "tiny", episodes=2, toledo_time=0.2, albano_beam=1, albano_nodes=5,
-        train_steps={"library1": 128, "library2": 64}, train_eval_episodes=1,
-        timing_episodes=1, smoke=True,
+        "tiny",
+        episodes=2,
+        toledo_time=0.2,
+        albano_beam=1,
+        albano_nodes=5,
+        train_steps={"library1": 128, "library2": 64},
+        train_eval_episodes=1,
+        timing_episodes=1,
+        smoke=True,
         tables={"table1": ["S-5-1"], "table3": ["E-1"], "table4": ["ESICUP-shapes0"]},
         timing_instances=("S-5-1", "E-1"),
-        methods=("toledo", "albano", "ddqn", "ppo", "mwrl", "mwrl-default", "greedy-reward",
-                 "bottom-left"),
-        ablations=("full", "no-both"), episode_caps={},
+        methods=(
+            "toledo",
+            "albano",
+            "ddqn",
+            "ppo",
+            "mwrl",
+            "mwrl-default",
+            "greedy-reward",
+            "bottom-left",
+        ),
+        ablations=("full", "no-both"),
+        episode_caps={},
     ),
 }
 
@@ -203,7 +241,12 @@ ABLATIONS: dict[str, dict[str, bool]] = {
 
 #: The library a table's learners were trained on (generalization and ESICUP use library 1:
 #: their ores are at library-1 scale and were never seen in training).
-TRAIN_LIBRARY = {"table1": "library1", "table2": "library2", "table3": "library1", "table4": "library1"}
+TRAIN_LIBRARY = {
+    "table1": "library1",
+    "table2": "library2",
+    "table3": "library1",
+    "table4": "library1",
+}
 
 #: Paired comparisons reported in paired.md (same seeds, so the difference of each episode).
 PAIRS = [
@@ -408,7 +451,9 @@ class Harness:
         from .train import train
 
         steps = self.p.train_steps[library]
-        tag = "".join(f"-{k.replace('use_', 'no')}" for k, v in sorted((net or {}).items()) if not v)
+        tag = "".join(
+            f"-{k.replace('use_', 'no')}" for k, v in sorted((net or {}).items()) if not v
+        )
         name = f"{algo}-{library}-{mode}{tag}"
         path = self.models / f"{name}.json"
         if not path.exists():
@@ -417,18 +462,35 @@ class Harness:
             overrides: dict[str, Any] = {"eval_episodes": self.p.train_eval_episodes}
             if net:
                 overrides["net"] = NetConfig(**net)
-            train(algo, mode, library, steps=steps, seed=0, device="cpu", out=self.models,
-                  name=name, progress=False, **overrides)
+            train(
+                algo,
+                mode,
+                library,
+                steps=steps,
+                seed=0,
+                device="cpu",
+                out=self.models,
+                name=name,
+                progress=False,
+                **overrides,
+            )
             png = self.models / f"{name}.png"
             if png.exists():
                 png.unlink()  # the combined Fig. 6 replaces the per-run curve
             self.log(f"  trained {name} in {time.perf_counter() - t0:.0f} s")
         meta = json.loads(path.read_text())
-        self.train_log.append({
-            "name": name, "algo": algo, "mode": mode, "library": library, "net": net or {},
-            "steps": meta.get("steps"), "wall_time_s": meta.get("wall_time_s"),
-            "csv": str((self.models / f"{name}.csv").relative_to(self.out)),
-        })
+        self.train_log.append(
+            {
+                "name": name,
+                "algo": algo,
+                "mode": mode,
+                "library": library,
+                "net": net or {},
+                "steps": meta.get("steps"),
+                "wall_time_s": meta.get("wall_time_s"),
+                "csv": str((self.models / f"{name}.csv").relative_to(self.out)),
+            }
+        )
         return path
 
     def learned_policy(self, m: Method, library: str, net: dict | None = None) -> Any:
@@ -462,14 +524,22 @@ class Harness:
         if p.episodes == 0:
             self.skipped.setdefault(m.key, []).append(iid)
             return None
-        base = {"what": "online", "method": m.key, "instance": iid, "episodes": p.episodes,
-                "seed": p.seed, "mode": m.mode}
+        base = {
+            "what": "online",
+            "method": m.key,
+            "instance": iid,
+            "episodes": p.episodes,
+            "seed": p.seed,
+            "mode": m.mode,
+        }
         if m.kind == "heuristic":
             from .policies import make_policy
 
             def compute() -> dict:
-                pols = [make_policy(m.key, library=lib, mode=m.mode, bin=inst.bin)
-                        for _ in range(p.episodes)]
+                pols = [
+                    make_policy(m.key, library=lib, mode=m.mode, bin=inst.bin)
+                    for _ in range(p.episodes)
+                ]
                 for i, pol in enumerate(pols):
                     pol.reset(p.seed + i)
                 return summarize(rollout(policy_actor(pols), lib, iid, m.mode, p.episodes, p.seed))
@@ -479,8 +549,10 @@ class Harness:
             tlib = TRAIN_LIBRARY[table]
             pol = self.learned_policy(m, tlib)
             key = {**base, "checkpoint": str(pol.ckpt.path.name), "hash": _file_hash(pol.ckpt.path)}
-            return self._cached(key, lambda: summarize(
-                rollout(net_actor(pol), lib, iid, m.mode, p.episodes, p.seed)))
+            return self._cached(
+                key,
+                lambda: summarize(rollout(net_actor(pol), lib, iid, m.mode, p.episodes, p.seed)),
+            )
         if m.kind == "default":
             try:
                 pol, note = self.default_policy(m, lib, inst.bin)
@@ -488,8 +560,10 @@ class Harness:
                 self.unavailable[m.key] = str(e)
                 return None
             key = {**base, "checkpoint": note, "hash": _file_hash(pol.ckpt.path)}
-            cell = self._cached(key, lambda: summarize(
-                rollout(net_actor(pol), lib, iid, m.mode, p.episodes, p.seed)))
+            cell = self._cached(
+                key,
+                lambda: summarize(rollout(net_actor(pol), lib, iid, m.mode, p.episodes, p.seed)),
+            )
             return {**cell, "note": note}
         raise ValueError(m.kind)
 
@@ -500,21 +574,39 @@ class Harness:
         inst = self.instances[iid]
         p = self.p
         if m.key == "albano":
-            key = {"what": "albano", "instance": iid, "beam": p.albano_beam, "nodes": p.albano_nodes}
+            key = {
+                "what": "albano",
+                "instance": iid,
+                "beam": p.albano_beam,
+                "nodes": p.albano_nodes,
+            }
 
             def compute() -> dict:
-                plan = solve_albano(inst.library, iid, beam=p.albano_beam, time_limit=None,
-                                    max_nodes=p.albano_nodes)
+                plan = solve_albano(
+                    inst.library, iid, beam=p.albano_beam, time_limit=None, max_nodes=p.albano_nodes
+                )
                 return _plan_cell(plan)
 
             return self._cached(key, compute)
-        key = {"what": "toledo", "instance": iid, "time": p.toledo_time, "hint": "albano-greedy",
-               "terms": p.toledo_terms}
+        key = {
+            "what": "toledo",
+            "instance": iid,
+            "time": p.toledo_time,
+            "hint": "albano-greedy",
+            "terms": p.toledo_terms,
+        }
 
         def compute_t() -> dict:
             hint = solve_albano(inst.library, iid, beam=1, widths=(1,), time_limit=None)
-            plan = solve_toledo(inst.library, iid, time_limit=p.toledo_time, seed=0, workers=1,
-                                hint=hint, term_budget=p.toledo_terms)
+            plan = solve_toledo(
+                inst.library,
+                iid,
+                time_limit=p.toledo_time,
+                seed=0,
+                workers=1,
+                hint=hint,
+                term_budget=p.toledo_terms,
+            )
             return _plan_cell(plan)
 
         return self._cached(key, compute_t)
@@ -547,7 +639,9 @@ class Harness:
         t_start = time.perf_counter()
         p = self.p
         results: dict[str, Any] = {
-            "profile": asdict(p), "paper": PAPER, "methods": {m.key: asdict(m) for m in METHODS},
+            "profile": asdict(p),
+            "paper": PAPER,
+            "methods": {m.key: asdict(m) for m in METHODS},
         }
         for table, iids in p.tables.items():
             results[table] = {}
@@ -558,15 +652,25 @@ class Harness:
                 cells[iid] = {}
                 for m in self.methods:
                     t0 = time.perf_counter()
-                    cell = self.planner_cell(m, iid) if m.kind == "planner" else self.online_cell(m, table, iid)
+                    cell = (
+                        self.planner_cell(m, iid)
+                        if m.kind == "planner"
+                        else self.online_cell(m, table, iid)
+                    )
                     if cell is None:
                         continue
                     cells[iid][m.key] = cell
-                    self.log(f"{table} {iid:>16} {m.key:>15}: {cell['mean']:.4f} "
-                             f"± {cell['ci95']:.4f} (n={cell['n']}, {time.perf_counter() - t0:.1f} s)")
+                    self.log(
+                        f"{table} {iid:>16} {m.key:>15}: {cell['mean']:.4f} "
+                        f"± {cell['ci95']:.4f} (n={cell['n']}, {time.perf_counter() - t0:.1f} s)"
+                    )
             results[table] = {i: {k: c["mean"] for k, c in row.items()} for i, row in cells.items()}
-            results[table + "_std"] = {i: {k: c["std"] for k, c in row.items()} for i, row in cells.items()}
-            results[table + "_n"] = {i: {k: c["n"] for k, c in row.items()} for i, row in cells.items()}
+            results[table + "_std"] = {
+                i: {k: c["std"] for k, c in row.items()} for i, row in cells.items()
+            }
+            results[table + "_n"] = {
+                i: {k: c["n"] for k, c in row.items()} for i, row in cells.items()
+            }
             results[table + "_cells"] = cells
         # ablation (Fig. 7): MWRL variants trained with the same budget, on table 1's instances
         results["ablation"], results["ablation_cells"] = self.ablation()
@@ -602,25 +706,44 @@ class Harness:
             act = net_actor(pol)
             per = {}
             for iid in iids:
-                key = {"what": "online", "method": f"mwrl-{variant}", "instance": iid,
-                       "episodes": self.p.episodes, "seed": self.p.seed, "mode": "op1s",
-                       "hash": _file_hash(pol.ckpt.path)}
-                per[iid] = self._cached(key, lambda iid=iid, act=act: summarize(
-                    rollout(act, "library1", iid, "op1s", self.p.episodes, self.p.seed)))
+                key = {
+                    "what": "online",
+                    "method": f"mwrl-{variant}",
+                    "instance": iid,
+                    "episodes": self.p.episodes,
+                    "seed": self.p.seed,
+                    "mode": "op1s",
+                    "hash": _file_hash(pol.ckpt.path),
+                }
+                per[iid] = self._cached(
+                    key,
+                    lambda iid=iid, act=act: summarize(
+                        rollout(act, "library1", iid, "op1s", self.p.episodes, self.p.seed)
+                    ),
+                )
             means = [c["mean"] for c in per.values()]
             # the CI of an average of independent cell means: sqrt(sum ci_i^2) / n
             ci = math.sqrt(sum(c["ci95"] ** 2 for c in per.values())) / len(per)
             values[variant] = float(np.mean(means))
-            cells[variant] = {"mean": float(np.mean(means)), "ci95": ci, "per_instance": {
-                i: {"mean": c["mean"], "ci95": c["ci95"], "n": c["n"]} for i, c in per.items()}}
+            cells[variant] = {
+                "mean": float(np.mean(means)),
+                "ci95": ci,
+                "per_instance": {
+                    i: {"mean": c["mean"], "ci95": c["ci95"], "n": c["n"]} for i, c in per.items()
+                },
+            }
             self.log(f"ablation {variant:>12}: {values[variant]:.4f} ± {ci:.4f}")
         return values, cells
 
     def aggregate(self, results: dict) -> tuple[dict, dict]:
         dangerous, overall = {}, {}
         for m in METHODS:
-            cells = [results[t + "_cells"][i][m.key] for t in ("table1", "table2", "table3")
-                     for i in results.get(t + "_cells", {}) if m.key in results[t + "_cells"][i]]
+            cells = [
+                results[t + "_cells"][i][m.key]
+                for t in ("table1", "table2", "table3")
+                for i in results.get(t + "_cells", {})
+                if m.key in results[t + "_cells"][i]
+            ]
             if not cells:
                 continue
             means = [c["mean"] for c in cells]
@@ -642,7 +765,10 @@ class Harness:
                     if n > 1 and row[a]["n"] > 1 and row[b]["n"] > 1:
                         d = np.asarray(row[a]["pd"][:n]) - np.asarray(row[b]["pd"][:n])
                         out.setdefault(f"{a} - {b}", {})[iid] = {
-                            "mean": float(d.mean()), "ci95": ci95(d), "n": int(len(d))}
+                            "mean": float(d.mean()),
+                            "ci95": ci95(d),
+                            "n": int(len(d)),
+                        }
         return out
 
     def train_log_unique(self) -> list[dict]:
@@ -661,11 +787,22 @@ def _file_hash(path: Path) -> str:
 
 def _plan_cell(plan: Any) -> dict:
     return {
-        "mean": plan.pd, "std": 0.0, "ci95": 0.0, "n": 1, "pd": [round(plan.pd, 6)],
-        "placed_mean": float(len(plan.placements)), "misfits_mean": 0.0, "dangerous": 0,
-        "steps": len(plan.placements), "dangerous_rate": 0.0, "bound": plan.bound,
-        "gap": plan.gap, "restricted_bound": plan.restricted_bound, "status": plan.status,
-        "solve_s": plan.solve_s, "extra": plan.extra,
+        "mean": plan.pd,
+        "std": 0.0,
+        "ci95": 0.0,
+        "n": 1,
+        "pd": [round(plan.pd, 6)],
+        "placed_mean": float(len(plan.placements)),
+        "misfits_mean": 0.0,
+        "dangerous": 0,
+        "steps": len(plan.placements),
+        "dangerous_rate": 0.0,
+        "bound": plan.bound,
+        "gap": plan.gap,
+        "restricted_bound": plan.restricted_bound,
+        "status": plan.status,
+        "solve_s": plan.solve_s,
+        "extra": plan.extra,
         "placements": [[q.ore, q.rotation, q.x, q.y] for q in plan.placements],
     }
 
@@ -705,13 +842,21 @@ TITLES = {
 def write_tables(results: dict, out: Path) -> list[Path]:
     """One Markdown file per table (plus ablation, dangerous, decision time, paired)."""
     p = results["profile"]
-    smoke = (f"\n> **Smoke-test profile (`{p['name']}`): the learners are barely trained and "
-             "the episodes few; these numbers are not results.**\n") if p["smoke"] else ""
-    head = (f"Mean packing density over {p['episodes']} seeded episodes (seeds {p['seed']}…"
-            f"{p['seed'] + p['episodes'] - 1}, the same for every method of a row) ± the 95% "
-            "t confidence interval. Toledo and Albano are offline planners with full "
-            "information: one deterministic solve per instance (Toledo: solution, proven bound "
-            "and gap). **Bold**: the best online method of the row.\n")
+    smoke = (
+        (
+            f"\n> **Smoke-test profile (`{p['name']}`): the learners are barely trained and "
+            "the episodes few; these numbers are not results.**\n"
+        )
+        if p["smoke"]
+        else ""
+    )
+    head = (
+        f"Mean packing density over {p['episodes']} seeded episodes (seeds {p['seed']}…"
+        f"{p['seed'] + p['episodes'] - 1}, the same for every method of a row) ± the 95% "
+        "t confidence interval. Toledo and Albano are offline planners with full "
+        "information: one deterministic solve per instance (Toledo: solution, proven bound "
+        "and gap). **Bold**: the best online method of the row.\n"
+    )
     paper = f"\n*Paper's numbers:* {PAPER['note']}\n"
     written = []
     for t in ("table1", "table2", "table3", "table4"):
@@ -727,14 +872,21 @@ def write_tables(results: dict, out: Path) -> list[Path]:
             # bold among the cells that played every episode (a capped cell saw fewer seeds)
             online = [k for k in keys if k in row and row[k]["n"] == p["episodes"] > 1]
             best = max(online, key=lambda k: row[k]["mean"]) if online else None
-            lines.append(f"| {iid} | " + " | ".join(_fmt(row.get(k), k == best, p["episodes"]) for k in keys) + " |")
+            lines.append(
+                f"| {iid} | "
+                + " | ".join(_fmt(row.get(k), k == best, p["episodes"]) for k in keys)
+                + " |"
+            )
         means = {k: np.mean([row[k]["mean"] for row in cells.values() if k in row]) for k in keys}
         lines.append("| *average* | " + " | ".join(f"{means[k]:.3f}" for k in keys) + " |")
         lines.append("")
-        lines.append("Columns of the paper: " + ", ".join(labels[m.key] for m in METHODS if m.in_paper)
-                     + "; the others are ours. Learners trained on "
-                     f"`{TRAIN_LIBRARY[t]}` ({results['profile']['train_steps'][TRAIN_LIBRARY[t]]} "
-                     "env steps each, seed 0).")
+        lines.append(
+            "Columns of the paper: "
+            + ", ".join(labels[m.key] for m in METHODS if m.in_paper)
+            + "; the others are ours. Learners trained on "
+            f"`{TRAIN_LIBRARY[t]}` ({results['profile']['train_steps'][TRAIN_LIBRARY[t]]} "
+            "env steps each, seed 0)."
+        )
         notes: dict[str, list[str]] = {}
         for row in cells.values():
             for k, c in row.items():
@@ -746,9 +898,11 @@ def write_tables(results: dict, out: Path) -> list[Path]:
         caps = results["profile"].get("episode_caps", {})
         for k, (small, large) in caps.items():
             if k in keys or k in results.get("skipped", {}):
-                lines.append(f"- {labels[k]}: too slow per decision to play every episode: the "
-                             f"first {small} seeds on bins of up to 1000 cells, {large} on larger "
-                             "bins (0: not run; `–`), the same sequences as the others' first ones.")
+                lines.append(
+                    f"- {labels[k]}: too slow per decision to play every episode: the "
+                    f"first {small} seeds on bins of up to 1000 cells, {large} on larger "
+                    "bins (0: not run; `–`), the same sequences as the others' first ones."
+                )
         for k, why in results.get("unavailable", {}).items():
             lines.append(f"- {labels[k]}: not available ({why}).")
         lines.append(paper)
@@ -757,25 +911,34 @@ def write_tables(results: dict, out: Path) -> list[Path]:
         written.append(path)
     # ablation
     ab = results["ablation_cells"]
-    lines = ["# Fig. 7 — ablation (MWRL, OP-1s, library 1, same training budget)", smoke,
-             "Mean PD over table 1's instances (each the mean of the seeded episodes) ± 95% CI.\n",
-             "| variant | mean PD | " + " | ".join(next(iter(ab.values()))["per_instance"]) + " |",
-             "|---|---|" + "---|" * len(next(iter(ab.values()))["per_instance"])]
+    lines = [
+        "# Fig. 7 — ablation (MWRL, OP-1s, library 1, same training budget)",
+        smoke,
+        "Mean PD over table 1's instances (each the mean of the seeded episodes) ± 95% CI.\n",
+        "| variant | mean PD | " + " | ".join(next(iter(ab.values()))["per_instance"]) + " |",
+        "|---|---|" + "---|" * len(next(iter(ab.values()))["per_instance"]),
+    ]
     for v, c in ab.items():
-        lines.append(f"| {v} | {c['mean']:.3f} ± {c['ci95']:.3f} | " + " | ".join(
-            f"{x['mean']:.3f} ± {x['ci95']:.3f}" for x in c["per_instance"].values()) + " |")
+        lines.append(
+            f"| {v} | {c['mean']:.3f} ± {c['ci95']:.3f} | "
+            + " | ".join(f"{x['mean']:.3f} ± {x['ci95']:.3f}" for x in c["per_instance"].values())
+            + " |"
+        )
     (out / "ablation.md").write_text("\n".join(lines) + "\n")
     written.append(out / "ablation.md")
     # dangerous, overall, decision time
     labels = {m.key: m.label for m in METHODS}
-    lines = ["# Fig. 8 / Fig. 9 / decision time — per method", smoke,
-             "Overall: mean of the cell means of tables 1–3 (± 95% CI of that average). "
-             "Dangerous: share of decisions that chose a forbidden action (tables 1–3). "
-             f"Decision: median ms per decision at batch 1 on {p['timing_instances'][0]} (20×20) "
-             f"and {p['timing_instances'][1]} (60×60); for the planners, the solve time of a whole "
-             "instance (mean over table 1 / table 2).\n",
-             "| method | overall PD | dangerous share | decision ms (20×20) | decision ms (60×60) | paper decision ms |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "# Fig. 8 / Fig. 9 / decision time — per method",
+        smoke,
+        "Overall: mean of the cell means of tables 1–3 (± 95% CI of that average). "
+        "Dangerous: share of decisions that chose a forbidden action (tables 1–3). "
+        f"Decision: median ms per decision at batch 1 on {p['timing_instances'][0]} (20×20) "
+        f"and {p['timing_instances'][1]} (60×60); for the planners, the solve time of a whole "
+        "instance (mean over table 1 / table 2).\n",
+        "| method | overall PD | dangerous share | decision ms (20×20) | decision ms (60×60) | paper decision ms |",
+        "|---|---|---|---|---|---|",
+    ]
     for m in METHODS:
         o = results["overall"].get(m.key)
         if o is None:
@@ -787,19 +950,34 @@ def write_tables(results: dict, out: Path) -> list[Path]:
         lines.append(
             f"| {labels[m.key]} | {o['mean']:.3f} ± {o['ci95']:.3f} | "
             f"{'–' if d is None else f'{d:.4f}'} | {'–' if s is None else f'{s:.2f}'} | "
-            f"{'–' if lg is None else f'{lg:.2f}'} | {'n/a' if pp is None else f'{pp:.0f}'} |")
+            f"{'–' if lg is None else f'{lg:.2f}'} | {'n/a' if pp is None else f'{pp:.0f}'} |"
+        )
     (out / "methods.md").write_text("\n".join(lines) + "\n")
     written.append(out / "methods.md")
     # paired differences
-    lines = ["# Paired differences (same seeds): mean of PD(a) − PD(b) per episode ± 95% CI",
-             smoke, "| pair | " + " | ".join(
-                 i for t in ("table1", "table2", "table3", "table4")
-                 for i in results.get(t + "_cells", {})) + " |"]
-    iids = [i for t in ("table1", "table2", "table3", "table4") for i in results.get(t + "_cells", {})]
+    lines = [
+        "# Paired differences (same seeds): mean of PD(a) − PD(b) per episode ± 95% CI",
+        smoke,
+        "| pair | "
+        + " | ".join(
+            i
+            for t in ("table1", "table2", "table3", "table4")
+            for i in results.get(t + "_cells", {})
+        )
+        + " |",
+    ]
+    iids = [
+        i for t in ("table1", "table2", "table3", "table4") for i in results.get(t + "_cells", {})
+    ]
     lines.append("|---|" + "---|" * len(iids))
     for pair, row in results["paired"].items():
-        lines.append(f"| {pair} | " + " | ".join(
-            f"{row[i]['mean']:+.3f} ± {row[i]['ci95']:.3f}" if i in row else "–" for i in iids) + " |")
+        lines.append(
+            f"| {pair} | "
+            + " | ".join(
+                f"{row[i]['mean']:+.3f} ± {row[i]['ci95']:.3f}" if i in row else "–" for i in iids
+            )
+            + " |"
+        )
     (out / "paired.md").write_text("\n".join(lines) + "\n")
     written.append(out / "paired.md")
     return written
@@ -817,12 +995,16 @@ def write_figures(results: dict, out: Path) -> list[Path]:
     tag = " (smoke test)" if results["profile"]["smoke"] else ""
     # Fig. 6: learning curves of the learners trained here
     libs = sorted({r["library"] for r in results["training"]})
-    fig, axes = plt.subplots(1, max(1, len(libs)), figsize=(6 * max(1, len(libs)), 4), squeeze=False)
+    fig, axes = plt.subplots(
+        1, max(1, len(libs)), figsize=(6 * max(1, len(libs)), 4), squeeze=False
+    )
     for ax, lib in zip(axes[0], libs, strict=False):
         for r in results["training"]:
             if r["library"] != lib:
                 continue
-            rows = list(csv.DictReader((out / r["csv"]).open())) if (out / r["csv"]).exists() else []
+            rows = (
+                list(csv.DictReader((out / r["csv"]).open())) if (out / r["csv"]).exists() else []
+            )
             xs = [int(x["step"]) for x in rows if x["mean_pd"] not in ("", "nan")]
             ys = [float(x["mean_pd"]) for x in rows if x["mean_pd"] not in ("", "nan")]
             if xs:
@@ -839,8 +1021,13 @@ def write_figures(results: dict, out: Path) -> list[Path]:
     # Fig. 7: ablation
     ab = results["ablation_cells"]
     fig, ax = plt.subplots(figsize=(6, 4))
-    ax.bar(list(ab), [c["mean"] for c in ab.values()], yerr=[c["ci95"] for c in ab.values()],
-           color=["tab:blue", "tab:orange", "tab:green", "tab:red"][: len(ab)], capsize=4)
+    ax.bar(
+        list(ab),
+        [c["mean"] for c in ab.values()],
+        yerr=[c["ci95"] for c in ab.values()],
+        color=["tab:blue", "tab:orange", "tab:green", "tab:red"][: len(ab)],
+        capsize=4,
+    )
     lo = min(c["mean"] for c in ab.values())
     ax.set_ylim(max(0.0, lo - 0.1), 1.0)
     ax.set_ylabel("mean PD, table 1 instances")
@@ -851,10 +1038,16 @@ def write_figures(results: dict, out: Path) -> list[Path]:
     ov = results["overall"]
     keys = list(ov)
     fig, ax = plt.subplots(figsize=(10, 4))
-    ax.bar([labels[k] for k in keys], [ov[k]["mean"] for k in keys],
-           yerr=[ov[k]["ci95"] for k in keys], capsize=3,
-           color=["tab:gray" if next(m for m in METHODS if m.key == k).kind == "planner" else "tab:blue"
-                  for k in keys])
+    ax.bar(
+        [labels[k] for k in keys],
+        [ov[k]["mean"] for k in keys],
+        yerr=[ov[k]["ci95"] for k in keys],
+        capsize=3,
+        color=[
+            "tab:gray" if next(m for m in METHODS if m.key == k).kind == "planner" else "tab:blue"
+            for k in keys
+        ],
+    )
     ax.set_ylim(max(0.0, min(ov[k]["mean"] for k in keys) - 0.1), 1.0)
     ax.set_ylabel("average PD, tables 1–3")
     ax.set_title("Fig. 8 — overall average packing density (grey: offline planners)" + tag)
@@ -880,8 +1073,15 @@ def write_figures(results: dict, out: Path) -> list[Path]:
     ax.bar(x + 0.2, [dl.get(k, np.nan) for k in keys], 0.4, label="60×60")
     for k, v in PAPER["decision_ms"].items():
         if k in keys:
-            ax.scatter([keys.index(k)], [v], marker="*", s=120, color="k", zorder=3,
-                       label="paper" if k == "mwrl" else None)
+            ax.scatter(
+                [keys.index(k)],
+                [v],
+                marker="*",
+                s=120,
+                color="k",
+                zorder=3,
+                label="paper" if k == "mwrl" else None,
+            )
     ax.set_yscale("log")
     ax.set_xticks(x, [labels[k] for k in keys], rotation=35, ha="right", fontsize=8)
     ax.set_ylabel("ms per decision (planners: per instance)")
@@ -901,8 +1101,11 @@ def _save(fig: Any, path: Path, plt: Any) -> Path:
 # ---------------------------------------------------------------------------- entry points
 
 
-def reproduce(profile: Profile | str = "full", out: str | Path = "results",
-              log: Callable[[str], None] | None = None) -> dict:
+def reproduce(
+    profile: Profile | str = "full",
+    out: str | Path = "results",
+    log: Callable[[str], None] | None = None,
+) -> dict:
     """Run every experiment of a profile and write ``results.json``, the tables and figures.
 
     Returns:
@@ -923,8 +1126,9 @@ def reproduce(profile: Profile | str = "full", out: str | Path = "results",
     write_figures(results, outp)
     board_figure(results, outp, prof.timing_instances[0])
     run = {
-        "command": "orepack reproduce" + (" --quick" if prof.name == "quick" else "")
-                   + f" --out {out}",
+        "command": "orepack reproduce"
+        + (" --quick" if prof.name == "quick" else "")
+        + f" --out {out}",
         "profile": prof.name,
         "wall_time_s": round(time.perf_counter() - t0, 1),
         "python": platform.python_version(),
@@ -945,10 +1149,21 @@ def reproduce(profile: Profile | str = "full", out: str | Path = "results",
     return results
 
 
-def board_figure(results: dict, out: Path, instance: str = "S-10-1",
-                 methods: Sequence[str] = ("toledo", "albano", "mwrl-default", "ppo-default",
-                                           "mwrl", "greedy-reward", "lookahead", "bottom-left"),
-                 ) -> Path | None:
+def board_figure(
+    results: dict,
+    out: Path,
+    instance: str = "S-10-1",
+    methods: Sequence[str] = (
+        "toledo",
+        "albano",
+        "mwrl-default",
+        "ppo-default",
+        "mwrl",
+        "greedy-reward",
+        "lookahead",
+        "bottom-left",
+    ),
+) -> Path | None:
     """Fig. 11 (ours): the packed bins of several methods on one instance (the online methods
     on the first seed), each ore in its own colour."""
     import matplotlib
@@ -960,8 +1175,14 @@ def board_figure(results: dict, out: Path, instance: str = "S-10-1",
     from .policies import make_policy
     from .policies.learned import LearnedPolicy
 
-    table = next((t for t in ("table1", "table2", "table3", "table4")
-                  if instance in results.get(t + "_cells", {})), None)
+    table = next(
+        (
+            t
+            for t in ("table1", "table2", "table3", "table4")
+            if instance in results.get(t + "_cells", {})
+        ),
+        None,
+    )
     if table is None:
         return None
     row = results[table + "_cells"][instance]
@@ -994,7 +1215,9 @@ def board_figure(results: dict, out: Path, instance: str = "S-10-1",
             else:
                 from .policies.learned import default_checkpoint
 
-                pol = LearnedPolicy.load(default_checkpoint(key.split("-")[0], lib, inst.bin, m.mode)[0])
+                pol = LearnedPolicy.load(
+                    default_checkpoint(key.split("-")[0], lib, inst.bin, m.mode)[0]
+                )
             env = OrePackEnv(library=lib, instance=instance, mode=m.mode)
             obs, info = env.reset(seed=seed)
             pol.reset(seed)
@@ -1015,15 +1238,24 @@ def board_figure(results: dict, out: Path, instance: str = "S-10-1",
     fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 3.4 * rows_n), squeeze=False)
     rng = np.random.default_rng(0)
     cmap = matplotlib.colors.ListedColormap(
-        np.vstack([[1, 1, 1], 0.25 + 0.7 * rng.random((400, 3))]))
+        np.vstack([[1, 1, 1], 0.25 + 0.7 * rng.random((400, 3))])
+    )
     for ax in axes.ravel():
         ax.axis("off")
     for ax, (label, board, pd) in zip(axes.ravel(), boards, strict=False):
-        ax.imshow(np.where(board > 0, 1 + (board - 1) % 400, 0), cmap=cmap, vmin=0, vmax=400,
-                  interpolation="nearest")
+        ax.imshow(
+            np.where(board > 0, 1 + (board - 1) % 400, 0),
+            cmap=cmap,
+            vmin=0,
+            vmax=400,
+            interpolation="nearest",
+        )
         ax.set_title(f"{label}\nPD {pd:.3f}", fontsize=9)
-    fig.suptitle(f"Packed bins on {instance} (online methods: seed {seed}; x = 0 at the top, "
-                 "the bottom of the bin is the last row)", fontsize=9)
+    fig.suptitle(
+        f"Packed bins on {instance} (online methods: seed {seed}; x = 0 at the top, "
+        "the bottom of the bin is the last row)",
+        fontsize=9,
+    )
     fig.tight_layout()
     return _save(fig, Path(out) / "fig11_boards.png", plt)
 
@@ -1034,7 +1266,9 @@ def rewrite(out: str | Path = "results") -> None:
     try:
         results = json.loads((outp / "results.json").read_text())
     except FileNotFoundError:
-        raise OrepackError(f"{outp}/results.json: no such file (run orepack reproduce first)") from None
+        raise OrepackError(
+            f"{outp}/results.json: no such file (run orepack reproduce first)"
+        ) from None
     write_tables(results, outp)
     write_figures(results, outp)
     board_figure(results, outp, results["profile"]["timing_instances"][0])
@@ -1061,7 +1295,8 @@ def cli_reproduce(args: argparse.Namespace) -> int:
     if out.exists() and not out.is_dir():
         raise OrepackError(f"--out {out} exists and is not a folder")
     res = reproduce(name, out)
-    print(f"wrote {out}/results.json, tables and figures ({name} profile, "
-          f"{res['run']['wall_time_s']:.0f} s)")
+    print(
+        f"wrote {out}/results.json, tables and figures ({name} profile, "
+        f"{res['run']['wall_time_s']:.0f} s)"
+    )
     return 0
-

@@ -129,7 +129,9 @@ def overlap_counts(
         out = F.conv2d(x, kernels.reshape(K, 1, s, s))
     else:
         K = kernels.shape[1]
-        out = F.conv2d(x.reshape(1, B, L + s - 1, W + s - 1), kernels.reshape(B * K, 1, s, s), groups=B)
+        out = F.conv2d(
+            x.reshape(1, B, L + s - 1, W + s - 1), kernels.reshape(B * K, 1, s, s), groups=B
+        )
         out = out.reshape(B, K, L, W)
     return torch.round(out) if exact else out
 
@@ -191,7 +193,10 @@ def _ore_info(ore: np.ndarray) -> tuple[list[np.ndarray], list[int | None], np.n
     if hit is None:
         rots = [np.ascontiguousarray(np.rot90(m, k), dtype=np.float32) for k in range(4)]
         same = [
-            next((j for j in range(k) if rots[j].shape == r.shape and np.array_equal(rots[j], r)), None)
+            next(
+                (j for j in range(k) if rots[j].shape == r.shape and np.array_equal(rots[j], r)),
+                None,
+            )
             for k, r in enumerate(rots)
         ]
         uniq = np.array([d is None for d in same])

@@ -53,8 +53,15 @@ import torch.nn.functional as F
 from torch import nn
 
 __all__ = [
-    "NetConfig", "Encoder", "ActorCritic", "QNetwork", "Output", "MASK_LOGIT",
-    "masked_logits", "masked_entropy", "landing_rows",
+    "NetConfig",
+    "Encoder",
+    "ActorCritic",
+    "QNetwork",
+    "Output",
+    "MASK_LOGIT",
+    "masked_logits",
+    "masked_entropy",
+    "landing_rows",
 ]
 
 MASK_LOGIT = -1e8
@@ -193,8 +200,13 @@ class MapColumnEncoder(nn.Module):
         e = torch.relu(self.ore_conv(ore.reshape(B * 4, 1, s, s))).amax(dim=(2, 3))
         e = self.ore_out(e)[:, :, None, None]  # (B*4, c, 1, 1)
         m = bins[:, None].expand(B, 4, L, W).reshape(B * 4, 1, L, W)
-        coord = (torch.arange(L, device=bins.device, dtype=torch.float32) / max(L - 1, 1)).view(1, 1, L, 1)
-        x = torch.cat([F.pad(m, (n, n, 0, 0), value=1.0), F.pad(coord.expand(B * 4, 1, L, W), (n, n, 0, 0))], 1)
+        coord = (torch.arange(L, device=bins.device, dtype=torch.float32) / max(L - 1, 1)).view(
+            1, 1, L, 1
+        )
+        x = torch.cat(
+            [F.pad(m, (n, n, 0, 0), value=1.0), F.pad(coord.expand(B * 4, 1, L, W), (n, n, 0, 0))],
+            1,
+        )
         h = torch.relu(self.conv1(x) + e)
         h = torch.relu(self.conv2(h))  # (B*4, c, L, W)
         f = torch.cat([h.mean(dim=2), h.amax(dim=2)], dim=1)  # (B*4, 2c, W)
@@ -215,8 +227,10 @@ class Encoder(nn.Module):
         self.bin_conv1 = nn.Conv2d(1, c, 4, stride=2, padding=1)
         self.bin_conv2 = nn.Conv2d(c, c, 3, stride=2, padding=1)
         self.bin_mlp = nn.Sequential(
-            nn.Linear(c * cfg.pool * cfg.pool, cfg.bfv_dim), nn.Tanh(),
-            nn.Linear(cfg.bfv_dim, cfg.bfv_dim), nn.Tanh(),
+            nn.Linear(c * cfg.pool * cfg.pool, cfg.bfv_dim),
+            nn.Tanh(),
+            nn.Linear(cfg.bfv_dim, cfg.bfv_dim),
+            nn.Tanh(),
         )
         # OFV
         self.columns = ColumnEncoder(cfg) if cfg.use_nfm else MapColumnEncoder(cfg)
@@ -261,6 +275,7 @@ class Encoder(nn.Module):
             ofv = torch.tanh(F.linear(ofv, w[:, :d], self.next_mix.bias) + col_part)
         return ctx, ofv
 
+
 class ActorCritic(nn.Module):
     """The paper's actor-critic (module docstring); ``forward(obs, mask)`` -> :class:`Output`."""
 
@@ -283,7 +298,9 @@ class ActorCritic(nn.Module):
             self.w_o = nn.Linear(d, cfg.attn_dim)
             self.v_att = nn.Linear(cfg.attn_dim, 1, bias=False)
         else:
-            self.mlp_head = nn.Sequential(nn.Linear(d, cfg.attn_dim), nn.Tanh(), nn.Linear(cfg.attn_dim, 1))
+            self.mlp_head = nn.Sequential(
+                nn.Linear(d, cfg.attn_dim), nn.Tanh(), nn.Linear(cfg.attn_dim, 1)
+            )
 
     def encode(self, obs: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
         return self.encoder(obs)
@@ -303,7 +320,9 @@ class ActorCritic(nn.Module):
         per_col = ofv.reshape(B, 4, W, d).permute(0, 2, 1, 3).reshape(B, W, 4 * d)
         m = mask.reshape(B, 4, W).transpose(1, 2).float()
         seq = torch.cat([ctx[:, None].expand(B, W, ctx.shape[1]), per_col, m], -1)
-        _, (h, _) = self.lstm(torch.tanh(self.lstm_in(seq)))  # h: (2, B, H), the final states of both directions
+        _, (h, _) = self.lstm(
+            torch.tanh(self.lstm_in(seq))
+        )  # h: (2, B, H), the final states of both directions
         return self.v_head(torch.cat([h[0], h[1]], dim=-1))[:, 0]  # Eq. 9
 
     def forward(
@@ -342,7 +361,9 @@ class QNetwork(nn.Module):
             nn.Linear(ctx_in + cfg.ofv_dim, cfg.attn_dim), nn.Tanh(), nn.Linear(cfg.attn_dim, 1)
         )
         if dueling:
-            self.val = nn.Sequential(nn.Linear(ctx_in, cfg.attn_dim), nn.Tanh(), nn.Linear(cfg.attn_dim, 1))
+            self.val = nn.Sequential(
+                nn.Linear(ctx_in, cfg.attn_dim), nn.Tanh(), nn.Linear(cfg.attn_dim, 1)
+            )
 
     def forward(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         ctx, ofv = self.encoder(obs)

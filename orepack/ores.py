@@ -289,7 +289,12 @@ class Instance:
     bin: tuple[int, int]
 
     def to_json(self) -> dict:
-        return {"id": self.id, "library": self.library, "ores": list(self.ores), "bin": list(self.bin)}
+        return {
+            "id": self.id,
+            "library": self.library,
+            "ores": list(self.ores),
+            "bin": list(self.bin),
+        }
 
 
 def _read_json(path: Path) -> object:
@@ -385,7 +390,9 @@ def resolve_instance(
             raise LibraryError(f"unknown instance {instance!r}; known: {', '.join(insts)}")
         inst = insts[instance]
     if inst is not None and inst.library != lib.name:
-        raise LibraryError(f"instance {inst.id!r} belongs to library {inst.library!r}, not {lib.name!r}")
+        raise LibraryError(
+            f"instance {inst.id!r} belongs to library {inst.library!r}, not {lib.name!r}"
+        )
     pool = tuple(lib[i] for i in inst.ores) if inst else lib.ores
     if bin is not None:
         size = parse_bin(bin)
@@ -464,8 +471,12 @@ def random_ore(
         if not convex and m.sum() >= 4:
             for _ in range(int(rng.integers(1, 3))):
                 # notch: clear a cell on the border that keeps the ore in one piece
-                border = [(i, j) for i in range(h) for j in range(w) if m[i, j]
-                          and (i in (0, h - 1) or j in (0, w - 1))]
+                border = [
+                    (i, j)
+                    for i in range(h)
+                    for j in range(w)
+                    if m[i, j] and (i in (0, h - 1) or j in (0, w - 1))
+                ]
                 if border:
                     i, j = border[int(rng.integers(len(border)))]
                     m[i, j] = 0
@@ -497,7 +508,10 @@ def _convex_hull(p: np.ndarray) -> np.ndarray:
 
 
 def random_library(
-    seed: int, n: int = 8, size: tuple[int, int] = (5, 5), name: str = "random",
+    seed: int,
+    n: int = 8,
+    size: tuple[int, int] = (5, 5),
+    name: str = "random",
     bin: tuple[int, int] = (20, 20),
 ) -> Library:
     """A library of ``n`` random irregular ores (distinct matrices), for tests and demos."""

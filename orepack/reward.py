@@ -122,9 +122,7 @@ def placement_terms(
     win = _windows(maps, xx, yy, s + 2)  # (B, A, 5, s+2, s+2)
     edges = bank.edges[ore[:, None], kk]  # (B, A, s+2, s+2)
     contact_edges = (win[:, :, 0] * edges).sum(dim=(-1, -2))
-    holes = sum(
-        (win[:, :, e] * (edges == e).float()).sum(dim=(-1, -2)) for e in (1, 2, 3, 4)
-    )
+    holes = sum((win[:, :, e] * (edges == e).float()).sum(dim=(-1, -2)) for e in (1, 2, 3, 4))
     per = bank.perimeters[ore[:, None], kk]
     area = bank.areas[ore][:, None]
     h = bank.shapes[ore[:, None], kk, 0].float()

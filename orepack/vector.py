@@ -78,11 +78,16 @@ class PackEngine:
         self.device = torch.device(device)
         self.max_steps = int(max_steps or default_max_steps(self.L, self.W, self.pool))
         bank = KernelBank.build(self.pool)
-        self.bank = KernelBank(**{
-            f: (getattr(bank, f).to(self.device) if isinstance(getattr(bank, f), torch.Tensor)
-                else getattr(bank, f))
-            for f in bank.__dataclass_fields__
-        })
+        self.bank = KernelBank(
+            **{
+                f: (
+                    getattr(bank, f).to(self.device)
+                    if isinstance(getattr(bank, f), torch.Tensor)
+                    else getattr(bank, f)
+                )
+                for f in bank.__dataclass_fields__
+            }
+        )
         self.N = len(self.pool)
         s = self.bank.size
         self._pool_kernels = self.bank.kernels.reshape(self.N * 4, s, s)
@@ -120,7 +125,9 @@ class PackEngine:
         for j, o in enumerate(self.pool):
             if o.id == ore_id:
                 return j
-        raise ValueError(f"ore {ore_id!r} is not in the pool ({', '.join(o.id for o in self.pool)})")
+        raise ValueError(
+            f"ore {ore_id!r} is not in the pool ({', '.join(o.id for o in self.pool)})"
+        )
 
     def reset_env(
         self, i: int, rng: np.random.Generator | None = None, sequence: list[str] | None = None
@@ -156,7 +163,9 @@ class PackEngine:
         Kept unrounded (float32 sums of 0/1 products, off by < 1e-3 at most); "fits" is
         ``< 0.5`` and the counts of the ores actually observed are rounded in ``_ore_counts``.
         """
-        self._counts[idx] = overlap_counts(self.bins[idx], self._pool_kernels, shared=True, exact=False)
+        self._counts[idx] = overlap_counts(
+            self.bins[idx], self._pool_kernels, shared=True, exact=False
+        )
 
     def _ore_counts(self, which: torch.Tensor) -> torch.Tensor:
         """``(B, 4, L, W)`` counts of ore ``which[b]`` (-1 gives 'nothing fits')."""
@@ -186,7 +195,9 @@ class PackEngine:
         }
         if self.mode == "op2s":
             c = self._ore_counts(self.nxt)
-            obs["next_nfm"] = torch.clamp(c / areas[self.nxt.clamp(min=0)][:, None, None, None], max=1.0)
+            obs["next_nfm"] = torch.clamp(
+                c / areas[self.nxt.clamp(min=0)][:, None, None, None], max=1.0
+            )
         return obs
 
     def pd(self) -> torch.Tensor:

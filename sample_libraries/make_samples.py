@@ -139,38 +139,49 @@ def main() -> None:
         "name": "library1",
         "unit_length_mm": 40,
         "bins": {"default": [20, 20]},
-        "ores": [{"id": k, "kind": "irregular", "train_only": False, "rows": v} for k, v in LIB1.items()]
-        + [{"id": k, "kind": "rectangle", "train_only": True, "rows": v} for k, v in LIB1_RECT.items()],
+        "ores": [
+            {"id": k, "kind": "irregular", "train_only": False, "rows": v} for k, v in LIB1.items()
+        ]
+        + [
+            {"id": k, "kind": "rectangle", "train_only": True, "rows": v}
+            for k, v in LIB1_RECT.items()
+        ],
     }
     lib2 = {
         "name": "library2",
         "unit_length_mm": 10,
         "bins": {"default": [60, 60], "small": [40, 60], "large": [80, 60]},
-        "ores": [{"id": k, "kind": "irregular", "train_only": False, "rows": rows(v)}
-                 for k, v in _lib2().items()],
+        "ores": [
+            {"id": k, "kind": "irregular", "train_only": False, "rows": rows(v)}
+            for k, v in _lib2().items()
+        ],
     }
     gen = {
         "name": "generalization",
         "unit_length_mm": 40,
         "bins": {"default": [20, 20]},
-        "ores": [{"id": k, "kind": "irregular", "train_only": False, "rows": v} for k, v in GEN.items()],
+        "ores": [
+            {"id": k, "kind": "irregular", "train_only": False, "rows": v} for k, v in GEN.items()
+        ],
     }
     ids1 = list(LIB1)
-    instances = {"instances": [
-        {"id": "S-5-1", "library": "library1", "ores": ids1[0:5], "bin": [20, 20]},
-        {"id": "S-5-2", "library": "library1", "ores": ids1[5:10], "bin": [20, 20]},
-        {"id": "S-5-3", "library": "library1", "ores": ids1[10:15], "bin": [20, 20]},
-        {"id": "S-5-4", "library": "library1", "ores": ids1[15:20], "bin": [20, 20]},
-        {"id": "S-10-1", "library": "library1", "ores": ids1[0:10], "bin": [20, 20]},
-        {"id": "S-10-2", "library": "library1", "ores": ids1[10:20], "bin": [20, 20]},
-        {"id": "S-15-1", "library": "library1", "ores": ids1[0:15], "bin": [20, 20]},
-        {"id": "S-20-1", "library": "library1", "ores": ids1, "bin": [20, 20]},
-        {"id": "E1", "library": "library2", "ores": list(_lib2()), "bin": [40, 60]},
-        {"id": "E2", "library": "library2", "ores": list(_lib2()), "bin": [60, 60]},
-        {"id": "E3", "library": "library2", "ores": list(_lib2()), "bin": [80, 60]},
-        {"id": "E-1", "library": "generalization", "ores": list(GEN)[:3], "bin": [20, 20]},
-        {"id": "E-2", "library": "generalization", "ores": list(GEN), "bin": [20, 20]},
-    ]}
+    instances = {
+        "instances": [
+            {"id": "S-5-1", "library": "library1", "ores": ids1[0:5], "bin": [20, 20]},
+            {"id": "S-5-2", "library": "library1", "ores": ids1[5:10], "bin": [20, 20]},
+            {"id": "S-5-3", "library": "library1", "ores": ids1[10:15], "bin": [20, 20]},
+            {"id": "S-5-4", "library": "library1", "ores": ids1[15:20], "bin": [20, 20]},
+            {"id": "S-10-1", "library": "library1", "ores": ids1[0:10], "bin": [20, 20]},
+            {"id": "S-10-2", "library": "library1", "ores": ids1[10:20], "bin": [20, 20]},
+            {"id": "S-15-1", "library": "library1", "ores": ids1[0:15], "bin": [20, 20]},
+            {"id": "S-20-1", "library": "library1", "ores": ids1, "bin": [20, 20]},
+            {"id": "E1", "library": "library2", "ores": list(_lib2()), "bin": [40, 60]},
+            {"id": "E2", "library": "library2", "ores": list(_lib2()), "bin": [60, 60]},
+            {"id": "E3", "library": "library2", "ores": list(_lib2()), "bin": [80, 60]},
+            {"id": "E-1", "library": "generalization", "ores": list(GEN)[:3], "bin": [20, 20]},
+            {"id": "E-2", "library": "generalization", "ores": list(GEN), "bin": [20, 20]},
+        ]
+    }
     for lib in (lib1, lib2, gen):
         (HERE / f"{lib['name']}.json").write_text(json.dumps(lib, indent=1) + "\n")
         preview(lib, HERE / f"{lib['name']}.png")

@@ -70,8 +70,15 @@ def test_pages_docs_and_cookie(client):
     assert client.get("/static/../app/main.py").status_code == 404
     assert client.get("/docs").status_code == 200
     paths = client.get("/openapi.json").json()["paths"]
-    for p in ("/api/sessions", "/api/sessions/{session_id}/step", "/api/games",
-              "/api/games/{game_id}/move", "/api/leaderboard", "/api/ores", "/api/ores/perceive"):
+    for p in (
+        "/api/sessions",
+        "/api/sessions/{session_id}/step",
+        "/api/games",
+        "/api/games/{game_id}/move",
+        "/api/leaderboard",
+        "/api/ores",
+        "/api/ores/perceive",
+    ):
         assert p in paths
     with TestClient(client.app) as fresh:  # no cookie yet: one is issued
         r = fresh.get("/api/health")
@@ -83,8 +90,20 @@ def test_pages_docs_and_cookie(client):
 def test_session_state_fields(client):
     out = new_session(client)
     st = out["state"]
-    for key in ("bin", "ore", "next_ore", "nfm", "mask", "probabilities", "value", "action",
-                "pd", "placed", "misfits", "done"):
+    for key in (
+        "bin",
+        "ore",
+        "next_ore",
+        "nfm",
+        "mask",
+        "probabilities",
+        "value",
+        "action",
+        "pd",
+        "placed",
+        "misfits",
+        "done",
+    ):
         assert key in st, key
     L, W = st["bin_size"]
     assert len(st["bin"]) == L and all(len(r) == W for r in st["bin"])
@@ -127,9 +146,15 @@ def test_person_moves_and_refusals_leave_the_board_unchanged(client):
     assert client.post(f"/api/sessions/{sid}/step", json={}, headers=A).status_code == 422
     bad = masked_action(st)
     W = st["bin_size"][1]
-    for body, code in (({"action": bad}, 409), ({"action": 4 * W}, 422), ({"action": -1}, 422),
-                       ({"action": "3"}, 422), ({"action": True}, 422), ({"action": 1.5}, 422),
-                       ({"action": 0, "x": 1}, 422)):
+    for body, code in (
+        ({"action": bad}, 409),
+        ({"action": 4 * W}, 422),
+        ({"action": -1}, 422),
+        ({"action": "3"}, 422),
+        ({"action": True}, 422),
+        ({"action": 1.5}, 422),
+        ({"action": 0, "x": 1}, 422),
+    ):
         r = client.post(f"/api/sessions/{sid}/step", json=body, headers=A)
         assert r.status_code == code, (body, r.text)
         assert isinstance(r.json()["detail"], str | list)
@@ -157,10 +182,20 @@ def test_episode_end_then_step_refused(client):
 def test_session_refusals(client, tmp_path):
     (tmp_path / "checkpoints").mkdir()
     bad = [
-        {"library": "nope"}, {"instance": "nope"}, {"library": "library2", "instance": "S-5-1"},
-        {"mode": "op3s"}, {"bin": "abc"}, {"bin": "2x2"}, {"policy": "nope"},
-        {"policy": "/etc/passwd"}, {"policy": "../../x.json"}, {"policy": "a/b.json"},
-        {"policy": "lookahead", "mode": "op1s"}, {"seed": -1}, {"seed": "1"}, {"extra": 1},
+        {"library": "nope"},
+        {"instance": "nope"},
+        {"library": "library2", "instance": "S-5-1"},
+        {"mode": "op3s"},
+        {"bin": "abc"},
+        {"bin": "2x2"},
+        {"policy": "nope"},
+        {"policy": "/etc/passwd"},
+        {"policy": "../../x.json"},
+        {"policy": "a/b.json"},
+        {"policy": "lookahead", "mode": "op1s"},
+        {"seed": -1},
+        {"seed": "1"},
+        {"extra": 1},
         {"library": "user"},  # empty until an ore is saved
     ]
     for body in bad:
@@ -199,16 +234,18 @@ def test_dependency_override_of_the_client(tmp_path):
 
 
 def test_caps_and_idle_eviction(tmp_path):
-    with make_client(tmp_path, max_sessions=3, max_sessions_per_client=2,
-                     session_idle_s=3600) as c:
+    with make_client(tmp_path, max_sessions=3, max_sessions_per_client=2, session_idle_s=3600) as c:
         s1 = new_session(c)["id"]
         s2 = new_session(c)["id"]
         s3 = new_session(c)["id"]  # A is at its cap: its least recently used goes
         assert c.get(f"/api/sessions/{s1}", headers=A).status_code == 404
         assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 200
         new_session(c, headers=B)
-        r = c.post("/api/sessions", json={"policy": "bottom-left"},
-                   headers={"X-Orepack-Client": "client-cccccccc"})
+        r = c.post(
+            "/api/sessions",
+            json={"policy": "bottom-left"},
+            headers={"X-Orepack-Client": "client-cccccccc"},
+        )
         assert r.status_code == 429 and "sessions" in r.json()["detail"]
         lab = c.app.state.lab
         lab.sessions.idle_s = 0.0  # everything is idle now
@@ -226,8 +263,13 @@ def test_body_limit(tmp_path):
 
 # ---------------------------------------------------------------------------- games
 def play_game(c: TestClient, headers=A, **body) -> dict:
-    body = {"library": "library1", "instance": "S-5-1", "seed": 5, "policy": "greedy-reward",
-            "player": "ann"} | body
+    body = {
+        "library": "library1",
+        "instance": "S-5-1",
+        "seed": 5,
+        "policy": "greedy-reward",
+        "player": "ann",
+    } | body
     r = c.post("/api/games", json=body, headers=headers)
     assert r.status_code == 201, r.text
     g = r.json()
@@ -237,8 +279,11 @@ def play_game(c: TestClient, headers=A, **body) -> dict:
         h = g["human"]
         W = h["bin_size"][1]
         a = h["mask"].index(True)
-        r = c.post(f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W},
-                   headers=headers)
+        r = c.post(
+            f"/api/games/{g['id']}/move",
+            json={"rotation": a // W, "column": a % W},
+            headers=headers,
+        )
         assert r.status_code == 200, r.text
         g = r.json()
     assert g["done"]
@@ -246,8 +291,9 @@ def play_game(c: TestClient, headers=A, **body) -> dict:
 
 
 def test_game_same_stream_and_refusals(client):
-    r = client.post("/api/games", json={"seed": 7, "policy": "greedy-reward", "player": "bo"},
-                    headers=A)
+    r = client.post(
+        "/api/games", json={"seed": 7, "policy": "greedy-reward", "player": "bo"}, headers=A
+    )
     assert r.status_code == 201
     g = r.json()
     assert {"id", "human", "agent"} <= g.keys()
@@ -257,26 +303,41 @@ def test_game_same_stream_and_refusals(client):
     W = h["bin_size"][1]
     bad = h["mask"].index(False)
     gid = g["id"]
-    for body, code in (({"rotation": bad // W, "column": bad % W}, 409),
-                       ({"rotation": 4, "column": 0}, 422), ({"rotation": 0, "column": W}, 422),
-                       ({"rotation": 0}, 422), ({"rotation": "0", "column": 0}, 422)):
+    for body, code in (
+        ({"rotation": bad // W, "column": bad % W}, 409),
+        ({"rotation": 4, "column": 0}, 422),
+        ({"rotation": 0, "column": W}, 422),
+        ({"rotation": 0}, 422),
+        ({"rotation": "0", "column": 0}, 422),
+    ):
         r = client.post(f"/api/games/{gid}/move", json=body, headers=A)
         assert r.status_code == code, (body, r.text)
     same = client.get(f"/api/games/{gid}", headers=A).json()
     assert same["human"]["bin"] == h["bin"] and same["agent"]["bin"] == a["bin"]
     ok = h["mask"].index(True)
-    g2 = client.post(f"/api/games/{gid}/move", json={"rotation": ok // W, "column": ok % W},
-                     headers=A).json()
+    g2 = client.post(
+        f"/api/games/{gid}/move", json={"rotation": ok // W, "column": ok % W}, headers=A
+    ).json()
     assert g2["human"]["placed"] == 1 and g2["agent"]["placed"] == 1
     # both boards decided on the same ore (same stream position)
     assert g2["human"]["placements"][0]["ore"] == g2["agent"]["placements"][0]["ore"]
     assert client.get(f"/api/games/{gid}", headers=B).status_code == 404
-    assert client.post(f"/api/games/{gid}/move", json={"rotation": 0, "column": 0},
-                       headers=B).status_code == 404
+    assert (
+        client.post(
+            f"/api/games/{gid}/move", json={"rotation": 0, "column": 0}, headers=B
+        ).status_code
+        == 404
+    )
     sid = new_session(client)["id"]  # a session id is not a game id
     assert client.get(f"/api/games/{sid}", headers=A).status_code == 404
-    for body in ({"policy": "human"}, {"player": ""}, {"player": "x" * 41}, {"player": "a\x00b"},
-                 {"library": "nope"}, {"policy": "../etc"}):
+    for body in (
+        {"policy": "human"},
+        {"player": ""},
+        {"player": "x" * 41},
+        {"player": "a\x00b"},
+        {"library": "nope"},
+        {"policy": "../etc"},
+    ):
         assert client.post("/api/games", json=body, headers=A).status_code == 422, body
 
 
@@ -302,8 +363,9 @@ def test_game_to_the_end_and_leaderboard_survives_restart(tmp_path):
 
 
 def test_op2s_game_shows_the_next_ore(client):
-    r = client.post("/api/games", json={"mode": "op2s", "policy": "lookahead", "seed": 2},
-                    headers=A)
+    r = client.post(
+        "/api/games", json={"mode": "op2s", "policy": "lookahead", "seed": 2}, headers=A
+    )
     assert r.status_code == 201
     h = r.json()["human"]
     assert h["mode"] == "op2s" and h["next_ore"] is not None
@@ -317,10 +379,16 @@ def test_save_ores_into_the_user_library(client, tmp_path):
     lib = load_library(tmp_path / "user_library.json")  # an ordinary library file
     assert lib.ids == ["my ore"]
     assert client.post("/api/ores", json={"name": "my ore", "rows": ["1"]}).status_code == 409
-    for body in ({"name": "x", "rows": ["012"]}, {"name": "x", "rows": ["11", "1"]},
-                 {"name": "x", "rows": ["000"]}, {"name": "x", "rows": []},
-                 {"name": "x", "rows": ["1"] * 21}, {"name": "../x", "rows": ["1"]},
-                 {"name": "", "rows": ["1"]}, {"name": "x", "rows": "11"}):
+    for body in (
+        {"name": "x", "rows": ["012"]},
+        {"name": "x", "rows": ["11", "1"]},
+        {"name": "x", "rows": ["000"]},
+        {"name": "x", "rows": []},
+        {"name": "x", "rows": ["1"] * 21},
+        {"name": "../x", "rows": ["1"]},
+        {"name": "", "rows": ["1"]},
+        {"name": "x", "rows": "11"},
+    ):
         r = client.post("/api/ores", json=body)
         assert r.status_code == 422, (body, r.text)
     listed = client.get("/api/ores").json()
@@ -331,8 +399,11 @@ def test_save_ores_into_the_user_library(client, tmp_path):
     # usable in sessions and games
     st = new_session(client, library="user", instance=None)["state"]
     assert st["ore"]["id"] in ("my ore", "bar") and st["bin_size"] == [20, 20]
-    r = client.post("/api/games", json={"library": "user", "instance": None, "seed": 1,
-                                        "policy": "bottom-left"}, headers=A)
+    r = client.post(
+        "/api/games",
+        json={"library": "user", "instance": None, "seed": 1, "policy": "bottom-left"},
+        headers=A,
+    )
     assert r.status_code == 201
     assert client.delete("/api/ores/bar").status_code == 204
     assert client.delete("/api/ores/bar").status_code == 404
@@ -346,8 +417,21 @@ def test_user_library_persists_and_evaluates(tmp_path):
         assert [o["id"] for o in c.get("/api/ores").json()["ores"]] == ["L"]
     from orepack.cli import main
 
-    assert main(["evaluate", "--policy", "bottom-left", "--library",
-                 str(tmp_path / "user_library.json"), "--episodes", "1", "--json"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--policy",
+                "bottom-left",
+                "--library",
+                str(tmp_path / "user_library.json"),
+                "--episodes",
+                "1",
+                "--json",
+            ]
+        )
+        == 0
+    )
 
 
 def test_corrupt_user_library_refused_at_start(tmp_path):
@@ -371,8 +455,12 @@ def fake_png_header(w: int, h: int) -> bytes:
 
     ihdr = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
     chunk = b"IHDR" + ihdr
-    return (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", len(ihdr)) + chunk
-            + struct.pack(">I", zlib.crc32(chunk)))
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + struct.pack(">I", len(ihdr))
+        + chunk
+        + struct.pack(">I", zlib.crc32(chunk))
+    )
 
 
 def perceive(c: TestClient, data: bytes, name="ore.png", **form):

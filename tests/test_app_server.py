@@ -39,8 +39,18 @@ def port_is_free(port: int) -> bool:
 
 
 def lab_cmd(port: int, viser_port: int, data: Path) -> list[str]:
-    return [sys.executable, "-m", "orepack.cli", "lab", "--port", str(port),
-            "--viser-port", str(viser_port), "--data-dir", str(data)]
+    return [
+        sys.executable,
+        "-m",
+        "orepack.cli",
+        "lab",
+        "--port",
+        str(port),
+        "--viser-port",
+        str(viser_port),
+        "--data-dir",
+        str(data),
+    ]
 
 
 def wait_until(fn, timeout: float = 90.0) -> bool:
@@ -58,8 +68,14 @@ def wait_until(fn, timeout: float = 90.0) -> bool:
 def test_lab_starts_serves_and_frees_both_ports(tmp_path):
     port, vport = free_port(), free_port()
     env = os.environ | {"PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(lab_cmd(port, vport, tmp_path), cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        lab_cmd(port, vport, tmp_path),
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         ok = wait_until(lambda: httpx.get(f"http://127.0.0.1:{port}/api/health").status_code == 200)
         assert ok, proc.stdout.read() if proc.poll() is not None else "lab did not start"
@@ -88,8 +104,9 @@ def test_taken_port_is_refused_with_exit_2(tmp_path, which):
     blocker.bind(("127.0.0.1", port if which == "port" else vport))
     blocker.listen(1)
     try:
-        r = subprocess.run(lab_cmd(port, vport, tmp_path), cwd=ROOT, capture_output=True,
-                           text=True, timeout=120)
+        r = subprocess.run(
+            lab_cmd(port, vport, tmp_path), cwd=ROOT, capture_output=True, text=True, timeout=120
+        )
     finally:
         blocker.close()
     assert r.returncode == 2, r.stderr
@@ -138,28 +155,39 @@ def test_finished_game_survives_a_crash(tmp_path):
     import sqlite3
 
     port, vport = free_port(), free_port()
-    proc = subprocess.Popen(lab_cmd(port, vport, tmp_path), cwd=ROOT,
-                            env=os.environ | {"OREPACK_LAB_VISER": "false"},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        lab_cmd(port, vport, tmp_path),
+        cwd=ROOT,
+        env=os.environ | {"OREPACK_LAB_VISER": "false"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     base = f"http://127.0.0.1:{port}"
     try:
         assert wait_until(lambda: httpx.get(base + "/api/health").status_code == 200)
-        with httpx.Client(base_url=base, headers={"X-Orepack-Client": "crash-test-01"},
-                          timeout=30) as c:
-            g = c.post("/api/games", json={"instance": "S-5-2", "policy": "bottom-left",
-                                           "seed": 4, "player": "crash"}).json()
+        with httpx.Client(
+            base_url=base, headers={"X-Orepack-Client": "crash-test-01"}, timeout=30
+        ) as c:
+            g = c.post(
+                "/api/games",
+                json={"instance": "S-5-2", "policy": "bottom-left", "seed": 4, "player": "crash"},
+            ).json()
             for _ in range(300):
                 if g["done"]:
                     break
                 h = g["human"]
                 W = h["bin_size"][1]
                 a = h["mask"].index(True)
-                g = c.post(f"/api/games/{g['id']}/move",
-                           json={"rotation": a // W, "column": a % W}).json()
+                g = c.post(
+                    f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W}
+                ).json()
             assert g["done"]
     finally:
         proc.kill()  # no shutdown, no lifespan: a crash
         proc.wait(timeout=30)
-    rows = sqlite3.connect(tmp_path / "lab.sqlite3").execute(
-        "SELECT player, human_pd FROM games").fetchall()
+    rows = (
+        sqlite3.connect(tmp_path / "lab.sqlite3")
+        .execute("SELECT player, human_pd FROM games")
+        .fetchall()
+    )
     assert rows == [("crash", pytest.approx(g["human"]["pd"]))]

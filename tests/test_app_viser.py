@@ -48,8 +48,9 @@ def test_nfm_montage_and_action_strip_are_crisp():
     L, W = 10, 12
     nfm = np.ones((4, L, W), np.float32)
     nfm[0, 5, 3] = 0.0
-    img = nfm_montage(nfm, unique=np.array([True, True, False, False]), chosen=(0, 5, 3),
-                      ore_shapes=[(2, 2)] * 4)
+    img = nfm_montage(
+        nfm, unique=np.array([True, True, False, False]), chosen=(0, 5, 3), ore_shapes=[(2, 2)] * 4
+    )
     assert img.dtype == np.uint8 and img.ndim == 3
     f = 150 // 12
     # the fitting cell is teal, a solid block of f x f pixels (no smoothing)
@@ -100,8 +101,9 @@ def test_client_view_steps_plays_and_inspects(view):
     # click the floor straight down on cell (x=L-1, y=0)
     L, W = s.env.bin_size
     c = view.cell
-    view._on_floor_click(SimpleNamespace(ray_origin=(0.5 * c, 0.5 * c, 1.0),
-                                         ray_direction=(0.0, 0.0, -1.0)))
+    view._on_floor_click(
+        SimpleNamespace(ray_origin=(0.5 * c, 0.5 * c, 1.0), ray_direction=(0.0, 0.0, -1.0))
+    )
     assert view.selected == (L - 1, 0)
     assert f"x={L - 1}, y=0" in view.g_cell.content and "k=3" in view.g_cell.content
     # play at full speed for a moment, then pause (the thread stops)

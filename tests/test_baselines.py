@@ -25,8 +25,9 @@ def _one_thread():
 
 
 def lib(name: str, ores: dict[str, list[str]], bin: tuple[int, int]) -> Library:
-    return Library(name=name, ores=tuple(Ore.from_rows(k, v) for k, v in ores.items()),
-                   bins={"default": bin})
+    return Library(
+        name=name, ores=tuple(Ore.from_rows(k, v) for k, v in ores.items()), bins={"default": bin}
+    )
 
 
 SQUARES = lib("squares", {"sq": ["11", "11"]}, (3, 3))  # at most one 2x2 in a 3x3 bin

@@ -21,8 +21,14 @@ pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parent.parent
 CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-        "--disable-component-update", "--disable-sync", "--no-first-run"]
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
 
 
 def free_port() -> int:
@@ -39,10 +45,24 @@ def lab(tmp_path_factory):
     data = tmp_path_factory.mktemp("lab")
     port, vport = free_port(), free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "orepack.cli", "lab", "--port", str(port), "--viser-port",
-         str(vport), "--data-dir", str(data)],
-        cwd=ROOT, env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        [
+            sys.executable,
+            "-m",
+            "orepack.cli",
+            "lab",
+            "--port",
+            str(port),
+            "--viser-port",
+            str(vport),
+            "--data-dir",
+            str(data),
+        ],
+        cwd=ROOT,
+        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     base = f"http://127.0.0.1:{port}"
     end = time.monotonic() + 120
     while time.monotonic() < end:
@@ -140,15 +160,19 @@ def test_play_a_human_game_to_the_end_and_see_it_on_the_leaderboard(lab, page):
         if info["done"]:
             break
         b = info["best"]
-        k_shown = page.evaluate("() => parseInt(document.getElementById('rot').textContent.split('=')[1])")
+        k_shown = page.evaluate(
+            "() => parseInt(document.getElementById('rot').textContent.split('=')[1])"
+        )
         for _ in range((b["k"] - k_shown) % 4):
             page.keyboard.press("q")
         box = board.bounding_box()
         cs = box["width"] / info["W"]
         c = b["y"] + (b["w"] - 1) // 2  # the page centres the ore on the pointed column
         page.mouse.click(box["x"] + (c + 0.5) * cs, box["y"] + box["height"] - 2 * cs)
-        page.wait_for_function(f"() => window.orepackGame.done || window.orepackGame.human.steps > {info['moves']}",
-                               timeout=15_000)
+        page.wait_for_function(
+            f"() => window.orepackGame.done || window.orepackGame.human.steps > {info['moves']}",
+            timeout=15_000,
+        )
     assert page.evaluate("() => window.orepackGame.done")
     over = page.locator("#h-over")
     over.wait_for(state="visible")

@@ -21,9 +21,22 @@ def _meta(mode="op1s", library="library1", bin=(20, 20), algo="mwrl"):
     from orepack.ores import load_library
 
     lib = load_library(library)
-    return {"algo": algo, "env": {"library": lib.name, "library_hash": lib.content_hash(),
-                                  "instance": None, "bin": list(bin), "mode": mode, "max_steps": 100},
-            "reward": {}, "train": {}, "steps": 0, "wall_time_s": 0.0, "evaluation": {}}
+    return {
+        "algo": algo,
+        "env": {
+            "library": lib.name,
+            "library_hash": lib.content_hash(),
+            "instance": None,
+            "bin": list(bin),
+            "mode": mode,
+            "max_steps": 100,
+        },
+        "reward": {},
+        "train": {},
+        "steps": 0,
+        "wall_time_s": 0.0,
+        "evaluation": {},
+    }
 
 
 @pytest.fixture
@@ -74,19 +87,22 @@ def _edit(path, fn):
     j.write_text(json.dumps(d))
 
 
-@pytest.mark.parametrize("edit,match", [
-    (lambda d: d["network"].update(channels=8), "do not match"),
-    (lambda d: d["network"].update(next_ore=True), "next_ore"),
-    (lambda d: d["network"].update(bogus=1), "unknown network option"),
-    (lambda d: d["network"].update(channels="wide"), "bad 'network' config"),
-    (lambda d: d.update(format="other"), "not an orepack checkpoint"),
-    (lambda d: d.update(version=99), "version"),
-    (lambda d: d.pop("network"), "missing 'network'"),
-    (lambda d: d["env"].update(mode="op3s"), "env.mode"),
-    (lambda d: d["env"].update(bin=[20]), "env.bin"),
-    (lambda d: d.update(head="transformer"), "unknown head"),
-    (lambda d: d["tensors"].popitem(), "tensor list"),
-])
+@pytest.mark.parametrize(
+    "edit,match",
+    [
+        (lambda d: d["network"].update(channels=8), "do not match"),
+        (lambda d: d["network"].update(next_ore=True), "next_ore"),
+        (lambda d: d["network"].update(bogus=1), "unknown network option"),
+        (lambda d: d["network"].update(channels="wide"), "bad 'network' config"),
+        (lambda d: d.update(format="other"), "not an orepack checkpoint"),
+        (lambda d: d.update(version=99), "version"),
+        (lambda d: d.pop("network"), "missing 'network'"),
+        (lambda d: d["env"].update(mode="op3s"), "env.mode"),
+        (lambda d: d["env"].update(bin=[20]), "env.bin"),
+        (lambda d: d.update(head="transformer"), "unknown head"),
+        (lambda d: d["tensors"].popitem(), "tensor list"),
+    ],
+)
 def test_refuses_config_that_does_not_match(ckpt, edit, match):
     path, _ = ckpt
     _edit(path, edit)
@@ -104,12 +120,15 @@ def test_refuses_weights_of_another_network(ckpt, tmp_path):
         load_checkpoint(path)
 
 
-@pytest.mark.parametrize("damage,match", [
-    (lambda p: p.with_suffix(".json").write_text("{not json"), "not valid JSON"),
-    (lambda p: p.with_suffix(".safetensors").write_bytes(b"\x00" * 20), "unreadable weights"),
-    (lambda p: p.with_suffix(".safetensors").unlink(), "weights file not found"),
-    (lambda p: p.with_suffix(".json").unlink(), "config file not found"),
-])
+@pytest.mark.parametrize(
+    "damage,match",
+    [
+        (lambda p: p.with_suffix(".json").write_text("{not json"), "not valid JSON"),
+        (lambda p: p.with_suffix(".safetensors").write_bytes(b"\x00" * 20), "unreadable weights"),
+        (lambda p: p.with_suffix(".safetensors").unlink(), "weights file not found"),
+        (lambda p: p.with_suffix(".json").unlink(), "config file not found"),
+    ],
+)
 def test_refuses_malformed_files(ckpt, damage, match):
     path, _ = ckpt
     damage(path)
@@ -171,9 +190,11 @@ def test_op1s_model_plays_op2s_with_a_note(ckpt):
 
 def test_default_checkpoint_choice(tmp_path):
     torch.manual_seed(0)
-    for name, mode, lib, b in [("mwrl-library1-op1s", "op1s", "library1", (20, 20)),
-                               ("mwrl-library2-op1s", "op1s", "library2", (60, 60)),
-                               ("ppo-library1-op2s", "op2s", "library1", (20, 20))]:
+    for name, mode, lib, b in [
+        ("mwrl-library1-op1s", "op1s", "library1", (20, 20)),
+        ("mwrl-library2-op1s", "op1s", "library2", (60, 60)),
+        ("ppo-library1-op2s", "op2s", "library1", (20, 20)),
+    ]:
         net = ActorCritic(NetConfig(next_ore=mode == "op2s"))
         save_checkpoint(tmp_path / name, net, _meta(mode, lib, b, name.split("-")[0]))
     p, note = default_checkpoint("mwrl", "library2", None, "op1s", tmp_path)
@@ -210,7 +231,9 @@ def test_embedded_library1_defaults_beat_bottom_left_without_danger():
     try:
         for m in [m for m in embedded_models() if m["library"] == "library1"]:
             net = load_checkpoint(m["path"]).net
-            got = greedy_eval(greedy_actor(net), "library1", ["S-5-1", "S-20-1"], m["mode"], episodes=5)
+            got = greedy_eval(
+                greedy_actor(net), "library1", ["S-5-1", "S-20-1"], m["mode"], episodes=5
+            )
             for inst, r in got.items():
                 bl = evaluate("bottom-left", "library1", inst, episodes=5)
                 assert r["dangerous_rate"] == 0.0
@@ -221,7 +244,9 @@ def test_embedded_library1_defaults_beat_bottom_left_without_danger():
 
 def test_ablation_checkpoint_without_nfm_plays(tmp_path):
     torch.manual_seed(0)
-    save_checkpoint(tmp_path / "raw", ActorCritic(NetConfig(use_nfm=False, use_attention=False)), _meta())
+    save_checkpoint(
+        tmp_path / "raw", ActorCritic(NetConfig(use_nfm=False, use_attention=False)), _meta()
+    )
     pol = LearnedPolicy.load(tmp_path / "raw")
     env = OrePackEnv("library1", "S-5-1")
     obs, info = env.reset(seed=0)

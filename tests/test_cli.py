@@ -6,13 +6,40 @@ import pytest
 
 from orepack.cli import main
 
-KEYS = {"policy", "library", "instance", "bin", "mode", "episodes", "seed", "pd_mean", "pd_std",
-        "pd", "placed_mean", "misfits_mean", "dangerous_rate", "decision_ms_median", "decision_ms_p95"}
+KEYS = {
+    "policy",
+    "library",
+    "instance",
+    "bin",
+    "mode",
+    "episodes",
+    "seed",
+    "pd_mean",
+    "pd_std",
+    "pd",
+    "placed_mean",
+    "misfits_mean",
+    "dangerous_rate",
+    "decision_ms_median",
+    "decision_ms_p95",
+}
 
 
 def test_evaluate_json_contract(capsys):
-    rc = main(["evaluate", "--policy", "greedy-contact", "--library", "library1", "--instance",
-               "S-5-1", "--episodes", "3", "--json"])
+    rc = main(
+        [
+            "evaluate",
+            "--policy",
+            "greedy-contact",
+            "--library",
+            "library1",
+            "--instance",
+            "S-5-1",
+            "--episodes",
+            "3",
+            "--json",
+        ]
+    )
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert set(out) == KEYS
@@ -25,8 +52,20 @@ def test_evaluate_library_file_and_bin(tmp_path, capsys):
 
     p = tmp_path / "mine.json"
     load_library("generalization").save(p)
-    rc = main(["evaluate", "--policy", "bottom-left", "--library", str(p), "--bin", "10x12",
-               "--episodes", "2", "--json"])
+    rc = main(
+        [
+            "evaluate",
+            "--policy",
+            "bottom-left",
+            "--library",
+            str(p),
+            "--bin",
+            "10x12",
+            "--episodes",
+            "2",
+            "--json",
+        ]
+    )
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["bin"] == [10, 12] and out["instance"] is None
@@ -37,7 +76,10 @@ def test_evaluate_library_file_and_bin(tmp_path, capsys):
     [
         (["--policy", "nope", "--library", "library1"], "unknown policy 'nope'"),
         (["--policy", "random", "--library", "missing.json"], "missing.json: no such file"),
-        (["--policy", "random", "--library", "library1", "--instance", "S-99"], "unknown instance 'S-99'"),
+        (
+            ["--policy", "random", "--library", "library1", "--instance", "S-99"],
+            "unknown instance 'S-99'",
+        ),
         (["--policy", "random", "--library", "library1", "--bin", "2x2"], "larger than the bin"),
         (["--policy", "random", "--library", "library1", "--bin", "abc"], "not of the form LxW"),
         (["--policy", "lookahead", "--library", "library1"], "plays op2s"),
@@ -59,9 +101,28 @@ def test_malformed_library_file(tmp_path, capsys):
 
 
 def test_console_script_exit_status():
-    r = subprocess.run([sys.executable, "-m", "orepack.cli", "evaluate", "--policy", "x",
-                        "--library", "library1"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [sys.executable, "-m", "orepack.cli", "evaluate", "--policy", "x", "--library", "library1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and "Traceback" not in r.stderr
-    r = subprocess.run([sys.executable, "-m", "orepack.cli", "evaluate", "--episodes", "0",
-                        "--policy", "random", "--library", "library1"], capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "orepack.cli",
+            "evaluate",
+            "--episodes",
+            "0",
+            "--policy",
+            "random",
+            "--library",
+            "library1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and "must be positive" in r.stderr

@@ -18,8 +18,12 @@ COMMITTED = ["jakobs2", "fu", "shapes0", "swim", "blaz1"]
 
 
 def item(i, pts, demand=1):
-    return {"id": i, "demand": demand, "allowed_orientations": [0.0],
-            "shape": {"type": "simple_polygon", "data": pts + [pts[0]]}}
+    return {
+        "id": i,
+        "demand": demand,
+        "allowed_orientations": [0.0],
+        "shape": {"type": "simple_polygon", "data": pts + [pts[0]]},
+    }
 
 
 def test_square_rasterizes_at_the_unit():
@@ -41,8 +45,13 @@ def test_orientation_is_the_plot_of_the_polygon_not_a_mirror():
 
 
 def test_tiny_item_keeps_one_cell_and_records_the_error():
-    data = {"name": "t", "items": [item(0, [[0, 0], [0.2, 0], [0.2, 0.2], [0, 0.2]]),
-                                   item(1, [[0, 0], [3, 0], [3, 2], [0, 2]])]}
+    data = {
+        "name": "t",
+        "items": [
+            item(0, [[0, 0], [0.2, 0], [0.2, 0.2], [0, 0.2]]),
+            item(1, [[0, 0], [3, 0], [3, 2], [0, 2]]),
+        ],
+    }
     lib = convert(data, 1.0, "t")
     assert lib["ores"][0]["rows"] == ["1"]
     assert lib["ores"][0]["area_error"] > 10  # 1 cell for 0.04 of a cell
@@ -50,16 +59,22 @@ def test_tiny_item_keeps_one_cell_and_records_the_error():
     assert lib["ores"][0]["id"] == "t-0" and lib["ores"][0]["demand"] == 1
 
 
-@pytest.mark.parametrize("data,match", [
-    ({"name": "x"}, "items"),
-    ({"items": []}, "items"),
-    ({"items": [{"id": 0}]}, "shape"),
-    ({"items": [{"id": 0, "shape": {"type": "multi_polygon", "data": []}}]}, "not supported"),
-    ({"items": [{"id": 0, "shape": {"data": [[0, 0], [1, 1]]}}]}, "3 distinct points"),
-    ({"items": [{"id": 0, "shape": {"data": [[0, 0], [1, 1], [2, 2]]}}]}, "zero area"),
-    ({"items": [{"id": 0, "shape": {"data": [[0, 0], ["a", 1], [2, 2]]}}]}, "numbers"),
-    ({"items": [item(0, [[0, 0], [1, 0], [1, 1]]), item(0, [[0, 0], [1, 0], [1, 1]])]}, "duplicate"),
-])
+@pytest.mark.parametrize(
+    "data,match",
+    [
+        ({"name": "x"}, "items"),
+        ({"items": []}, "items"),
+        ({"items": [{"id": 0}]}, "shape"),
+        ({"items": [{"id": 0, "shape": {"type": "multi_polygon", "data": []}}]}, "not supported"),
+        ({"items": [{"id": 0, "shape": {"data": [[0, 0], [1, 1]]}}]}, "3 distinct points"),
+        ({"items": [{"id": 0, "shape": {"data": [[0, 0], [1, 1], [2, 2]]}}]}, "zero area"),
+        ({"items": [{"id": 0, "shape": {"data": [[0, 0], ["a", 1], [2, 2]]}}]}, "numbers"),
+        (
+            {"items": [item(0, [[0, 0], [1, 0], [1, 1]]), item(0, [[0, 0], [1, 0], [1, 1]])]},
+            "duplicate",
+        ),
+    ],
+)
 def test_malformed_data_is_refused_with_a_message(data, match):
     with pytest.raises(EsicupError, match=match):
         convert(data, 1.0, "x")
@@ -77,10 +92,18 @@ def test_bad_units_are_refused():
 
 def test_cli_writes_a_loadable_library_and_preview(tmp_path, capsys):
     src = tmp_path / "toy.json"
-    src.write_text(json.dumps({"name": "toy", "strip_height": 10, "items": [
-        item(0, [[0, 0], [6, 0], [6, 2], [2, 2], [2, 6], [0, 6]]),  # an L
-        item(1, [[0, 0], [4, 0], [4, 4], [0, 4]], demand=3),
-    ]}))
+    src.write_text(
+        json.dumps(
+            {
+                "name": "toy",
+                "strip_height": 10,
+                "items": [
+                    item(0, [[0, 0], [6, 0], [6, 2], [2, 2], [2, 6], [0, 6]]),  # an L
+                    item(1, [[0, 0], [4, 0], [4, 4], [0, 4]], demand=3),
+                ],
+            }
+        )
+    )
     out = tmp_path / "toy_lib.json"
     assert main(["import-esicup", str(src), "--unit", "2", "--out", str(out)]) == 0
     assert "toy_lib: 2 ores" in capsys.readouterr().out
@@ -90,13 +113,16 @@ def test_cli_writes_a_loadable_library_and_preview(tmp_path, capsys):
     assert out.with_suffix(".png").stat().st_size > 0
 
 
-@pytest.mark.parametrize("args,match", [
-    (["missing.json"], "no such file"),
-    (["BAD"], "not valid JSON"),
-    (["GOOD", "--unit", "-1"], "positive"),
-    (["GOOD", "--out-name", "x.txt"], "must be a .json"),
-    (["GOOD", "--out-name", "nodir/x.json"], "does not exist"),
-])
+@pytest.mark.parametrize(
+    "args,match",
+    [
+        (["missing.json"], "no such file"),
+        (["BAD"], "not valid JSON"),
+        (["GOOD", "--unit", "-1"], "positive"),
+        (["GOOD", "--out-name", "x.txt"], "must be a .json"),
+        (["GOOD", "--out-name", "nodir/x.json"], "does not exist"),
+    ],
+)
 def test_cli_bad_input_is_one_line_and_status_2(tmp_path, capsys, args, match):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
@@ -132,7 +158,8 @@ def test_committed_libraries_load_and_their_instances_hold_20_to_60_ores(name):
 def test_committed_libraries_are_the_converter_output(name):
     committed = json.loads((SAMPLE_DIR / f"esicup_{name}.json").read_text())
     data = json.loads((ESICUP_DIR / f"{name}.json").read_text())
-    again = convert(data, committed["source"]["unit"], committed["name"],
-                    source_file=f"{name}.json")
+    again = convert(
+        data, committed["source"]["unit"], committed["name"], source_file=f"{name}.json"
+    )
     assert [o["rows"] for o in again["ores"]] == [o["rows"] for o in committed["ores"]]
     assert again["bins"] == committed["bins"]

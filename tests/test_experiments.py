@@ -35,8 +35,9 @@ def test_t_quantiles_and_confidence_interval():
     assert ex.ci95([0.5]) == 0.0
 
 
-@pytest.mark.parametrize("name,mode", [("bottom-left", "op1s"), ("random", "op1s"),
-                                       ("lookahead", "op2s")])
+@pytest.mark.parametrize(
+    "name,mode", [("bottom-left", "op1s"), ("random", "op1s"), ("lookahead", "op2s")]
+)
 def test_batched_rollout_plays_the_same_episodes_as_evaluate(name, mode):
     ref = evaluate(name, "generalization", "E-1", mode=mode, episodes=2, seed=7)
     pols = [make_policy(name, library="generalization", mode=mode) for _ in range(2)]
@@ -74,8 +75,14 @@ def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):
     assert data["dangerous"]["bottom-left"] == 0.0 and data["dangerous"]["mwrl"] == 0.0
     assert set(data["decision_ms"]) >= {"toledo", "albano", "mwrl", "bottom-left"}
     assert data["paper"]["decision_ms"] == {"mwrl": 530.0, "toledo": 16270.0}
-    for fig in ("fig6_learning_curves", "fig7_ablation", "fig8_overall_pd", "fig9_dangerous",
-                "fig10_decision_time", "fig11_boards"):
+    for fig in (
+        "fig6_learning_curves",
+        "fig7_ablation",
+        "fig8_overall_pd",
+        "fig9_dangerous",
+        "fig10_decision_time",
+        "fig11_boards",
+    ):
         assert (out / f"{fig}.png").stat().st_size > 1000
     assert "Smoke-test profile" in (out / "table1.md").read_text()
     run = json.loads((out / "run.json").read_text())

@@ -34,9 +34,15 @@ bins = st.integers(2, 9).flatmap(
         lambda W: arrays(np.uint8, (L, W), elements=st.sampled_from([0, 0, 0, 1]))
     )
 )
-ores = arrays(np.uint8, st.tuples(st.integers(1, 4), st.integers(1, 4)), elements=st.sampled_from([0, 1, 1])).filter(
-    lambda m: m.sum() > 0
-).map(trim)
+ores = (
+    arrays(
+        np.uint8,
+        st.tuples(st.integers(1, 4), st.integers(1, 4)),
+        elements=st.sampled_from([0, 1, 1]),
+    )
+    .filter(lambda m: m.sum() > 0)
+    .map(trim)
+)
 
 
 @settings(max_examples=150, deadline=None)
@@ -91,7 +97,10 @@ def test_landing_rows_on_a_known_bin():
 
 def test_batched_path_matches_numpy():
     rng = np.random.default_rng(0)
-    ms = [trim((rng.random((4, 3)) < 0.7).astype(np.uint8) | np.eye(4, 3, dtype=np.uint8)) for _ in range(5)]
+    ms = [
+        trim((rng.random((4, 3)) < 0.7).astype(np.uint8) | np.eye(4, 3, dtype=np.uint8))
+        for _ in range(5)
+    ]
     bank = KernelBank.build(ms)
     B = 6
     bins = (rng.random((B, 10, 12)) < 0.25).astype(np.float32)
@@ -100,7 +109,9 @@ def test_batched_path_matches_numpy():
     for b in range(B):
         ref = no_fit_matrices(bins[b], ms[which[b]]) * ms[which[b]].sum()
         assert np.allclose(counts[b].numpy(), ref)
-    shared = overlap_counts(torch.from_numpy(bins), bank.kernels.reshape(-1, bank.size, bank.size), shared=True)
+    shared = overlap_counts(
+        torch.from_numpy(bins), bank.kernels.reshape(-1, bank.size, bank.size), shared=True
+    )
     assert shared.shape == (B, 20, 10, 12)
     a = analyse(bins[0], ms[2])
     assert np.allclose(a.nfm, no_fit_matrices(bins[0], ms[2]))

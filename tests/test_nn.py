@@ -51,7 +51,9 @@ def test_masked_logits_no_nan_and_zero_probability():
     ent = masked_entropy(ml, mask)
     assert torch.isfinite(ent).all()
     assert ent[0] == 0.0  # a single allowed action: no entropy, masked ones add nothing
-    assert ent[1] == pytest.approx(float(torch.distributions.Categorical(logits=logits[1, :5]).entropy()), abs=1e-5)
+    assert ent[1] == pytest.approx(
+        float(torch.distributions.Categorical(logits=logits[1, :5]).entropy()), abs=1e-5
+    )
     assert ent[3] == 0.0
 
 
@@ -88,11 +90,14 @@ def test_no_layer_tied_to_bin_size():
         assert torch.isfinite(out.value).all()
 
 
-@pytest.mark.parametrize("cfg", [
-    NetConfig(use_nfm=False),
-    NetConfig(use_attention=False),
-    NetConfig(next_ore=True, use_attention=False),
-])
+@pytest.mark.parametrize(
+    "cfg",
+    [
+        NetConfig(use_nfm=False),
+        NetConfig(use_attention=False),
+        NetConfig(next_ore=True, use_attention=False),
+    ],
+)
 def test_ablations_run(cfg):
     torch.manual_seed(0)
     o, _ = _obs(mode="op2s" if cfg.next_ore else "op1s", use_nfm=cfg.use_nfm)
@@ -137,10 +142,12 @@ def test_column_encoder_is_a_1d_convolution_read_at_the_landing_row():
                 col = F.pad(col, (2, 2), value=0.0)
                 col[: 2 * n + 1, :2] = 1.0
                 col[: 2 * n + 1, -2:] = 1.0
-                col[-1, :2] = (torch.arange(-2, 0) / (L - 1))
-                col[-1, -2:] = (torch.arange(L, L + 2) / (L - 1))
+                col[-1, :2] = torch.arange(-2, 0) / (L - 1)
+                col[-1, -2:] = torch.arange(L, L + 2) / (L - 1)
                 h = torch.relu(F.conv1d(col[None], w1, enc.conv1.bias))
-                h = torch.relu(F.conv1d(h, w2, enc.conv2.bias))[0, :, x]  # output j of the 2nd layer is row j
+                h = torch.relu(F.conv1d(h, w2, enc.conv2.bias))[
+                    0, :, x
+                ]  # output j of the 2nd layer is row j
                 summary = pad[b, k, :, y : y + 2 * n + 1].mean(0)
                 f = torch.cat([h, summary, torch.ones(1)])
                 want = torch.tanh(enc.out(f))

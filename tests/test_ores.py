@@ -30,10 +30,25 @@ def test_sample_libraries_match_the_issue():
     assert set(lib2.bins.values()) == {(40, 60), (60, 60), (80, 60)}
     gen = load_library("generalization")
     assert len(gen.ores) == 6
-    assert not set(o.matrix.tobytes() for o in gen.ores) & set(o.matrix.tobytes() for o in lib1.ores if o.shape in [g.shape for g in gen.ores])
+    assert not set(o.matrix.tobytes() for o in gen.ores) & set(
+        o.matrix.tobytes() for o in lib1.ores if o.shape in [g.shape for g in gen.ores]
+    )
     insts = load_instances()
-    for iid in ["S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1",
-                "E1", "E2", "E3", "E-1", "E-2"]:
+    for iid in [
+        "S-5-1",
+        "S-5-2",
+        "S-5-3",
+        "S-5-4",
+        "S-10-1",
+        "S-10-2",
+        "S-15-1",
+        "S-20-1",
+        "E1",
+        "E2",
+        "E3",
+        "E-1",
+        "E-2",
+    ]:
         assert iid in insts
     assert len(insts["S-5-3"].ores) == 5 and len(insts["S-20-1"].ores) == 20
     assert all(not lib1[o].train_only for o in insts["S-20-1"].ores)
@@ -94,7 +109,11 @@ def test_bad_library_files(tmp_path):
 
 def test_unknown_ore_in_instance(tmp_path):
     p = tmp_path / "inst.json"
-    p.write_text(json.dumps({"instances": [{"id": "x", "library": "library1", "ores": ["nope"], "bin": [20, 20]}]}))
+    p.write_text(
+        json.dumps(
+            {"instances": [{"id": "x", "library": "library1", "ores": ["nope"], "bin": [20, 20]}]}
+        )
+    )
     with pytest.raises(LibraryError, match="unknown ore id 'nope'"):
         load_instances(p)
 
@@ -131,7 +150,12 @@ def test_generator_is_seeded_and_valid():
         o = random_ore(rng, (6, 5))
         h, w = o.shape
         assert h <= 6 and w <= 5 and o.area > 0
-        assert o.matrix[0].any() and o.matrix[-1].any() and o.matrix[:, 0].any() and o.matrix[:, -1].any()
+        assert (
+            o.matrix[0].any()
+            and o.matrix[-1].any()
+            and o.matrix[:, 0].any()
+            and o.matrix[:, -1].any()
+        )
     lib = random_library(3, n=6)
     assert isinstance(lib, Library) and len(set(lib.ids)) == 6
     # non-convex option produces at least some non-convex ores

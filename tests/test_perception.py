@@ -104,8 +104,15 @@ def test_conservative_threshold_keeps_the_ore_inside_its_cells(seed):
     rng = np.random.default_rng(100 + seed)
     m = random_ore(rng, (5, 5)).matrix
     rot = float(rng.uniform(-15, 15))
-    img, _ = synth_ore_photo(m, UNIT, MARKER, rng, outline="smooth", ore_rotation_deg=rot,
-                             threshold=CONSERVATIVE_THRESHOLD)
+    img, _ = synth_ore_photo(
+        m,
+        UNIT,
+        MARKER,
+        rng,
+        outline="smooth",
+        ore_rotation_deg=rot,
+        threshold=CONSERVATIVE_THRESHOLD,
+    )
     p0 = perceive_ore(img, UNIT, MARKER, threshold=CONSERVATIVE_THRESHOLD)
     p5 = perceive_ore(img, UNIT, MARKER)
     # coverage of every cell of the conservative grid is known; what it leaves out is the
@@ -126,8 +133,16 @@ def test_conservative_against_the_exact_outline():
     """The same check against the truth the photo was drawn from (not the perceived mask)."""
     rng = np.random.default_rng(5)
     m = random_ore(rng, (5, 5)).matrix
-    img, truth0 = synth_ore_photo(m, UNIT, MARKER, rng, outline="smooth", roughness=0.0,
-                                  ore_rotation_deg=9.0, threshold=CONSERVATIVE_THRESHOLD)
+    img, truth0 = synth_ore_photo(
+        m,
+        UNIT,
+        MARKER,
+        rng,
+        outline="smooth",
+        roughness=0.0,
+        ore_rotation_deg=9.0,
+        threshold=CONSERVATIVE_THRESHOLD,
+    )
     p0 = perceive_ore(img, UNIT, MARKER, threshold=CONSERVATIVE_THRESHOLD)
     # the exact rasterization with t=0 marks every touched cell; the perceived one may only
     # drop cells touched by less than about a pixel, so it holds nearly all of the truth
@@ -264,8 +279,13 @@ def test_resolution_study_area_error_shrinks_with_the_unit():
 # ----------------------------------------------------------------------------- bad input
 @pytest.fixture(scope="module")
 def floor_only():
-    img, _ = synth_ore_photo(np.ones((1, 1), np.uint8), UNIT, MARKER, 3,
-                             outline_mm=np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]]))
+    img, _ = synth_ore_photo(
+        np.ones((1, 1), np.uint8),
+        UNIT,
+        MARKER,
+        3,
+        outline_mm=np.array([[0, 0], [1, 0], [1, 1], [0, 1.0]]),
+    )
     return img
 
 
@@ -340,9 +360,9 @@ def test_ore_touching_the_border(one_ore):
     mx, my = np.array(p.info["marker_corners"]).mean(axis=0)
     # cut the photo through the ore's centre, keeping the marker's side
     if abs(ox - mx) > abs(oy - my):
-        cut = img[:, : int(ox)] if mx < ox else img[:, int(ox):]
+        cut = img[:, : int(ox)] if mx < ox else img[:, int(ox) :]
     else:
-        cut = img[: int(oy)] if my < oy else img[int(oy):]
+        cut = img[: int(oy)] if my < oy else img[int(oy) :]
     with pytest.raises(PerceptionError, match="touches the image border"):
         perceive_ore(np.ascontiguousarray(cut), UNIT, MARKER)
 
@@ -389,8 +409,21 @@ def test_cli_ore_json_and_debug(tmp_path, capsys, one_ore):
     f = tmp_path / "ore.png"
     cv2.imwrite(str(f), img)
     dbg = tmp_path / "dbg.png"
-    rc = main(["perceive", str(f), "--kind", "ore", "--unit-mm", "40", "--marker-mm", "50",
-               "--json", "--debug", str(dbg)])
+    rc = main(
+        [
+            "perceive",
+            str(f),
+            "--kind",
+            "ore",
+            "--unit-mm",
+            "40",
+            "--marker-mm",
+            "50",
+            "--json",
+            "--debug",
+            str(dbg),
+        ]
+    )
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     assert out["shape"] == list(truth.shape) and out["area_cells"] == int(truth.sum())
@@ -410,15 +443,29 @@ def test_cli_bin_json(tmp_path, capsys):
     assert out["rows"] == ["".join(str(int(v)) for v in r) for r in truth]
 
 
-@pytest.mark.parametrize("argv, msg", [
-    (["--kind", "ore", "--marker-mm", "50"], "--unit-mm"),
-    (["--kind", "ore", "--unit-mm", "40"], "--marker-mm"),
-    (["--kind", "ore"], "--unit-mm and --marker-mm"),
-    (["--kind", "bin"], "--bin"),
-    (["--kind", "bin", "--bin", "5x5", "--unit-mm", "40"], "--kind ore"),
-    (["--kind", "ore", "--unit-mm", "40", "--marker-mm", "50", "--debug", "/nonexistent/x.png"],
-     "does not exist"),
-])
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["--kind", "ore", "--marker-mm", "50"], "--unit-mm"),
+        (["--kind", "ore", "--unit-mm", "40"], "--marker-mm"),
+        (["--kind", "ore"], "--unit-mm and --marker-mm"),
+        (["--kind", "bin"], "--bin"),
+        (["--kind", "bin", "--bin", "5x5", "--unit-mm", "40"], "--kind ore"),
+        (
+            [
+                "--kind",
+                "ore",
+                "--unit-mm",
+                "40",
+                "--marker-mm",
+                "50",
+                "--debug",
+                "/nonexistent/x.png",
+            ],
+            "does not exist",
+        ),
+    ],
+)
 def test_cli_missing_or_wrong_options(tmp_path, capsys, one_ore, argv, msg):
     _, img, _ = one_ore
     f = tmp_path / "ore.png"
@@ -454,14 +501,18 @@ def test_pybullet_rendered_bin():
     pb = pytest.importorskip("pybullet")
     L, W, c = 7, 9, 0.04
     rng = np.random.default_rng(0)
-    for floor_rgb, wall_rgb in (((0.85, 0.85, 0.82), (0.25, 0.22, 0.2)),
-                                ((0.2, 0.22, 0.25), (0.8, 0.8, 0.75))):
+    for floor_rgb, wall_rgb in (
+        ((0.85, 0.85, 0.82), (0.25, 0.22, 0.2)),
+        ((0.2, 0.22, 0.25), (0.8, 0.8, 0.75)),
+    ):
         M = (rng.random((L, W)) < 0.35).astype(np.uint8)
         cid = pb.connect(pb.DIRECT)
         try:
+
             def box(half, pos, rgb, cid=cid):
-                vs = pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[*rgb, 1],
-                                          physicsClientId=cid)
+                vs = pb.createVisualShape(
+                    pb.GEOM_BOX, halfExtents=half, rgbaColor=[*rgb, 1], physicsClientId=cid
+                )
                 pb.createMultiBody(0, -1, vs, basePosition=pos, physicsClientId=cid)
 
             fx, fy, t, h = L * c, W * c, 0.03, 0.06
@@ -472,14 +523,16 @@ def test_pybullet_rendered_bin():
                 box([t / 2, fx / 2, h / 2], [sx * (fy / 2 + t / 2), 0, h / 2], wall_rgb)
             ore_rgb = [(0.6, 0.35, 0.2), (0.3, 0.55, 0.45), (0.55, 0.2, 0.2)]
             for i, j in zip(*np.nonzero(M), strict=True):
-                box([c / 2 * 0.96, c / 2 * 0.96, 0.015],
+                box(
+                    [c / 2 * 0.96, c / 2 * 0.96, 0.015],
                     [-fy / 2 + (j + 0.5) * c, fx / 2 - (i + 0.5) * c, 0.025],
-                    ore_rgb[(i + j) % 3])
+                    ore_rgb[(i + j) % 3],
+                )
             view = pb.computeViewMatrix([0, 0, 1.1], [0, 0, 0], [0, 1, 0], physicsClientId=cid)
             proj = pb.computeProjectionMatrixFOV(30, 4 / 3, 0.1, 3, physicsClientId=cid)
-            w, hh, rgba, _, _ = pb.getCameraImage(640, 480, view, proj,
-                                                  renderer=pb.ER_TINY_RENDERER,
-                                                  physicsClientId=cid)
+            w, hh, rgba, _, _ = pb.getCameraImage(
+                640, 480, view, proj, renderer=pb.ER_TINY_RENDERER, physicsClientId=cid
+            )
         finally:
             pb.disconnect(cid)
         img = np.reshape(np.asarray(rgba, np.uint8), (hh, w, 4))[:, :, 2::-1].copy()

@@ -39,8 +39,10 @@ def test_bottom_left_picks_the_deepest_leftmost():
 
 def test_heuristic_ordering_on_s51():
     """Smarter heuristics pack denser (same seeds for every policy)."""
-    pd = {p: evaluate(p, "library1", "S-5-1", episodes=6, seed=100)["pd_mean"]
-          for p in ("random", "bottom-left", "greedy-reward")}
+    pd = {
+        p: evaluate(p, "library1", "S-5-1", episodes=6, seed=100)["pd_mean"]
+        for p in ("random", "bottom-left", "greedy-reward")
+    }
     assert pd["random"] < pd["bottom-left"] < pd["greedy-reward"]
 
 

@@ -11,8 +11,12 @@ from orepack.reward import RewardConfig, combine, placement_terms
 def terms_at(M, ore, k, x, y):
     bank = KernelBank.build([np.array(ore, np.uint8)])
     t = placement_terms(
-        torch.tensor(np.array(M, np.float32))[None], bank, torch.tensor([0]),
-        torch.tensor([[k]]), torch.tensor([[x]]), torch.tensor([[y]]),
+        torch.tensor(np.array(M, np.float32))[None],
+        bank,
+        torch.tensor([0]),
+        torch.tensor([[k]]),
+        torch.tensor([[x]]),
+        torch.tensor([[y]]),
     )
     return {n: float(v[0, 0]) for n, v in t.items()}
 
@@ -54,8 +58,12 @@ def test_orientation_prefers_the_flat_side_down():
 
 
 def test_combine_weights_and_area_only():
-    t = {"contact": torch.tensor([[0.5]]), "gap": torch.tensor([[1.0]]),
-         "height": torch.tensor([[1.0]]), "orient": torch.tensor([[1.0]])}
+    t = {
+        "contact": torch.tensor([[0.5]]),
+        "gap": torch.tensor([[1.0]]),
+        "height": torch.tensor([[1.0]]),
+        "orient": torch.tensor([[1.0]]),
+    }
     cfg = RewardConfig(w_fit=1, w_contact=2, w_gap=1, w_height=0.5, w_orient=0.1, scale=1)
     r = combine(t, cfg, torch.tensor([[4.0]]), 16)
     assert float(r) == pytest.approx(0.25 * (1 + 1 - 1 + 0.5 + 0.1))

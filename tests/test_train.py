@@ -80,14 +80,28 @@ def test_gae_batched_envs_are_independent():
 TINY = dict(num_envs=4, eval_episodes=2)
 
 
-@pytest.mark.parametrize("algo,mode,extra", [
-    ("mwrl", "op1s", dict(collect_steps=4, batch_size=16, pool_size=64, updates_per_iter=1)),
-    ("ppo", "op2s", dict(num_steps=8, num_minibatches=2, update_epochs=1)),
-    ("ppo", "op1s", dict(num_steps=8, num_minibatches=2, update_epochs=1)),
-])
+@pytest.mark.parametrize(
+    "algo,mode,extra",
+    [
+        ("mwrl", "op1s", dict(collect_steps=4, batch_size=16, pool_size=64, updates_per_iter=1)),
+        ("ppo", "op2s", dict(num_steps=8, num_minibatches=2, update_epochs=1)),
+        ("ppo", "op1s", dict(num_steps=8, num_minibatches=2, update_epochs=1)),
+    ],
+)
 def test_smoke_run_writes_checkpoint_log_and_curve(tmp_path, algo, mode, extra):
-    res = train(algo, mode, "library1", "S-5-1", steps=64, seed=1, device="cpu", out=tmp_path,
-                name="run", **TINY, **extra)
+    res = train(
+        algo,
+        mode,
+        "library1",
+        "S-5-1",
+        steps=64,
+        seed=1,
+        device="cpu",
+        out=tmp_path,
+        name="run",
+        **TINY,
+        **extra,
+    )
     for suffix in ("safetensors", "json", "csv", "png"):
         assert (tmp_path / f"run.{suffix}").exists(), suffix
     meta = json.loads((tmp_path / "run.json").read_text())
@@ -99,12 +113,23 @@ def test_smoke_run_writes_checkpoint_log_and_curve(tmp_path, algo, mode, extra):
     assert all(v["dangerous_rate"] == 0.0 for v in ev.values())  # masked learners
     rows = list(csv.DictReader((tmp_path / "run.csv").open()))
     assert rows and {"steps_per_s", "mean_reward", "mean_pd", "dangerous_rate"} <= set(rows[0])
-    assert json.loads(json.dumps(res["meta"])) == {k: v for k, v in meta.items() if k in res["meta"]}
+    assert json.loads(json.dumps(res["meta"])) == {
+        k: v for k, v in meta.items() if k in res["meta"]
+    }
 
 
 def test_same_seed_same_weights(tmp_path):
-    kw = dict(steps=48, seed=3, device="cpu", collect_steps=4, batch_size=16, pool_size=64,
-              updates_per_iter=2, num_envs=4, eval_episodes=0)
+    kw = dict(
+        steps=48,
+        seed=3,
+        device="cpu",
+        collect_steps=4,
+        batch_size=16,
+        pool_size=64,
+        updates_per_iter=2,
+        num_envs=4,
+        eval_episodes=0,
+    )
     a = train("mwrl", "op1s", "library1", "S-5-2", **kw)["net"].state_dict()
     b = train("mwrl", "op1s", "library1", "S-5-2", **kw)["net"].state_dict()
     c = train("mwrl", "op1s", "library1", "S-5-2", **{**kw, "seed": 4})["net"].state_dict()
@@ -122,24 +147,65 @@ def test_bad_options_are_orepack_errors():
 
 
 def test_cli_train(tmp_path, capsys):
-    rc = main(["train", "--algo", "ppo", "--mode", "op2s", "--library", "library1", "--instance",
-               "S-5-1", "--steps", "40", "--seed", "0", "--device", "cpu", "--out", str(tmp_path)])
+    rc = main(
+        [
+            "train",
+            "--algo",
+            "ppo",
+            "--mode",
+            "op2s",
+            "--library",
+            "library1",
+            "--instance",
+            "S-5-1",
+            "--steps",
+            "40",
+            "--seed",
+            "0",
+            "--device",
+            "cpu",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 0
     assert (tmp_path / "ppo-library1-op2s.safetensors").exists()
     assert "ppo-library1-op2s.json" in capsys.readouterr().out
 
 
 def test_cli_train_bad_library_exits_2(tmp_path, capsys):
-    rc = main(["train", "--algo", "mwrl", "--mode", "op1s", "--library", str(tmp_path / "x.json"),
-               "--steps", "10", "--out", str(tmp_path)])
+    rc = main(
+        [
+            "train",
+            "--algo",
+            "mwrl",
+            "--mode",
+            "op1s",
+            "--library",
+            str(tmp_path / "x.json"),
+            "--steps",
+            "10",
+            "--out",
+            str(tmp_path),
+        ]
+    )
     assert rc == 2
     assert "x.json" in capsys.readouterr().err
 
 
 def test_tiny_mwrl_beats_random():
     torch.manual_seed(0)
-    res = train("mwrl", "op1s", "library1", "S-5-1", steps=2500, seed=0, device="cpu",
-                num_envs=8, eval_episodes=0)
+    res = train(
+        "mwrl",
+        "op1s",
+        "library1",
+        "S-5-1",
+        steps=2500,
+        seed=0,
+        device="cpu",
+        num_envs=8,
+        eval_episodes=0,
+    )
     net = res["net"].eval()
     learned = greedy_eval(greedy_actor(net), "library1", ["S-5-1"], "op1s", episodes=10, seed=100)
 
@@ -163,8 +229,16 @@ def test_maskable_ppo_smoke():
     import orepack.env  # noqa: F401  (registers the id)
 
     env = gym.make("orepack/OrePack-v0", library="library1", instance="S-5-1")
-    model = sb3.MaskablePPO("MultiInputPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0,
-                            verbose=0, device="cpu")
+    model = sb3.MaskablePPO(
+        "MultiInputPolicy",
+        env,
+        n_steps=64,
+        batch_size=32,
+        n_epochs=1,
+        seed=0,
+        verbose=0,
+        device="cpu",
+    )
     model.learn(128)
     obs, info = env.reset(seed=0)
     for _ in range(5):
@@ -179,11 +253,32 @@ def test_maskable_ppo_smoke():
 
 def test_init_from_checkpoint_and_refusal(tmp_path):
     kw = dict(steps=16, seed=0, device="cpu", num_envs=4, eval_episodes=0)
-    a = train("mwrl", "op1s", "library1", "S-5-1", out=tmp_path, name="a", collect_steps=4,
-              batch_size=16, pool_size=64, updates_per_iter=0, **kw)
+    a = train(
+        "mwrl",
+        "op1s",
+        "library1",
+        "S-5-1",
+        out=tmp_path,
+        name="a",
+        collect_steps=4,
+        batch_size=16,
+        pool_size=64,
+        updates_per_iter=0,
+        **kw,
+    )
     # no update: the fine-tuned network equals the one it started from
-    b = train("mwrl", "op1s", "library2", "E2", init=str(tmp_path / "a.json"), collect_steps=1,
-              batch_size=16, pool_size=64, updates_per_iter=0, **kw)
+    b = train(
+        "mwrl",
+        "op1s",
+        "library2",
+        "E2",
+        init=str(tmp_path / "a.json"),
+        collect_steps=1,
+        batch_size=16,
+        pool_size=64,
+        updates_per_iter=0,
+        **kw,
+    )
     sa, sb = a["net"].state_dict(), b["net"].state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     with pytest.raises(OrepackError, match="network config"):

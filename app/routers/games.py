@@ -14,14 +14,14 @@ from ..sessions import Game
 router = APIRouter(prefix="/api", tags=["games"])
 
 
-@router.post("/games", status_code=201, response_model=None,
-             responses={201: {"model": GameOut}})
+@router.post("/games", status_code=201, response_model=None, responses={201: {"model": GameOut}})
 async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Response:
     """Both boards start on the same ore stream (same seed): ``{"id", "human", "agent"}``."""
 
     def work() -> Response:
-        g = lab.new_game(client, body.player, body.library, body.instance, body.mode,
-                         body.policy, body.seed)
+        g = lab.new_game(
+            client, body.player, body.library, body.instance, body.mode, body.policy, body.seed
+        )
         with g.lock:
             return fast_json(g.state(), 201)
 
@@ -39,8 +39,7 @@ async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
     return await blocking(lab, work)
 
 
-@router.post("/games/{game_id}/move", response_model=None,
-             responses={200: {"model": GameOut}})
+@router.post("/games/{game_id}/move", response_model=None, responses={200: {"model": GameOut}})
 async def move(game_id: str, body: MoveRequest, lab: LabDep, client: ClientDep) -> Response:
     """The human's move (409 with the board unchanged when the mask forbids it), then the
     agent's; a finished game goes to the leaderboard."""

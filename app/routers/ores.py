@@ -62,8 +62,10 @@ def perceive(
     data = file.file.read(s.max_upload_bytes + 1)
     check_image(data, s.max_upload_bytes, s.max_image_side)
     if kind == "ore" and (unit_mm is None or marker_mm is None):
-        raise OrepackError("perceiving an ore needs 'unit_mm' (cell size) and 'marker_mm' "
-                           "(side of the reference square)")
+        raise OrepackError(
+            "perceiving an ore needs 'unit_mm' (cell size) and 'marker_mm' "
+            "(side of the reference square)"
+        )
     size = parse_bin(bin) if kind == "bin" and bin else None
     if kind == "bin" and size is None:
         raise OrepackError("perceiving a bin needs 'bin' (LxW)")
@@ -73,8 +75,9 @@ def perceive(
         raise Unavailable(f"perception is not installed ({e})") from None
     try:
         if kind == "ore":
-            res = perception.perceive_ore(data, unit_mm=unit_mm, marker_mm=marker_mm,
-                                          threshold=threshold)
+            res = perception.perceive_ore(
+                data, unit_mm=unit_mm, marker_mm=marker_mm, threshold=threshold
+            )
         else:
             res = perception.perceive_bin(data, bin=size)
     except OrepackError:

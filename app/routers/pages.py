@@ -11,14 +11,20 @@ STATIC_DIR = Path(__file__).resolve().parent.parent.parent / "static"
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
 
-_PAGES = {"/": "index.html", "/draw": "draw.html", "/play": "play.html",
-          "/leaderboard": "leaderboard.html", "/viser": "viser.html"}
+_PAGES = {
+    "/": "index.html",
+    "/draw": "draw.html",
+    "/play": "play.html",
+    "/leaderboard": "leaderboard.html",
+    "/viser": "viser.html",
+}
 
 
 def _page(fname: str):
     def page() -> FileResponse:
-        return FileResponse(STATIC_DIR / fname, media_type="text/html",
-                            headers={"Cache-Control": "no-cache"})
+        return FileResponse(
+            STATIC_DIR / fname, media_type="text/html", headers={"Cache-Control": "no-cache"}
+        )
 
     return page
 

@@ -22,8 +22,9 @@ async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) ->
     """Start a session: ``{"id", "state"}``."""
 
     def work() -> Response:
-        s = lab.new_session(client, body.library, body.instance, body.bin, body.mode,
-                            body.policy, body.seed)
+        s = lab.new_session(
+            client, body.library, body.instance, body.bin, body.mode, body.policy, body.seed
+        )
         with s.lock:
             return _out(s, status_code=201)
 
@@ -31,8 +32,9 @@ async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) ->
 
 
 @router.get("/{session_id}", response_model=None, responses={200: {"model": SessionOut}})
-async def get_session(session_id: str, lab: LabDep, client: ClientDep,
-                      nfm: bool = NfmQuery) -> Response:
+async def get_session(
+    session_id: str, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
+) -> Response:
     s: Session = lab.sessions.get(session_id, client, Session)
 
     def work() -> Response:
@@ -42,10 +44,10 @@ async def get_session(session_id: str, lab: LabDep, client: ClientDep,
     return await blocking(lab, work)
 
 
-@router.post("/{session_id}/step", response_model=None,
-             responses={200: {"model": SessionOut}})
-async def step_session(session_id: str, body: StepRequest, lab: LabDep, client: ClientDep,
-                       nfm: bool = NfmQuery) -> Response:
+@router.post("/{session_id}/step", response_model=None, responses={200: {"model": SessionOut}})
+async def step_session(
+    session_id: str, body: StepRequest, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
+) -> Response:
     """``{}``: the policy plays its pending decision; ``{"action": a}``: a person plays ``a``.
     A forbidden action is refused with 409 and the board unchanged."""
     s: Session = lab.sessions.get(session_id, client, Session)
@@ -58,10 +60,13 @@ async def step_session(session_id: str, body: StepRequest, lab: LabDep, client: 
     return await blocking(lab, work)
 
 
-@router.post("/{session_id}/reset", response_model=None,
-             responses={200: {"model": SessionOut}})
-async def reset_session(session_id: str, lab: LabDep, client: ClientDep,
-                        seed: int | None = Query(None, ge=0, le=2**31 - 1)) -> Response:
+@router.post("/{session_id}/reset", response_model=None, responses={200: {"model": SessionOut}})
+async def reset_session(
+    session_id: str,
+    lab: LabDep,
+    client: ClientDep,
+    seed: int | None = Query(None, ge=0, le=2**31 - 1),
+) -> Response:
     s: Session = lab.sessions.get(session_id, client, Session)
 
     def work() -> Response:

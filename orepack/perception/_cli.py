@@ -30,23 +30,28 @@ def cli_perceive(args: argparse.Namespace) -> int:
 
     kind = getattr(args, "kind", None)
     if kind == "ore":
-        missing = [o for o, v in (("--unit-mm", args.unit_mm), ("--marker-mm", args.marker_mm))
-                   if v is None]
+        missing = [
+            o
+            for o, v in (("--unit-mm", args.unit_mm), ("--marker-mm", args.marker_mm))
+            if v is None
+        ]
         if missing:
             raise PerceptionError(
                 f"--kind ore needs {' and '.join(missing)} (the cell size and the marker's "
                 "side, in mm)"
             )
         if getattr(args, "bin", None):
-            raise PerceptionError("--bin is for --kind bin; an ore photo takes --unit-mm and "
-                                  "--marker-mm")
+            raise PerceptionError(
+                "--bin is for --kind bin; an ore photo takes --unit-mm and --marker-mm"
+            )
         res = perceive_ore(args.image, args.unit_mm, args.marker_mm, args.threshold)
     elif kind == "bin":
         if not getattr(args, "bin", None):
             raise PerceptionError("--kind bin needs --bin LxW (the floor's size in cells)")
         if args.unit_mm is not None or args.marker_mm is not None:
-            raise PerceptionError("--unit-mm and --marker-mm are for --kind ore; a bin photo "
-                                  "takes --bin LxW")
+            raise PerceptionError(
+                "--unit-mm and --marker-mm are for --kind ore; a bin photo takes --bin LxW"
+            )
         res = perceive_bin(args.image, args.bin, args.threshold)
     else:
         raise PerceptionError(f"--kind must be ore or bin, not {kind!r}")

@@ -10,8 +10,13 @@ import numpy as np
 
 from ..errors import OrepackError
 
-__all__ = ["Perception", "PerceptionError", "DEFAULT_THRESHOLD", "CONSERVATIVE_THRESHOLD",
-           "draw_label"]
+__all__ = [
+    "Perception",
+    "PerceptionError",
+    "DEFAULT_THRESHOLD",
+    "CONSERVATIVE_THRESHOLD",
+    "draw_label",
+]
 
 #: Default coverage threshold for ore cells: a cell is occupied when the ore covers more than
 #: half of it. This is the unbiased rule: along a straight edge the cells gained and lost
@@ -32,8 +37,9 @@ def draw_label(img: np.ndarray, text: str) -> None:
     (tw, tht), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, fs, th)
     pad = int(6 * fs)
     cv2.rectangle(img, (0, 0), (tw + 2 * pad, tht + base + 2 * pad), (20, 20, 20), -1)
-    cv2.putText(img, text, (pad, pad + tht), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), th,
-                cv2.LINE_AA)
+    cv2.putText(
+        img, text, (pad, pad + tht), cv2.FONT_HERSHEY_SIMPLEX, fs, (255, 255, 255), th, cv2.LINE_AA
+    )
 
 
 class PerceptionError(OrepackError):

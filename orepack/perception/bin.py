@@ -107,15 +107,18 @@ def _fit_quad(contour: np.ndarray) -> tuple[np.ndarray, float] | None:
     lines: list[tuple[int, np.ndarray, np.ndarray]] = []  # (hull position, point, direction)
     for _ln, k, p0, d in edges:
         nrm = np.array([-d[1], d[0]])
-        if any(abs(d @ ld) > math.cos(math.radians(8)) and abs((p0 - lp) @ nrm) < 3 * tol
-               for _, lp, ld in lines):
+        if any(
+            abs(d @ ld) > math.cos(math.radians(8)) and abs((p0 - lp) @ nrm) < 3 * tol
+            for _, lp, ld in lines
+        ):
             continue
         # refit the side on the outline points close to its line
         off = (pts - p0) @ nrm
         sel = np.abs(off) < tol
         if sel.sum() >= 8:
-            vx, vy, x0, y0 = cv2.fitLine(pts[sel].astype(np.float32), cv2.DIST_HUBER, 0,
-                                         0.01, 0.01).ravel()
+            vx, vy, x0, y0 = cv2.fitLine(
+                pts[sel].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01
+            ).ravel()
             q, e = np.array([x0, y0], np.float64), np.array([vx, vy], np.float64)
             if e @ d < 0:
                 e = -e
@@ -177,9 +180,13 @@ def _class_masks(small: np.ndarray) -> list[np.ndarray]:
         cv2.setRNGSeed(k)  # deterministic: the same photo gives the same answer
         _, _, centres = cv2.kmeans(sample, k, None, crit, 2, cv2.KMEANS_PP_CENTERS)
         img_f = px.reshape(small.shape)
-        dist = [cv2.transform(cv2.pow(cv2.subtract(img_f, (float(c[0]), float(c[1]),
-                                                            float(c[2]), 0.0)), 2),
-                              np.ones((1, 3), np.float32)) for c in centres]
+        dist = [
+            cv2.transform(
+                cv2.pow(cv2.subtract(img_f, (float(c[0]), float(c[1]), float(c[2]), 0.0)), 2),
+                np.ones((1, 3), np.float32),
+            )
+            for c in centres
+        ]
         lab_k = np.argmin(np.stack(dist, axis=-1), axis=-1)
         for c in range(k):
             masks.append((lab_k == c).astype(np.uint8))
@@ -192,8 +199,10 @@ def _class_masks(small: np.ndarray) -> list[np.ndarray]:
                 if float(np.linalg.norm(dab)) < 35.0:
                     masks.append(((lab_k == a) | (lab_k == b)).astype(np.uint8))
     ker = np.ones((3, 3), np.uint8)
-    return [cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, ker), cv2.MORPH_CLOSE, ker)
-            for m in masks]
+    return [
+        cv2.morphologyEx(cv2.morphologyEx(m, cv2.MORPH_OPEN, ker), cv2.MORPH_CLOSE, ker)
+        for m in masks
+    ]
 
 
 def _candidates(masks: list[np.ndarray], min_area: float) -> list[_Quad]:
@@ -231,8 +240,10 @@ def _poly_mask(shape: tuple[int, int], corners: np.ndarray) -> np.ndarray:
 def _aspect(c: np.ndarray) -> float:
     """(length of the left/right sides) / (length of the top/bottom sides)."""
     tl, tr, br, bl = c
-    return float((np.linalg.norm(bl - tl) + np.linalg.norm(br - tr))
-                 / (np.linalg.norm(tr - tl) + np.linalg.norm(br - bl)))
+    return float(
+        (np.linalg.norm(bl - tl) + np.linalg.norm(br - tr))
+        / (np.linalg.norm(tr - tl) + np.linalg.norm(br - bl))
+    )
 
 
 def find_bin_floor(img: np.ndarray, bin: tuple[int, int]) -> np.ndarray:
@@ -247,8 +258,15 @@ def find_bin_floor(img: np.ndarray, bin: tuple[int, int]) -> np.ndarray:
 
     def shrink(side: int) -> tuple[np.ndarray, float]:
         f = min(1.0, side / max(h, w))
-        im = cv2.resize(img, (max(1, int(round(w * f))), max(1, int(round(h * f)))),
-                        interpolation=cv2.INTER_AREA) if f < 1 else img.copy()
+        im = (
+            cv2.resize(
+                img,
+                (max(1, int(round(w * f))), max(1, int(round(h * f)))),
+                interpolation=cv2.INTER_AREA,
+            )
+            if f < 1
+            else img.copy()
+        )
         return cv2.GaussianBlur(im, (0, 0), 1.0), f
 
     # find the outline on a coarse copy (colour classes, contours), then place its sides
@@ -261,11 +279,15 @@ def find_bin_floor(img: np.ndarray, bin: tuple[int, int]) -> np.ndarray:
     masks = _class_masks(coarse)
     quads = _candidates(masks, MIN_FLOOR_SHARE * sh * sw)
     want = L / W
-    fits = [q for q in quads if 1 / ASPECT_TOLERANCE <= _aspect(q.corners) / want
-            <= ASPECT_TOLERANCE]
+    fits = [
+        q for q in quads if 1 / ASPECT_TOLERANCE <= _aspect(q.corners) / want <= ASPECT_TOLERANCE
+    ]
     if not fits:
-        swapped = [q for q in quads if 1 / ASPECT_TOLERANCE <= _aspect(q.corners) * want
-                   <= ASPECT_TOLERANCE]
+        swapped = [
+            q
+            for q in quads
+            if 1 / ASPECT_TOLERANCE <= _aspect(q.corners) * want <= ASPECT_TOLERANCE
+        ]
         if swapped and L != W:
             raise PerceptionError(
                 f"bin corners not found for a {L}x{W} bin: the floor in the photo looks "
@@ -355,8 +377,12 @@ def _inner_of_rim(small: np.ndarray, q: _Quad, want: float) -> _Quad:
     h, w = lab.shape[:2]
     band_in = _side_samples(q.corners, -3.0, 40)
     band_out = _side_samples(q.corners, 3.0, 40)
-    ok = ((band_in[..., 0] >= 0) & (band_in[..., 0] < w) & (band_in[..., 1] >= 0)
-          & (band_in[..., 1] < h))
+    ok = (
+        (band_in[..., 0] >= 0)
+        & (band_in[..., 0] < w)
+        & (band_in[..., 1] >= 0)
+        & (band_in[..., 1] < h)
+    )
     if ok.sum(axis=1).min() < 20:
         return q
 
@@ -396,7 +422,8 @@ def _inner_of_rim(small: np.ndarray, q: _Quad, want: float) -> _Quad:
         corners, quality = fit
         area = float(cv2.contourArea(corners.astype(np.float32)))
         if not (0.85 <= quality <= 1.08) or not (
-                1 / ASPECT_TOLERANCE <= _aspect(corners) / want <= ASPECT_TOLERANCE):
+            1 / ASPECT_TOLERANCE <= _aspect(corners) / want <= ASPECT_TOLERANCE
+        ):
             continue
         best = _Quad(corners, quality, area, -1)
     return best or q
@@ -431,8 +458,9 @@ def _refine_with_rim(small: np.ndarray, q: _Quad, want: float) -> _Quad:
     r = int(max(3, round(0.12 * side_len)))
     t = np.linspace(0.06, 0.94, 40)
 
-    def best_shift(p0: np.ndarray, p1: np.ndarray, nrm: np.ndarray, offs: np.ndarray,
-                   a0: float, b0: float) -> tuple[float, float]:
+    def best_shift(
+        p0: np.ndarray, p1: np.ndarray, nrm: np.ndarray, offs: np.ndarray, a0: float, b0: float
+    ) -> tuple[float, float]:
         # candidate lines: the side's ends moved along the normal by (a, b)
         A, B = np.meshgrid(a0 + offs, b0 + offs, indexing="ij")
         A, B = A.ravel(), B.ravel()
@@ -565,8 +593,10 @@ def _refuse_marker(img: np.ndarray, corners: np.ndarray) -> None:
     for c in found or ():
         c = c.reshape(4, 2) + np.array([x0, y0])
         ctr = tuple(float(v) for v in c.mean(axis=0))
-        if (cv2.pointPolygonTest(floor, ctr, False) > 0
-                and cv2.contourArea(c.astype(np.float32)) > 0.2 * area):
+        if (
+            cv2.pointPolygonTest(floor, ctr, False) > 0
+            and cv2.contourArea(c.astype(np.float32)) > 0.2 * area
+        ):
             raise PerceptionError(
                 "bin corners not found: the only floor-like outline is an ArUco marker "
                 "(is this an ore photo? use --kind ore)"
@@ -619,7 +649,8 @@ def _floor_model(
         near = de(flat[sub], floor_lab[None]) < 30.0
         if not near.any():
             return np.repeat(floor_lab[None], L * W, axis=0).reshape(L, W, 3), np.zeros(
-                (L, W), bool)
+                (L, W), bool
+            )
         score = np.where(near, score, -1.0)
     elif rim_lab is not None:
         contrast = np.abs(flat[sub][:, 0] - rim_lab[0]) * (100.0 / 255.0)
@@ -627,8 +658,17 @@ def _floor_model(
     seed = flat[sub][int(np.argmax(score))]
     floor = de(flat, seed[None]) < 12.0
     xx, yy = np.meshgrid(np.linspace(-1, 1, W), np.linspace(-1, 1, L))
-    X = np.stack([np.ones(L * W), xx.ravel(), yy.ravel(), xx.ravel() ** 2, yy.ravel() ** 2,
-                  (xx * yy).ravel()], axis=1)
+    X = np.stack(
+        [
+            np.ones(L * W),
+            xx.ravel(),
+            yy.ravel(),
+            xx.ravel() ** 2,
+            yy.ravel() ** 2,
+            (xx * yy).ravel(),
+        ],
+        axis=1,
+    )
     model = np.repeat(seed[None], L * W, axis=0)
     for _ in range(4):
         # the model's order follows the evidence: few free cells cannot carry a quadratic
@@ -692,15 +732,18 @@ def perceive_bin(
     src = img
     if cell_px > 2 * n:  # anti-alias before sampling the cell at n x n
         src = cv2.GaussianBlur(img, (0, 0), 0.4 * cell_px / n)
-    rect = cv2.warpPerspective(src, Hm, (W * n, L * n), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REPLICATE)
+    rect = cv2.warpPerspective(
+        src, Hm, (W * n, L * n), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+    )
     # a little smoothing: pixel noise down, so the floor/ore split can sit close to the floor
     rect = cv2.GaussianBlur(rect, (0, 0), max(0.8, n / 16))
     lab8 = cv2.cvtColor(rect, cv2.COLOR_BGR2Lab)
     m0, m1 = int(round(0.2 * n)), n - int(round(0.2 * n))
     cells = lab8.reshape(L, n, W, n, 3)[:, m0:m1, :, m0:m1, :].astype(np.float32)
-    cell_lab = np.median(cells.reshape(L, m1 - m0, W, m1 - m0, 3).transpose(0, 2, 1, 3, 4)
-                         .reshape(L, W, -1, 3), axis=2)
+    cell_lab = np.median(
+        cells.reshape(L, m1 - m0, W, m1 - m0, 3).transpose(0, 2, 1, 3, 4).reshape(L, W, -1, 3),
+        axis=2,
+    )
     weights = np.repeat((1.0 + (L - 1 - np.arange(L)) / max(L - 1, 1))[:, None], W, axis=1)
     floor_lab = None
     if floor_color is not None:
@@ -711,8 +754,13 @@ def perceive_bin(
     rim_px = _look_up_colour(img, rim_pts)
     rim_lab = None
     if len(rim_px):
-        rim_lab = cv2.cvtColor(np.median(rim_px, axis=0).astype(np.uint8).reshape(1, 1, 3),
-                               cv2.COLOR_BGR2Lab).reshape(3).astype(np.float32)
+        rim_lab = (
+            cv2.cvtColor(
+                np.median(rim_px, axis=0).astype(np.uint8).reshape(1, 1, 3), cv2.COLOR_BGR2Lab
+            )
+            .reshape(3)
+            .astype(np.float32)
+        )
     model, floor_cells = _floor_model(cell_lab, weights, floor_lab, rim_lab)
     # per-pixel difference from the floor model, in each cell's core
     model_px = np.repeat(np.repeat(model, n, axis=0), n, axis=1)
@@ -725,14 +773,25 @@ def perceive_bin(
     share = (dcore > tau).mean(axis=(1, 3))
     matrix = (share > thr).astype(np.uint8)
     ms = (time.perf_counter() - t_start) * 1000.0
-    info = {"corners": corners.tolist(), "cell_px": cell_px, "threshold": thr, "delta_e": tau,
-            "bin": [L, W]}
+    info = {
+        "corners": corners.tolist(),
+        "cell_px": cell_px,
+        "threshold": thr,
+        "delta_e": tau,
+        "bin": [L, W],
+    }
 
     def make_debug() -> np.ndarray:
         return _draw_bin_debug(img, corners, Hm, matrix, L, W, n, info)
 
-    return Perception(matrix=matrix, ms=ms, kind="bin", coverage=share.astype(np.float32),
-                      info=info, _make_debug=make_debug)
+    return Perception(
+        matrix=matrix,
+        ms=ms,
+        kind="bin",
+        coverage=share.astype(np.float32),
+        info=info,
+        _make_debug=make_debug,
+    )
 
 
 def _draw_bin_debug(img, corners, Hm, matrix, L, W, n, info) -> np.ndarray:
@@ -748,20 +807,41 @@ def _draw_bin_debug(img, corners, Hm, matrix, L, W, n, info) -> np.ndarray:
         for j in range(W):
             if matrix[i, j]:
                 cell = np.array([[j, i], [j + 1, i], [j + 1, i + 1], [j, i + 1]], float) * n
-                cv2.fillConvexPoly(overlay, np.round(px(cell) * 16).astype(np.int32),
-                                   (0, 0, 255), cv2.LINE_AA, 4)
+                cv2.fillConvexPoly(
+                    overlay, np.round(px(cell) * 16).astype(np.int32), (0, 0, 255), cv2.LINE_AA, 4
+                )
     cv2.addWeighted(overlay, 0.3, out, 0.7, 0, dst=out)
     for i in range(L + 1):
         a, b = px(np.array([[0, i * n], [W * n, i * n]], float))
-        cv2.line(out, tuple(np.round(a).astype(int)), tuple(np.round(b).astype(int)),
-                 (0, 220, 255), lw, cv2.LINE_AA)
+        cv2.line(
+            out,
+            tuple(np.round(a).astype(int)),
+            tuple(np.round(b).astype(int)),
+            (0, 220, 255),
+            lw,
+            cv2.LINE_AA,
+        )
     for j in range(W + 1):
         a, b = px(np.array([[j * n, 0], [j * n, L * n]], float))
-        cv2.line(out, tuple(np.round(a).astype(int)), tuple(np.round(b).astype(int)),
-                 (0, 220, 255), lw, cv2.LINE_AA)
+        cv2.line(
+            out,
+            tuple(np.round(a).astype(int)),
+            tuple(np.round(b).astype(int)),
+            (0, 220, 255),
+            lw,
+            cv2.LINE_AA,
+        )
     for k, c in enumerate(corners):
         cv2.circle(out, tuple(np.round(c).astype(int)), 4 * lw + 2, (0, 255, 0), -1, cv2.LINE_AA)
-        cv2.putText(out, "TL TR BR BL".split()[k], tuple(np.round(c).astype(int) + 6),
-                    cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 255, 0), 1, cv2.LINE_AA)
+        cv2.putText(
+            out,
+            "TL TR BR BL".split()[k],
+            tuple(np.round(c).astype(int) + 6),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.5,
+            (0, 255, 0),
+            1,
+            cv2.LINE_AA,
+        )
     draw_label(out, f"bin {L}x{W}, {int(matrix.sum())} occupied")
     return out

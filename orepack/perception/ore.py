@@ -76,8 +76,11 @@ def find_marker(gray: np.ndarray, marker_id: int = MARKER_ID) -> np.ndarray:
     """
     corners, ids, _ = _aruco().detectMarkers(gray)
     found = [] if ids is None else [int(i) for i in ids.ravel()]
-    hits = [c.reshape(4, 2).astype(np.float64) for c, i in zip(corners, found, strict=True)
-            if i == marker_id]
+    hits = [
+        c.reshape(4, 2).astype(np.float64)
+        for c, i in zip(corners, found, strict=True)
+        if i == marker_id
+    ]
     if not hits:
         other = f" (found ids {sorted(set(found))})" if found else ""
         raise PerceptionError(
@@ -145,8 +148,9 @@ def _fit_floor(small_f: np.ndarray, exclude: np.ndarray, degree: int = 2) -> np.
             # ore, and would pull the surface into a halo around the ore
             wgt = cv2.erode(use.reshape(sh, sw).astype(np.uint8), np.ones((3, 3), np.uint8))
             wgt = wgt.astype(np.float32)
-            num = cv2.GaussianBlur(small_f * wgt[:, :, None], (0, 0), sigma,
-                                   borderType=cv2.BORDER_REFLECT)
+            num = cv2.GaussianBlur(
+                small_f * wgt[:, :, None], (0, 0), sigma, borderType=cv2.BORDER_REFLECT
+            )
             den = cv2.GaussianBlur(wgt, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
             model = (num / np.maximum(den, 1e-4)[:, :, None]).reshape(-1, 3)
         res = np.sqrt(((small - model) ** 2).sum(axis=1))
@@ -190,7 +194,11 @@ def _otsu(values: np.ndarray, bins: int = 256) -> float:
 
 
 def _segment(
-    img: np.ndarray, corners: np.ndarray, px_per_mm: float, marker_margin: float, min_contrast: float
+    img: np.ndarray,
+    corners: np.ndarray,
+    px_per_mm: float,
+    marker_margin: float,
+    min_contrast: float,
 ) -> dict[str, Any]:
     """The ore's filled mask and soft mask (float, sub-pixel edge), and diagnostics."""
     h, w = img.shape[:2]
@@ -394,11 +402,22 @@ def perceive_ore(
 
     def warp(origin: np.ndarray, step_mm: float, size: tuple[int, int]) -> np.ndarray:
         # canvas (i, j) centre -> mm (origin + (j+0.5, i+0.5)*step) -> px via A
-        G = np.array([[step_mm, 0, origin[0] + 0.5 * step_mm],
-                      [0, step_mm, origin[1] + 0.5 * step_mm], [0, 0, 1]])
+        G = np.array(
+            [
+                [step_mm, 0, origin[0] + 0.5 * step_mm],
+                [0, step_mm, origin[1] + 0.5 * step_mm],
+                [0, 0, 1],
+            ]
+        )
         M = (np.vstack([A, [0, 0, 1]]) @ G)[:2]
-        return cv2.warpAffine(soft, M, size, flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return cv2.warpAffine(
+            soft,
+            M,
+            size,
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
 
     fine = warp(o, 1.0 / q, (cw, ch))
     cols = np.flatnonzero(fine.max(axis=0) >= 0.5)
@@ -453,8 +472,9 @@ def perceive_ore(
     def make_debug() -> np.ndarray:
         return _draw_ore_debug(img, corners, A, seg["contour"], matrix, coverage, origin, u, info)
 
-    return Perception(matrix=matrix, ms=ms, kind="ore", coverage=coverage, info=info,
-                      _make_debug=make_debug)
+    return Perception(
+        matrix=matrix, ms=ms, kind="ore", coverage=coverage, info=info, _make_debug=make_debug
+    )
 
 
 def _draw_ore_debug(
@@ -479,30 +499,70 @@ def _draw_ore_debug(
         for j in range(w):
             if matrix[i, j]:
                 cell = origin + np.array([[j, i], [j + 1, i], [j + 1, i + 1], [j, i + 1]]) * u
-                cv2.fillConvexPoly(overlay, np.round(px(cell) * 16).astype(np.int32),
-                                   (0, 200, 255), lineType=cv2.LINE_AA, shift=4)
+                cv2.fillConvexPoly(
+                    overlay,
+                    np.round(px(cell) * 16).astype(np.int32),
+                    (0, 200, 255),
+                    lineType=cv2.LINE_AA,
+                    shift=4,
+                )
     cv2.addWeighted(overlay, 0.35, out, 0.65, 0, dst=out)
     lw = max(1, int(round(min(out.shape[:2]) / 500)))
     for i in range(h + 1):
         a, b = px(origin + np.array([[0, i], [w, i]]) * u)
-        cv2.line(out, tuple(np.round(a).astype(int)), tuple(np.round(b).astype(int)),
-                 (0, 160, 255), lw, cv2.LINE_AA)
+        cv2.line(
+            out,
+            tuple(np.round(a).astype(int)),
+            tuple(np.round(b).astype(int)),
+            (0, 160, 255),
+            lw,
+            cv2.LINE_AA,
+        )
     for j in range(w + 1):
         a, b = px(origin + np.array([[j, 0], [j, h]]) * u)
-        cv2.line(out, tuple(np.round(a).astype(int)), tuple(np.round(b).astype(int)),
-                 (0, 160, 255), lw, cv2.LINE_AA)
-    cv2.polylines(out, [contour.reshape(-1, 1, 2).astype(np.int32)], True, (0, 0, 255),
-                  lw + 1, cv2.LINE_AA)
-    cv2.polylines(out, [np.round(corners).astype(np.int32).reshape(-1, 1, 2)], True,
-                  (0, 255, 0), lw + 1, cv2.LINE_AA)
+        cv2.line(
+            out,
+            tuple(np.round(a).astype(int)),
+            tuple(np.round(b).astype(int)),
+            (0, 160, 255),
+            lw,
+            cv2.LINE_AA,
+        )
+    cv2.polylines(
+        out, [contour.reshape(-1, 1, 2).astype(np.int32)], True, (0, 0, 255), lw + 1, cv2.LINE_AA
+    )
+    cv2.polylines(
+        out,
+        [np.round(corners).astype(np.int32).reshape(-1, 1, 2)],
+        True,
+        (0, 255, 0),
+        lw + 1,
+        cv2.LINE_AA,
+    )
     # marker axes: x (columns) red-ish, y (rows) blue-ish, each one marker side long
     S = info["marker_mm"]
     o, ax, ay = px(np.array([[0.0, 0.0], [S, 0.0], [0.0, S]]))
-    cv2.arrowedLine(out, tuple(np.round(o).astype(int)), tuple(np.round(ax).astype(int)),
-                    (60, 60, 255), lw + 1, cv2.LINE_AA, tipLength=0.15)
-    cv2.arrowedLine(out, tuple(np.round(o).astype(int)), tuple(np.round(ay).astype(int)),
-                    (255, 120, 60), lw + 1, cv2.LINE_AA, tipLength=0.15)
-    text = (f"ore {h}x{w} cells @ {u:g} mm, {int(matrix.sum())} occupied, "
-            f"t={info['threshold']:g}, {info['px_per_mm']:.2f} px/mm")
+    cv2.arrowedLine(
+        out,
+        tuple(np.round(o).astype(int)),
+        tuple(np.round(ax).astype(int)),
+        (60, 60, 255),
+        lw + 1,
+        cv2.LINE_AA,
+        tipLength=0.15,
+    )
+    cv2.arrowedLine(
+        out,
+        tuple(np.round(o).astype(int)),
+        tuple(np.round(ay).astype(int)),
+        (255, 120, 60),
+        lw + 1,
+        cv2.LINE_AA,
+        tipLength=0.15,
+    )
+    text = (
+        f"ore {h}x{w} cells @ {u:g} mm, {int(matrix.sum())} occupied, "
+        f"t={info['threshold']:g}, {info['px_per_mm']:.2f} px/mm"
+    )
     draw_label(out, text)
     return out

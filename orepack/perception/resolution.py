@@ -45,9 +45,16 @@ def resolution_study(
     """
     outline = rock_outline(seed, size_mm)
     rng = np.random.default_rng(seed)
-    photo, _ = synth_ore_photo(np.ones((1, 1), np.uint8), 40.0, marker_mm, rng,
-                               outline_mm=outline, roll_deg=4.0, tilt_deg=1.0,
-                               fill=(0.8, 0.8))
+    photo, _ = synth_ore_photo(
+        np.ones((1, 1), np.uint8),
+        40.0,
+        marker_mm,
+        rng,
+        outline_mm=outline,
+        roll_deg=4.0,
+        tilt_deg=1.0,
+        fill=(0.8, 0.8),
+    )
     area = _polygon_area(outline)
     rows = []
     first = None
@@ -57,26 +64,36 @@ def resolution_study(
         first = first or p
         ex, _ = rasterize_outline(outline / u, DEFAULT_THRESHOLD)
         exc, _ = rasterize_outline(outline / u, CONSERVATIVE_THRESHOLD)
-        rows.append({
-            "unit_mm": float(u),
-            "shape": list(p.matrix.shape),
-            "cells": int(p.matrix.sum()),
-            "area_error": float(p.matrix.sum() * u * u / area - 1),
-            "area_error_conservative": float(pc.matrix.sum() * u * u / area - 1),
-            "exact_area_error": float(ex.sum() * u * u / area - 1),
-            "exact_area_error_conservative": float(exc.sum() * u * u / area - 1),
-            "matrix": p.matrix,
-            "matrix_conservative": pc.matrix,
-            "offset": p.info["grid_offset_cells"],
-            "offset_conservative": pc.info["grid_offset_cells"],
-            "ms": p.ms,
-        })
-    return {"photo": photo, "outline_mm": outline, "true_area_mm2": area, "rows": rows,
-            "perception": first}
+        rows.append(
+            {
+                "unit_mm": float(u),
+                "shape": list(p.matrix.shape),
+                "cells": int(p.matrix.sum()),
+                "area_error": float(p.matrix.sum() * u * u / area - 1),
+                "area_error_conservative": float(pc.matrix.sum() * u * u / area - 1),
+                "exact_area_error": float(ex.sum() * u * u / area - 1),
+                "exact_area_error_conservative": float(exc.sum() * u * u / area - 1),
+                "matrix": p.matrix,
+                "matrix_conservative": pc.matrix,
+                "offset": p.info["grid_offset_cells"],
+                "offset_conservative": pc.info["grid_offset_cells"],
+                "ms": p.ms,
+            }
+        )
+    return {
+        "photo": photo,
+        "outline_mm": outline,
+        "true_area_mm2": area,
+        "rows": rows,
+        "perception": first,
+    }
 
 
-def plot_resolution_study(study: dict[str, Any], path: str | Path,
-                          show_units: tuple[float, ...] = (10.0, 20.0, 40.0, 60.0)) -> Path:
+def plot_resolution_study(
+    study: dict[str, Any],
+    path: str | Path,
+    show_units: tuple[float, ...] = (10.0, 20.0, 40.0, 60.0),
+) -> Path:
     """Draw the study as a PNG: the rock with its cells at a few unit lengths, then the area
     error and the matrix size against the unit length."""
     import matplotlib
@@ -103,49 +120,88 @@ def plot_resolution_study(study: dict[str, Any], path: str | Path,
         m, mc = r["matrix"], r["matrix_conservative"]
         full = {(i + orr, j + oc) for i, j in zip(*np.nonzero(m), strict=True)}
         for i, j in sorted(full):
-            ax.add_patch(Rectangle((j * u, i * u), u, u, facecolor="#f4a259", edgecolor="#8c4a12",
-                                   lw=0.6))
+            ax.add_patch(
+                Rectangle((j * u, i * u), u, u, facecolor="#f4a259", edgecolor="#8c4a12", lw=0.6)
+            )
         for i, j in zip(*np.nonzero(mc), strict=True):
             if (i + crr, j + cc) not in full:
-                ax.add_patch(Rectangle(((j + cc) * u, (i + crr) * u), u, u, facecolor="none",
-                                       edgecolor="#3b6ea5", lw=0.8, ls="--"))
-        ax.add_patch(Polygon(outline - outline.min(axis=0), closed=True, fill=False, ec="k",
-                             lw=1.2))
+                ax.add_patch(
+                    Rectangle(
+                        ((j + cc) * u, (i + crr) * u),
+                        u,
+                        u,
+                        facecolor="none",
+                        edgecolor="#3b6ea5",
+                        lw=0.8,
+                        ls="--",
+                    )
+                )
+        ax.add_patch(
+            Polygon(outline - outline.min(axis=0), closed=True, fill=False, ec="k", lw=1.2)
+        )
         ext = outline.max(axis=0) - outline.min(axis=0)
         ax.set_xlim(-u * 0.2, max(ext[0], (mc.shape[1] + cc) * u) + u * 0.2)
         ax.set_ylim(max(ext[1], (mc.shape[0] + crr) * u) + u * 0.2, -u * 0.2)
         ax.set_aspect("equal")
         ax.set_xticks([])
         ax.set_yticks([])
-        ax.set_title(f"{u:g} mm: {m.shape[0]}x{m.shape[1]}, err {100 * r['area_error']:+.1f}%",
-                     fontsize=9)
+        ax.set_title(
+            f"{u:g} mm: {m.shape[0]}x{m.shape[1]}, err {100 * r['area_error']:+.1f}%", fontsize=9
+        )
     units = np.array([r["unit_mm"] for r in rows])
     axe = fig.add_subplot(gs[1, : (len(shown) + 1) // 2 + 1])
     axe.axhline(0, color="k", lw=0.6)
-    axe.plot(units, [100 * r["area_error"] for r in rows], "o-", color="#d9822b",
-             label="photo, threshold 0.5")
-    axe.plot(units, [100 * r["exact_area_error"] for r in rows], ":", color="#d9822b",
-             label="exact outline, 0.5")
-    axe.plot(units, [100 * r["area_error_conservative"] for r in rows], "s-", color="#3b6ea5",
-             label="photo, conservative 0.0")
-    axe.plot(units, [100 * r["exact_area_error_conservative"] for r in rows], ":",
-             color="#3b6ea5", label="exact outline, 0.0")
+    axe.plot(
+        units,
+        [100 * r["area_error"] for r in rows],
+        "o-",
+        color="#d9822b",
+        label="photo, threshold 0.5",
+    )
+    axe.plot(
+        units,
+        [100 * r["exact_area_error"] for r in rows],
+        ":",
+        color="#d9822b",
+        label="exact outline, 0.5",
+    )
+    axe.plot(
+        units,
+        [100 * r["area_error_conservative"] for r in rows],
+        "s-",
+        color="#3b6ea5",
+        label="photo, conservative 0.0",
+    )
+    axe.plot(
+        units,
+        [100 * r["exact_area_error_conservative"] for r in rows],
+        ":",
+        color="#3b6ea5",
+        label="exact outline, 0.0",
+    )
     axe.set_xlabel("unit standard length (mm per cell)")
     axe.set_ylabel("area error of the matrix (%)")
     axe.legend(fontsize=8)
     axe.grid(alpha=0.3)
-    axs = fig.add_subplot(gs[1, (len(shown) + 1) // 2 + 1:])
+    axs = fig.add_subplot(gs[1, (len(shown) + 1) // 2 + 1 :])
     axs.plot(units, [r["shape"][0] * r["shape"][1] for r in rows], "o-", color="#555")
     axs.set_yscale("log")
     axs.set_xlabel("unit standard length (mm per cell)")
     axs.set_ylabel("matrix size h x w (cells, log)")
     for r in rows:
-        axs.annotate(f"{r['shape'][0]}x{r['shape'][1]}", (r["unit_mm"], r["shape"][0] * r["shape"][1]),
-                     fontsize=7, textcoords="offset points", xytext=(3, 3))
+        axs.annotate(
+            f"{r['shape'][0]}x{r['shape'][1]}",
+            (r["unit_mm"], r["shape"][0] * r["shape"][1]),
+            fontsize=7,
+            textcoords="offset points",
+            xytext=(3, 3),
+        )
     axs.grid(alpha=0.3)
-    fig.suptitle(f"Resolution study: a {outline.max(axis=0)[0]:.0f}x{outline.max(axis=0)[1]:.0f} "
-                 f"mm rock ({study['true_area_mm2'] / 100:.0f} cm²) at several unit lengths",
-                 fontsize=11)
+    fig.suptitle(
+        f"Resolution study: a {outline.max(axis=0)[0]:.0f}x{outline.max(axis=0)[1]:.0f} "
+        f"mm rock ({study['true_area_mm2'] / 100:.0f} cm²) at several unit lengths",
+        fontsize=11,
+    )
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

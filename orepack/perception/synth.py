@@ -91,11 +91,13 @@ def _pick_colour(
     away = np.array([_lab(a) for a in away_from]).reshape(-1, 3)
     for _ in range(8):
         # 32 candidates at a time, converted to Lab in one call
-        base = np.array([palette[names[int(i)]] for i in rng.integers(len(names), size=32)],
-                        dtype=np.float64)
+        base = np.array(
+            [palette[names[int(i)]] for i in rng.integers(len(names), size=32)], dtype=np.float64
+        )
         cand = np.clip(base + rng.normal(0, jitter, base.shape), 5, 250).astype(int)
-        lab = cv2.cvtColor(cand.astype(np.float32).reshape(1, -1, 3) / 255.0,
-                           cv2.COLOR_BGR2Lab).reshape(-1, 3)
+        lab = cv2.cvtColor(
+            cand.astype(np.float32).reshape(1, -1, 3) / 255.0, cv2.COLOR_BGR2Lab
+        ).reshape(-1, 3)
         d = np.linalg.norm(lab[:, None, :] - away[None, :, :], axis=2).min(axis=1)
         ok = np.flatnonzero(d >= min_de)
         if ok.size:
@@ -175,8 +177,13 @@ def _wobble(p: np.ndarray, amp: float, rng: np.random.Generator) -> np.ndarray:
     total = s[-1]
     n = max(16, int(total / 0.08))
     t = np.linspace(0, total, n, endpoint=False)
-    q = np.stack([np.interp(t, s, np.append(p[:, 0], p[0, 0])),
-                  np.interp(t, s, np.append(p[:, 1], p[0, 1]))], axis=1)
+    q = np.stack(
+        [
+            np.interp(t, s, np.append(p[:, 0], p[0, 0])),
+            np.interp(t, s, np.append(p[:, 1], p[0, 1])),
+        ],
+        axis=1,
+    )
     nxt = np.roll(q, -1, axis=0) - np.roll(q, 1, axis=0)
     normal = np.stack([nxt[:, 1], -nxt[:, 0]], axis=1)
     normal /= np.linalg.norm(normal, axis=1, keepdims=True) + 1e-12
@@ -490,13 +497,15 @@ def synth_ore_photo(
     img *= 1 + 0.03 * _smooth_noise(rng, (H, W), 40)[:, :, None]  # cloth/paper grain
 
     # ore: colour, texture (blotches and veins), anti-aliased edge
-    for pl, colour in [(poly, ore_c)] + [(e, _pick_colour(rng, ORE_COLOURS, [floor_c], 30.0))
-                                         for e in extras]:
+    for pl, colour in [(poly, ore_c)] + [
+        (e, _pick_colour(rng, ORE_COLOURS, [floor_c], 30.0)) for e in extras
+    ]:
         alpha = np.zeros((H, W), np.uint8)
         _fill(alpha, cam, pl)
         a = alpha.astype(np.float32) / 255.0
-        tex = 1 + texture * (_smooth_noise(rng, (H, W), 60) * 0.7
-                             + rng.normal(0, 0.5, (H, W)).astype(np.float32))
+        tex = 1 + texture * (
+            _smooth_noise(rng, (H, W), 60) * 0.7 + rng.normal(0, 0.5, (H, W)).astype(np.float32)
+        )
         tex = np.clip(tex, 0.6, 1.4)
         ore_img = np.array(colour, np.float32)[None, None, :] * tex[:, :, None]
         img = img * (1 - a[:, :, None]) + ore_img * a[:, :, None]
@@ -521,8 +530,12 @@ def synth_ore_photo(
     img = np.clip(img, 0, 255)
     out = _finish(rng, img, gradient, vignette, tint, blur, noise, jpeg)
     if info is not None:
-        info.update(outline_mm=poly, floor=floor_c, ore_colour=ore_c,
-                    px_per_mm=float(math.sqrt(abs(np.linalg.det(cam.H[:2, :2])))))
+        info.update(
+            outline_mm=poly,
+            floor=floor_c,
+            ore_colour=ore_c,
+            px_per_mm=float(math.sqrt(abs(np.linalg.det(cam.H[:2, :2])))),
+        )
     return out, truth
 
 
@@ -646,8 +659,16 @@ def synth_bin_photo(
     if wall_cells is None:
         wall_cells = (max(0.4, 0.025 * max(L, W)), max(0.6, 0.07 * max(L, W)))
     t = rng.uniform(*wall_cells)
-    cam = _camera(rng, np.array([-t, -t]), np.array([W + t, L + t]), size, fill,
-                  roll_deg, tilt_deg, camera_height_cells)
+    cam = _camera(
+        rng,
+        np.array([-t, -t]),
+        np.array([W + t, L + t]),
+        size,
+        fill,
+        roll_deg,
+        tilt_deg,
+        camera_height_cells,
+    )
     Wpx, Hpx = size
     img = np.empty((Hpx, Wpx, 3), np.float32)
     img[:] = np.array(ground, np.float32)
@@ -691,8 +712,9 @@ def synth_bin_photo(
 def _inset_outline(cells: np.ndarray, inset: float) -> list[np.ndarray]:
     """Outlines (cell units, x=col, y=row) of the pieces of ``cells`` shrunk by ``inset``."""
     k = 20
-    big = cv2.resize(cells, (cells.shape[1] * k, cells.shape[0] * k),
-                     interpolation=cv2.INTER_NEAREST)
+    big = cv2.resize(
+        cells, (cells.shape[1] * k, cells.shape[0] * k), interpolation=cv2.INTER_NEAREST
+    )
     r = int(round(inset * k))
     if r > 0:
         big = cv2.erode(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))

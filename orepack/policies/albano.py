@@ -72,8 +72,10 @@ class AlbanoSearch:
     def counts(self, bins: torch.Tensor, chunk: int = 64) -> torch.Tensor:
         """``(B, N*4, L, W)`` overlap counts (chunked to bound memory)."""
         return torch.cat(
-            [overlap_counts(bins[i : i + chunk], self.kernels, shared=True)
-             for i in range(0, bins.shape[0], chunk)]
+            [
+                overlap_counts(bins[i : i + chunk], self.kernels, shared=True)
+                for i in range(0, bins.shape[0], chunk)
+            ]
         )
 
     def waste(self, bins: torch.Tensor, counts: torch.Tensor) -> torch.Tensor:
@@ -129,8 +131,8 @@ class AlbanoSearch:
         )[:width]
         sel = torch.tensor(order)
         hist = [
-            beam.history[int(par[i])] + [(int(t[i]), int(k[i]), int(x[par[i], rot[i]]),
-                                          int(y[par[i], rot[i]]))]
+            beam.history[int(par[i])]
+            + [(int(t[i]), int(k[i]), int(x[par[i], rot[i]]), int(y[par[i], rot[i]]))]
             for i in order
         ]
         return _Beam(bins[sel], counts[sel], waste[sel], hist), terminal
@@ -143,7 +145,10 @@ class AlbanoSearch:
         return _Beam(b, c, self.waste(b, c), [[]])
 
     def search(
-        self, beam: _Beam, width: int, time_limit: float | None = None,
+        self,
+        beam: _Beam,
+        width: int,
+        time_limit: float | None = None,
         max_nodes: int | None = None,
     ) -> tuple[torch.Tensor, list[tuple[int, int, int, int]], dict]:
         """Run the beam search from ``beam``; returns the best terminal bin, its history and
@@ -171,10 +176,17 @@ class AlbanoSearch:
                 nodes += nxt.bins.shape[0]
                 depth += 1
             cur = nxt
-        return best_bin, best_hist, {
-            "depth": depth, "nodes": nodes, "time_cut": cut, "width": width,
-            "search_s": time.perf_counter() - t0,
-        }
+        return (
+            best_bin,
+            best_hist,
+            {
+                "depth": depth,
+                "nodes": nodes,
+                "time_cut": cut,
+                "width": width,
+                "search_s": time.perf_counter() - t0,
+            },
+        )
 
 
 def solve_albano(
@@ -217,8 +229,11 @@ def solve_albano(
             best, hist, stats = s.search(s.root(), w, time_limit, max_nodes)
             runs.append((float(best.sum()), -w, best, hist, stats))
     fill, _, best, hist, stats = max(runs, key=lambda r: (r[0], r[1]))
-    stats = {**stats, "runs": {r[4]["width"]: r[0] / (L * W) for r in runs},
-             "time_cut_any": any(r[4]["time_cut"] for r in runs)}
+    stats = {
+        **stats,
+        "runs": {r[4]["width"]: r[0] / (L * W) for r in runs},
+        "time_cut_any": any(r[4]["time_cut"] for r in runs),
+    }
     placements = [Placement(pool[t].id, k, x, y) for (t, k, x, y) in hist]
     return Plan(
         method="albano",
@@ -271,10 +286,14 @@ class AlbanoPolicy:
         board = np.asarray(obs["bin"], np.float32)
         L, W = board.shape
         if (L, W) != tuple(self.bin):
-            raise OrepackError(f"policy 'albano' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}")
+            raise OrepackError(
+                f"policy 'albano' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
+            )
         ids = [o.id for o in self.pool]
         if info.get("ore") not in ids:
-            raise OrepackError(f"ore {info.get('ore')!r} is not in the pool the policy was built for")
+            raise OrepackError(
+                f"ore {info.get('ore')!r} is not in the pool the policy was built for"
+            )
         acts = np.flatnonzero(mask)
         if len(acts) == 0:
             return Decision(action=0)
@@ -302,13 +321,21 @@ class AlbanoPolicy:
         n = len(acts)
         bins = place_batched(
             torch.from_numpy(board)[None].expand(n, L, W),
-            s.bank.kernels[t][None].expand(n, -1, -1, -1), k, x, y,
+            s.bank.kernels[t][None].expand(n, -1, -1, -1),
+            k,
+            x,
+            y,
         )
         counts = s.counts(bins)
         waste = s.waste(bins, counts)
         order = sorted(range(n), key=lambda i: (int(waste[i]), i))[: self.beam]
         sel = torch.tensor(order)
-        beam = _Beam(bins[sel], counts[sel], waste[sel], [[(t, int(k[i]), int(x[i]), int(y[i]))] for i in order])
+        beam = _Beam(
+            bins[sel],
+            counts[sel],
+            waste[sel],
+            [[(t, int(k[i]), int(x[i]), int(y[i]))] for i in order],
+        )
         _, hist, _ = s.search(beam, self.beam, self.time_limit)
         return hist, waste
 

@@ -348,10 +348,14 @@ class ToledoPolicy:
         board = np.asarray(obs["bin"]).astype(np.uint8)
         L, W = board.shape
         if (L, W) != tuple(self.bin):
-            raise OrepackError(f"policy 'toledo' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}")
+            raise OrepackError(
+                f"policy 'toledo' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
+            )
         ids = [o.id for o in self.pool]
         if info.get("ore") not in ids:
-            raise OrepackError(f"ore {info.get('ore')!r} is not in the pool the policy was built for")
+            raise OrepackError(
+                f"ore {info.get('ore')!r} is not in the pool the policy was built for"
+            )
         t = ids.index(info["ore"])
         land = landing_rows(board, self.pool[t].matrix)
         acts = np.flatnonzero(mask)
@@ -364,11 +368,24 @@ class ToledoPolicy:
 
             self._albano = AlbanoPolicy(self.library, self.instance, self.bin, beam=2)
         hist, _ = self._albano.best_history(board, t, acts)
-        hint = Plan("albano", self.library.name, self.instance, (L, W),
-                    [Placement(ids[h[0]], h[1], h[2], h[3]) for h in hist], 0.0, 0.0)
+        hint = Plan(
+            "albano",
+            self.library.name,
+            self.instance,
+            (L, W),
+            [Placement(ids[h[0]], h[1], h[2], h[3]) for h in hist],
+            0.0,
+            0.0,
+        )
         plan = solve_toledo(
-            self.library, self.instance, self.bin, self.time_limit, seed=self.seed,
-            occupied=board, force=force, hint=hint,
+            self.library,
+            self.instance,
+            self.bin,
+            self.time_limit,
+            seed=self.seed,
+            occupied=board,
+            force=force,
+            hint=hint,
         )
         by_pos = {(k, x, y): k * W + y for (_, k, x, y) in force}
         for p in plan.placements:
@@ -377,7 +394,9 @@ class ToledoPolicy:
                 scores = np.full(4 * W, -np.inf)
                 scores[acts] = 0.0
                 scores[a] = plan.pd
-                return Decision(action=a, scores=scores, extra={"plan_pd": plan.pd, "bound": plan.bound})
+                return Decision(
+                    action=a, scores=scores, extra={"plan_pd": plan.pd, "bound": plan.bound}
+                )
         return Decision(action=int(acts[0]))  # solver found nothing in time: first allowed
 
 

@@ -56,7 +56,9 @@ class OreScorer:
         y = np.tile(np.arange(W), 4)
         return landing.reshape(-1).astype(np.int64) * (4 * W) + (W - 1 - y) * 4 + (3 - k)
 
-    def terms(self, bins: np.ndarray, ore: np.ndarray, landing: np.ndarray) -> dict[str, torch.Tensor]:
+    def terms(
+        self, bins: np.ndarray, ore: np.ndarray, landing: np.ndarray
+    ) -> dict[str, torch.Tensor]:
         """Reward terms of every action, ``(B, 4W)`` each, for B bins (``(B, L, W)``) and
         their ``(B, 4, W)`` landing rows of the same ore."""
         bank = self.bank(ore)
@@ -82,7 +84,9 @@ class _Heuristic:
     def reset(self, seed: int | None = None) -> None:
         pass
 
-    def scores(self, obs: dict[str, np.ndarray], info: dict[str, Any], landing: np.ndarray) -> np.ndarray:
+    def scores(
+        self, obs: dict[str, np.ndarray], info: dict[str, Any], landing: np.ndarray
+    ) -> np.ndarray:
         raise NotImplementedError
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:

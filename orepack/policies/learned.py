@@ -173,8 +173,15 @@ def embedded_models(models_dir: Path | None = None) -> list[dict]:
         if meta.get("format") != "orepack-checkpoint" or not j.with_suffix(".safetensors").exists():
             continue
         env = meta.get("env", {})
-        out.append({"path": j, "algo": meta.get("algo"), "library": env.get("library"),
-                    "bin": tuple(env.get("bin", (0, 0))), "mode": env.get("mode")})
+        out.append(
+            {
+                "path": j,
+                "algo": meta.get("algo"),
+                "library": env.get("library"),
+                "bin": tuple(env.get("bin", (0, 0))),
+                "mode": env.get("mode"),
+            }
+        )
     return out
 
 
@@ -203,8 +210,10 @@ def default_checkpoint(
     playable = [m for m in models if m["mode"] == mode or m["mode"] == "op1s"]
     if not playable:
         have = ", ".join(sorted({m["mode"] for m in models}))
-        raise OrepackError(f"no embedded {algo} model plays {mode} (they play {have}); "
-                           f"train one with: orepack train --algo {algo} --mode {mode} ...")
+        raise OrepackError(
+            f"no embedded {algo} model plays {mode} (they play {have}); "
+            f"train one with: orepack train --algo {algo} --mode {mode} ..."
+        )
     target = bin
     if target is None:
         try:
@@ -221,7 +230,9 @@ def default_checkpoint(
     note = f"{algo}: using embedded model {best['path'].stem} (trained on {best['library']} {L}x{W}, {best['mode']})"
     why = []
     if best["library"] != library_name:
-        why.append(f"no {algo} default for library {library_name!r} plays {mode}; nearest by bin size")
+        why.append(
+            f"no {algo} default for library {library_name!r} plays {mode}; nearest by bin size"
+        )
     if best["mode"] != mode:
         why.append(f"no {mode} {algo} default; the {best['mode']} model ignores the next ore")
     if target and tuple(best["bin"]) != tuple(target):

@@ -59,8 +59,16 @@ def train(
         raise OrepackError(f"mode must be op1s or op2s, not {mode!r}")
     size = parse_bin(bin) if bin is not None else None
     dev = str(resolve_device(device))
-    common = dict(library=library, instance=instance, bin=size, mode=mode, total_steps=int(steps),
-                  seed=int(seed), device=dev, **overrides)
+    common = dict(
+        library=library,
+        instance=instance,
+        bin=size,
+        mode=mode,
+        total_steps=int(steps),
+        seed=int(seed),
+        device=dev,
+        **overrides,
+    )
     lib_name = Path(library).stem if str(library).endswith(".json") else str(library)
     name = name or f"{algo}-{lib_name}-{mode}"
     if algo == "mwrl":
@@ -73,7 +81,12 @@ def train(
         from .dqn import DQNConfig as Config
         from .dqn import train_dqn as run
 
-        variant = {"dqn": "qlearning", "qlearning": "qlearning", "ddqn": "double", "dueling": "dueling"}[algo]
+        variant = {
+            "dqn": "qlearning",
+            "qlearning": "qlearning",
+            "ddqn": "double",
+            "dueling": "dueling",
+        }[algo]
         common["variant"] = variant
     try:
         cfg = Config(**common)
@@ -89,8 +102,17 @@ def cli_train(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     extra = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
     res = train(
-        args.algo, args.mode, args.library, args.instance, args.bin, args.steps, args.seed,
-        args.device, args.out, progress=sys.stderr.isatty(), **extra,
+        args.algo,
+        args.mode,
+        args.library,
+        args.instance,
+        args.bin,
+        args.steps,
+        args.seed,
+        args.device,
+        args.out,
+        progress=sys.stderr.isatty(),
+        **extra,
     )
     meta = res["meta"]
     print(f"trained {args.algo} ({args.mode}) for {meta['steps']} steps in {meta['wall_time_s']} s")

@@ -22,17 +22,26 @@ class ObsStore:
         device: where the storage lives.
     """
 
-    _DTYPES = {"bin": torch.uint8, "nfm": torch.float16, "next_nfm": torch.float16,
-               "ore": torch.uint8, "action_mask": torch.bool}
+    _DTYPES = {
+        "bin": torch.uint8,
+        "nfm": torch.float16,
+        "next_nfm": torch.float16,
+        "ore": torch.uint8,
+        "action_mask": torch.bool,
+    }
 
-    def __init__(self, capacity: int, example: dict[str, torch.Tensor], device: torch.device | str = "cpu"):
+    def __init__(
+        self, capacity: int, example: dict[str, torch.Tensor], device: torch.device | str = "cpu"
+    ):
         self.capacity = int(capacity)
         self.data = {
             k: torch.zeros((self.capacity, *v.shape[1:]), dtype=self._DTYPES[k], device=device)
             for k, v in example.items()
         }
 
-    def put(self, idx: torch.Tensor, obs: dict[str, torch.Tensor], rows: torch.Tensor | None = None) -> None:
+    def put(
+        self, idx: torch.Tensor, obs: dict[str, torch.Tensor], rows: torch.Tensor | None = None
+    ) -> None:
         """Write ``obs`` (rows ``rows`` of it, default all) into slots ``idx``."""
         for k, store in self.data.items():
             v = obs[k] if rows is None else obs[k][rows]

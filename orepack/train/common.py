@@ -58,8 +58,12 @@ def init_from(net: torch.nn.Module, path: str | Path | None) -> None:
     from ..checkpoints import load_checkpoint
 
     c = load_checkpoint(path)
-    if type(c.net) is not type(net) or getattr(c.net, "dueling", None) != getattr(net, "dueling", None):
-        raise OrepackError(f"--init {path}: a {c.meta['head']} checkpoint cannot start this learner")
+    if type(c.net) is not type(net) or getattr(c.net, "dueling", None) != getattr(
+        net, "dueling", None
+    ):
+        raise OrepackError(
+            f"--init {path}: a {c.meta['head']} checkpoint cannot start this learner"
+        )
     if c.net.cfg != net.cfg:
         raise OrepackError(f"--init {path}: its network config {c.net.cfg} differs from {net.cfg}")
     net.load_state_dict(c.net.state_dict())
@@ -158,8 +162,19 @@ class RunLog:
         progress: show the rich progress bar (off in tests).
     """
 
-    FIELDS = ("step", "time_s", "steps_per_s", "mean_reward", "mean_pd", "dangerous_rate",
-              "episodes", "policy_loss", "value_loss", "entropy", "eval_pd")
+    FIELDS = (
+        "step",
+        "time_s",
+        "steps_per_s",
+        "mean_reward",
+        "mean_pd",
+        "dangerous_rate",
+        "episodes",
+        "policy_loss",
+        "value_loss",
+        "entropy",
+        "eval_pd",
+    )
 
     def __init__(self, out: Path, name: str, total: int, progress: bool = True):
         self.path = Path(out) / f"{name}.csv"
@@ -180,8 +195,11 @@ class RunLog:
             )
 
             self._bar = Progress(
-                TextColumn(f"[bold]{name}"), BarColumn(), MofNCompleteColumn(),
-                TextColumn("{task.fields[stats]}"), TimeRemainingColumn(),
+                TextColumn(f"[bold]{name}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[stats]}"),
+                TimeRemainingColumn(),
             )
             self._bar.start()
             self._task = self._bar.add_task(name, total=total, stats="")
@@ -194,9 +212,11 @@ class RunLog:
         self._w.writerow({k: (round(v, 6) if isinstance(v, float) else v) for k, v in row.items()})
         self._f.flush()
         if self._bar is not None:
-            stats = (f"{sps:6.0f} steps/s  r {row.get('mean_reward', 0):+.3f}  "
-                     f"PD {row.get('mean_pd', float('nan')):.3f}  "
-                     f"danger {row.get('dangerous_rate', 0):.3f}")
+            stats = (
+                f"{sps:6.0f} steps/s  r {row.get('mean_reward', 0):+.3f}  "
+                f"PD {row.get('mean_pd', float('nan')):.3f}  "
+                f"danger {row.get('dangerous_rate', 0):.3f}"
+            )
             self._bar.update(self._task, completed=step, stats=stats)
         return row
 
@@ -295,9 +315,18 @@ class PeriodicEval:
         episodes: seeded episodes (seeds 0..episodes-1, as in ``evaluate``).
     """
 
-    def __init__(self, every: int, library: str, instance: str | None, mode: str,
-                 bin: tuple[int, int] | None, episodes: int = 10, use_nfm: bool = True,
-                 q: bool = False, device: torch.device | str = "cpu"):
+    def __init__(
+        self,
+        every: int,
+        library: str,
+        instance: str | None,
+        mode: str,
+        bin: tuple[int, int] | None,
+        episodes: int = 10,
+        use_nfm: bool = True,
+        q: bool = False,
+        device: torch.device | str = "cpu",
+    ):
         self.every, self.next = int(every), int(every)
         self.args = (library, [instance], mode, bin)
         self.kw = dict(episodes=episodes, seed=0, use_nfm=use_nfm, device=device)

@@ -110,7 +110,9 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
     dev = torch.device(cfg.device)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
     net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
-    engine = PackEngine(cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev)
+    engine = PackEngine(
+        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
+    )
     engine.reset([cfg.seed * 100_003 + i for i in range(cfg.num_envs)])
     q = QNetwork(net_cfg, dueling=cfg.variant == "dueling")
     init_from(q, cfg.init)
@@ -129,8 +131,16 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
     write, filled = 0, 0
 
     eval_on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
-    periodic = PeriodicEval(cfg.eval_every, cfg.library, eval_on, cfg.mode, (engine.L, engine.W),
-                            use_nfm=net_cfg.use_nfm, q=True, device=dev)
+    periodic = PeriodicEval(
+        cfg.eval_every,
+        cfg.library,
+        eval_on,
+        cfg.mode,
+        (engine.L, engine.W),
+        use_nfm=net_cfg.use_nfm,
+        q=True,
+        device=dev,
+    )
     stats = EpisodeStats()
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
     step, it, grad_steps = 0, 0, 0
@@ -139,7 +149,9 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
     while step < cfg.total_steps:
         it += 1
         # ------------------------------------------------------------ act epsilon-greedily, unmasked
-        eps = cfg.eps_start + (cfg.eps_end - cfg.eps_start) * min(1.0, step / (cfg.eps_fraction * cfg.total_steps))
+        eps = cfg.eps_start + (cfg.eps_end - cfg.eps_start) * min(
+            1.0, step / (cfg.eps_fraction * cfg.total_steps)
+        )
         with torch.no_grad():
             greedy = q(obs).argmax(-1)
         explore = torch.rand(engine.B, generator=gen).to(dev) < eps
@@ -182,15 +194,25 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
             torch.nn.utils.clip_grad_norm_(q.parameters(), cfg.max_grad_norm)
             opt.step()
             grad_steps += 1
-            losses = {"policy_loss": float("nan"), "value_loss": loss.item(), "entropy": float("nan")}
+            losses = {
+                "policy_loss": float("nan"),
+                "value_loss": loss.item(),
+                "entropy": float("nan"),
+            }
             if target is not q and grad_steps % cfg.target_update == 0:
                 target.load_state_dict(q.state_dict())
 
         # ------------------------------------------------------------ log
         if log is not None and (it % 20 == 0 or step >= cfg.total_steps):
-            log.log(step, mean_reward=float(np.mean(rewards)), mean_pd=stats.mean_pd,
-                    dangerous_rate=stats.take_dangerous_rate(), episodes=stats.episodes,
-                    eval_pd=periodic(step, q), **losses)
+            log.log(
+                step,
+                mean_reward=float(np.mean(rewards)),
+                mean_pd=stats.mean_pd,
+                dangerous_rate=stats.take_dangerous_rate(),
+                episodes=stats.episodes,
+                eval_pd=periodic(step, q),
+                **losses,
+            )
             rewards = []
 
     return finish_run(f"dqn-{cfg.variant}", cfg, q, net_cfg, engine, step, log, out, name, q=True)

@@ -100,7 +100,9 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
     dev = torch.device(cfg.device)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
     net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
-    engine = PackEngine(cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev)
+    engine = PackEngine(
+        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
+    )
     engine.reset([cfg.seed * 100_003 + i for i in range(cfg.num_envs)])
     net = ActorCritic(net_cfg)
     init_from(net, cfg.init)
@@ -116,8 +118,15 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
     write, filled = 0, 0
 
     eval_on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
-    periodic = PeriodicEval(cfg.eval_every, cfg.library, eval_on, cfg.mode, (engine.L, engine.W),
-                            use_nfm=net_cfg.use_nfm, device=dev)
+    periodic = PeriodicEval(
+        cfg.eval_every,
+        cfg.library,
+        eval_on,
+        cfg.mode,
+        (engine.L, engine.W),
+        use_nfm=net_cfg.use_nfm,
+        device=dev,
+    )
     stats = EpisodeStats()
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
     step, it = 0, 0
@@ -170,12 +179,22 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
                 opt.step()
-                losses = {"policy_loss": pg.item(), "value_loss": v_loss.item(), "entropy": ent.item()}
+                losses = {
+                    "policy_loss": pg.item(),
+                    "value_loss": v_loss.item(),
+                    "entropy": ent.item(),
+                }
 
         # ------------------------------------------------------------ log
         if log is not None and (it % 2 == 0 or step >= cfg.total_steps):
-            log.log(step, mean_reward=float(np.mean(rewards)), mean_pd=stats.mean_pd,
-                    dangerous_rate=stats.take_dangerous_rate(), episodes=stats.episodes,
-                    eval_pd=periodic(step, net), **losses)
+            log.log(
+                step,
+                mean_reward=float(np.mean(rewards)),
+                mean_pd=stats.mean_pd,
+                dangerous_rate=stats.take_dangerous_rate(),
+                episodes=stats.episodes,
+                eval_pd=periodic(step, net),
+                **losses,
+            )
 
     return finish_run("mwrl", cfg, net, net_cfg, engine, step, log, out, name)

@@ -96,7 +96,9 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
     dev = torch.device(cfg.device)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
     net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
-    engine = PackEngine(cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev)
+    engine = PackEngine(
+        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
+    )
     engine.reset([cfg.seed * 100_003 + i for i in range(cfg.num_envs)])
     net = ActorCritic(net_cfg)
     init_from(net, cfg.init)
@@ -116,8 +118,15 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
     trunc_values = torch.zeros(T, B, device=dev)  # V(final state) of truncated episodes
 
     eval_on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
-    periodic = PeriodicEval(cfg.eval_every, cfg.library, eval_on, cfg.mode, (engine.L, engine.W),
-                            use_nfm=net_cfg.use_nfm, device=dev)
+    periodic = PeriodicEval(
+        cfg.eval_every,
+        cfg.library,
+        eval_on,
+        cfg.mode,
+        (engine.L, engine.W),
+        use_nfm=net_cfg.use_nfm,
+        device=dev,
+    )
     stats = EpisodeStats()
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
     batch = T * B
@@ -136,7 +145,9 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
             store.put(torch.arange(t * B, (t + 1) * B, device=dev), obs)
             with torch.no_grad():
                 o = net(obs)
-                a = torch.multinomial(torch.softmax(o.logits, -1).cpu(), 1, generator=gen)[:, 0].to(dev)
+                a = torch.multinomial(torch.softmax(o.logits, -1).cpu(), 1, generator=gen)[:, 0].to(
+                    dev
+                )
                 logps[t] = torch.log_softmax(o.logits, -1).gather(1, a[:, None])[:, 0]
                 values[t] = o.value
             actions[t] = a
@@ -183,12 +194,22 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
                 loss.backward()
                 torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
                 opt.step()
-                losses = {"policy_loss": pg.item(), "value_loss": v_loss.item(), "entropy": ent.item()}
+                losses = {
+                    "policy_loss": pg.item(),
+                    "value_loss": v_loss.item(),
+                    "entropy": ent.item(),
+                }
 
         # ------------------------------------------------------------ log
         if log is not None:
-            log.log(step, mean_reward=float(rewards.mean()), mean_pd=stats.mean_pd,
-                    dangerous_rate=stats.take_dangerous_rate(), episodes=stats.episodes,
-                    eval_pd=periodic(step, net), **losses)
+            log.log(
+                step,
+                mean_reward=float(rewards.mean()),
+                mean_pd=stats.mean_pd,
+                dangerous_rate=stats.take_dangerous_rate(),
+                episodes=stats.episodes,
+                eval_pd=periodic(step, net),
+                **losses,
+            )
 
     return finish_run("ppo", cfg, net, net_cfg, engine, step, log, out, name)

@@ -24,17 +24,22 @@ def eval_instances(engine: PackEngine, trained_on: str | None) -> list[str | Non
         insts = load_instances()
     except Exception:  # a user library: no sample instances
         insts = {}
-    same = [i.id for i in insts.values()
-            if i.library == engine.library.name and tuple(i.bin) == (engine.L, engine.W)]
+    same = [
+        i.id
+        for i in insts.values()
+        if i.library == engine.library.name and tuple(i.bin) == (engine.L, engine.W)
+    ]
     return same or [trained_on]
 
 
 def greedy_actor(net: torch.nn.Module, q: bool = False):
     """``obs -> argmax action`` for an actor-critic (masked logits) or a Q-network (no mask)."""
+
     def act(obs: dict[str, torch.Tensor]) -> torch.Tensor:
         if q:
             return net(obs).argmax(-1)
         return net(obs, value=False).logits.argmax(-1)
+
     return act
 
 
@@ -56,10 +61,21 @@ def finish_run(
         log.close()
     net.eval()
     insts = eval_instances(engine, cfg.instance)
-    evaluation = greedy_eval(
-        greedy_actor(net, q), cfg.library, insts, cfg.mode, (engine.L, engine.W),
-        episodes=cfg.eval_episodes, seed=0, use_nfm=net_cfg.use_nfm, device=engine.device,
-    ) if cfg.eval_episodes > 0 else {}
+    evaluation = (
+        greedy_eval(
+            greedy_actor(net, q),
+            cfg.library,
+            insts,
+            cfg.mode,
+            (engine.L, engine.W),
+            episodes=cfg.eval_episodes,
+            seed=0,
+            use_nfm=net_cfg.use_nfm,
+            device=engine.device,
+        )
+        if cfg.eval_episodes > 0
+        else {}
+    )
     meta = {
         "algo": algo,
         "env": {
@@ -87,7 +103,11 @@ def finish_run(
         paths = list(save_checkpoint(out / name, net_cpu, meta))
         if log is not None:
             png = out / f"{name}.png"
-            plot_curve(log.path, png, f"{algo} {cfg.mode} on {engine.library.name} "
-                       f"{engine.instance or 'pool'} {engine.L}x{engine.W}")
+            plot_curve(
+                log.path,
+                png,
+                f"{algo} {cfg.mode} on {engine.library.name} "
+                f"{engine.instance or 'pool'} {engine.L}x{engine.W}",
+            )
             paths += [log.path, png]
     return {"net": net, "meta": meta, "paths": paths}
