@@ -35,7 +35,11 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
         seed=a.seed,
         notice=lambda m: print(m, file=sys.stderr),
     )
-    if sys.stderr.isatty():  # a progress bar for people, nothing for scripts
+    if a.ray is not None:  # the same episodes, split over Ray tasks (docs/scaling.md)
+        from .distributed import evaluate_ray
+
+        res = evaluate_ray(**kw, address=a.ray or None)
+    elif sys.stderr.isatty():  # a progress bar for people, nothing for scripts
         from rich.progress import Progress
 
         with Progress(transient=True) as bar:
@@ -87,6 +91,17 @@ def _positive(v: str) -> int:
     return n
 
 
+def _add_ray(sp: argparse.ArgumentParser) -> None:
+    sp.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run on Ray: a local instance, or the cluster at ADDRESS (auto, ray://HOST:PORT)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="orepack", description="Autonomous ore-packing lab.")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -111,6 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--episodes", type=_positive, default=100)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--json", action="store_true")
+    _add_ray(sp)
 
     sp = add("train", _cmd_train, "Train a learner and write a checkpoint.")
     sp.add_argument(

@@ -4,14 +4,14 @@ contract of DESIGN.md)."""
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from .env import OrePackEnv
 from .policies import Policy, make_policy
 
-__all__ = ["evaluate", "run_episode", "format_report"]
+__all__ = ["evaluate", "episode_runs", "summarize_runs", "run_episode", "format_report"]
 
 
 def run_episode(
@@ -39,6 +39,46 @@ def run_episode(
     }
 
 
+def episode_runs(
+    policy: str | Policy,
+    library: str = "library1",
+    instance: str | None = None,
+    bin: str | tuple[int, int] | None = None,
+    mode: str = "op1s",
+    seeds: Sequence[int] = range(100),
+    notice: Callable[[str], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[dict], OrePackEnv, Policy]:
+    """Play one episode per seed (the ore stream and the policy both seeded with it).
+
+    Returns:
+        ``(runs, env, policy)``: :func:`run_episode`'s dict per seed, in order, and the
+        env and policy they were played with.
+
+    Raises:
+        OrepackError: unknown policy, library, instance, or a bad bin.
+    """
+    env = OrePackEnv(library=library, instance=instance, bin=bin, mode=mode)
+    pol = (
+        policy
+        if not isinstance(policy, str)
+        else make_policy(
+            policy,
+            library=env.engine.library,
+            mode=mode,
+            bin=env.bin_size,
+            notice=notice,
+            instance=env.engine.instance,
+        )
+    )
+    runs = []
+    for i, s in enumerate(seeds):
+        runs.append(run_episode(env, pol, s))
+        if progress:
+            progress(i + 1, len(seeds))
+    return runs, env, pol
+
+
 def evaluate(
     policy: str | Policy,
     library: str = "library1",
@@ -63,24 +103,15 @@ def evaluate(
     Raises:
         OrepackError: unknown policy, library, instance, or a bad bin.
     """
-    env = OrePackEnv(library=library, instance=instance, bin=bin, mode=mode)
-    pol = (
-        policy
-        if not isinstance(policy, str)
-        else make_policy(
-            policy,
-            library=env.engine.library,
-            mode=mode,
-            bin=env.bin_size,
-            notice=notice,
-            instance=env.engine.instance,
-        )
-    )
-    runs = []
-    for i in range(episodes):
-        runs.append(run_episode(env, pol, seed + i))
-        if progress:
-            progress(i + 1, episodes)
+    seeds = range(seed, seed + episodes)
+    runs, env, pol = episode_runs(policy, library, instance, bin, mode, seeds, notice, progress)
+    return summarize_runs(runs, policy, pol, env, mode, seed)
+
+
+def summarize_runs(
+    runs: list[dict], policy: str | Policy, pol: Policy, env: OrePackEnv, mode: str, seed: int
+) -> dict:
+    """:func:`evaluate`'s JSON object from the per-episode ``runs`` (in seed order)."""
     pds = np.array([r["pd"] for r in runs])
     times = np.concatenate([r["decision_ms"] for r in runs]) if runs else np.zeros(1)
     steps = sum(r["steps"] for r in runs)
@@ -90,7 +121,7 @@ def evaluate(
         "instance": env.engine.instance,
         "bin": list(env.bin_size),
         "mode": mode,
-        "episodes": episodes,
+        "episodes": len(runs),
         "seed": seed,
         "pd_mean": float(pds.mean()),
         "pd_std": float(pds.std(ddof=1)) if len(pds) > 1 else 0.0,
