@@ -22,7 +22,7 @@ class ObsStore:
         device: where the storage lives.
     """
 
-    _DTYPES = {
+    DTYPES = {
         "bin": torch.uint8,
         "nfm": torch.float16,
         "next_nfm": torch.float16,
@@ -35,7 +35,7 @@ class ObsStore:
     ):
         self.capacity = int(capacity)
         self.data = {
-            k: torch.zeros((self.capacity, *v.shape[1:]), dtype=self._DTYPES[k], device=device)
+            k: torch.zeros((self.capacity, *v.shape[1:]), dtype=self.DTYPES[k], device=device)
             for k, v in example.items()
         }
 

@@ -141,6 +141,13 @@ class EpisodeStats:
         self.dangerous += int((active & ~res.valid).sum())
         self.steps += int(active.sum())
 
+    def merge(self, other: EpisodeStats) -> None:
+        """Add the episodes and steps ``other`` recorded (a rollout's, a worker's) after ours."""
+        self.pd = (self.pd + other.pd)[-self.window :]
+        self.episodes += other.episodes
+        self.dangerous += other.dangerous
+        self.steps += other.steps
+
     @property
     def mean_pd(self) -> float:
         return float(np.mean(self.pd)) if self.pd else float("nan")

@@ -26,7 +26,7 @@ from .buffers import ObsStore
 from .common import EpisodeStats, PeriodicEval, RunLog, engine_obs, init_from, seed_everything
 from .report import eval_instances, finish_run
 
-__all__ = ["MWRLConfig", "train_mwrl"]
+__all__ = ["MWRLConfig", "MWRLBatch", "MWRLCollector", "train_mwrl"]
 
 
 @dataclass
@@ -89,8 +89,83 @@ class MWRLConfig:
         return d
 
 
-def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = True) -> dict:
+@dataclass
+class MWRLBatch:
+    """The transitions of ``collect_steps`` engine steps, bound for the experience pool."""
+
+    obs: dict[str, torch.Tensor]  # (N, ...) the states that acted, step by step (pool dtypes)
+    actions: torch.Tensor  # (N,) long
+    logps: torch.Tensor  # (N,) log-probability under the behaviour policy
+    rewards: torch.Tensor  # (N,)
+    step_rewards: list[float]
+    """mean reward of each engine step (the log's mean_reward)"""
+    stats: EpisodeStats
+    """the episodes that ended meanwhile"""
+
+    @property
+    def steps(self) -> int:
+        return len(self.actions)
+
+
+class MWRLCollector:
+    """Acting with pi_theta: ``len(envs)`` bins of the batched engine, ``collect_steps`` steps.
+
+    The learner's loop calls :meth:`collect` each iteration; ``orepack train --ray`` runs the
+    same class inside rollout workers that fill the learner's pool (see
+    orepack/train/distributed.py; env ``i`` always starts from seed ``seed * 100_003 + i``).
+    """
+
+    def __init__(self, cfg: MWRLConfig, net_cfg: NetConfig, dev: torch.device, envs=None):
+        envs = range(cfg.num_envs) if envs is None else envs
+        self.use_nfm, self.steps_per_iter, self.dev = net_cfg.use_nfm, cfg.collect_steps, dev
+        self.engine = PackEngine(
+            cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
+        )
+        self.engine.reset([cfg.seed * 100_003 + i for i in envs])
+        self.obs = engine_obs(self.engine, self.use_nfm)
+
+    @torch.no_grad()
+    def collect(self, net: torch.nn.Module, gen: torch.Generator) -> MWRLBatch:
+        """Play ``collect_steps`` steps with ``net``, sampling actions from ``gen``."""
+        engine, dev = self.engine, self.dev
+        obs_rows: dict[str, list[torch.Tensor]] = {k: [] for k in self.obs}
+        acts, logps, rews, step_rewards = [], [], [], []
+        stats = EpisodeStats(window=1 << 30)
+        for _ in range(self.steps_per_iter):
+            logits = net(self.obs, value=False).logits
+            probs = torch.softmax(logits, -1)
+            a = torch.multinomial(probs.cpu(), 1, generator=gen)[:, 0].to(dev)
+            logp = torch.log_softmax(logits, -1).gather(1, a[:, None])[:, 0]
+            active = ~engine.done
+            res = engine.step(a)
+            rows = active.nonzero()[:, 0]
+            for k, v in self.obs.items():
+                obs_rows[k].append(v[rows].to(ObsStore.DTYPES[k]))
+            acts.append(a[rows])
+            logps.append(logp[rows])
+            rews.append(res.reward[rows])
+            stats.add(active, res)
+            step_rewards.append(res.reward[rows].mean().item())
+            engine.reset_done()
+            self.obs = engine_obs(engine, self.use_nfm)
+        return MWRLBatch(
+            {k: torch.cat(v) for k, v in obs_rows.items()},
+            torch.cat(acts),
+            torch.cat(logps),
+            torch.cat(rews),
+            step_rewards,
+            stats,
+        )
+
+
+def train_mwrl(
+    cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = True, rollouts=None
+) -> dict:
     """Train with MWRL; write ``out/name.{safetensors,json,csv,png}`` when ``out`` is given.
+
+    Args:
+        rollouts: ``(cfg, net_cfg, device) -> collector`` with the interface of
+            :class:`MWRLCollector` (default: that class, in this process).
 
     Returns:
         ``{"net", "meta", "paths"}``: the trained network and its checkpoint metadata.
@@ -100,18 +175,15 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
     dev = torch.device(cfg.device)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
     net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
-    engine = PackEngine(
-        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
-    )
-    engine.reset([cfg.seed * 100_003 + i for i in range(cfg.num_envs)])
+    collector = (rollouts or MWRLCollector)(cfg, net_cfg, dev)
+    engine = collector.engine
     net = ActorCritic(net_cfg)
     init_from(net, cfg.init)
     net = net.to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
-    obs = engine_obs(engine, net_cfg.use_nfm)
 
     # ---------------------------------------------------------------- the experience pool
-    pool = ObsStore(cfg.pool_size, obs, dev)
+    pool = ObsStore(cfg.pool_size, collector.obs, dev)
     p_action = torch.zeros(cfg.pool_size, dtype=torch.long, device=dev)
     p_logp = torch.zeros(cfg.pool_size, device=dev)
     p_reward = torch.zeros(cfg.pool_size, device=dev)
@@ -134,26 +206,17 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
     while step < cfg.total_steps:
         it += 1
         # ------------------------------------------------------------ collect with pi_theta
-        rewards = []
-        for _ in range(cfg.collect_steps):
-            with torch.no_grad():
-                logits = net(obs, value=False).logits
-                probs = torch.softmax(logits, -1)
-                a = torch.multinomial(probs.cpu(), 1, generator=gen)[:, 0].to(dev)
-                logp = torch.log_softmax(logits, -1).gather(1, a[:, None])[:, 0]
-            active = ~engine.done
-            res = engine.step(a)
-            rows = active.nonzero()[:, 0]
-            idx = (write + torch.arange(len(rows), device=dev)) % cfg.pool_size
-            pool.put(idx, obs, rows)
-            p_action[idx], p_logp[idx], p_reward[idx] = a[rows], logp[rows], res.reward[rows]
-            write = (write + len(rows)) % cfg.pool_size
-            filled = min(filled + len(rows), cfg.pool_size)
-            stats.add(active, res)
-            rewards.append(res.reward[rows].mean().item())
-            step += len(rows)
-            engine.reset_done()
-            obs = engine_obs(engine, net_cfg.use_nfm)
+        r = collector.collect(net, gen)
+        for s in range(0, r.steps, cfg.pool_size):  # into the FIFO pool, oldest first
+            n = min(cfg.pool_size, r.steps - s)
+            idx = (write + torch.arange(n, device=dev)) % cfg.pool_size
+            pool.put(idx, {k: v[s : s + n].to(dev) for k, v in r.obs.items()})
+            p_action[idx] = r.actions[s : s + n].to(dev)
+            p_logp[idx], p_reward[idx] = r.logps[s : s + n].to(dev), r.rewards[s : s + n].to(dev)
+            write, filled = (write + n) % cfg.pool_size, min(filled + n, cfg.pool_size)
+        stats.merge(r.stats)
+        rewards = r.step_rewards
+        step += r.steps
 
         # ------------------------------------------------------------ learn from the pool
         frac = min(step / cfg.total_steps, 1.0)

@@ -20,7 +20,7 @@ from .buffers import ObsStore
 from .common import EpisodeStats, PeriodicEval, RunLog, engine_obs, gae, init_from, seed_everything
 from .report import eval_instances, finish_run
 
-__all__ = ["PPOConfig", "train_ppo"]
+__all__ = ["PPOConfig", "PPOBatch", "PPORollouts", "train_ppo"]
 
 
 @dataclass
@@ -85,8 +85,98 @@ class PPOConfig:
         return d
 
 
-def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True) -> dict:
+@dataclass
+class PPOBatch:
+    """One rollout of T steps of B envs, as the learner receives it (from a worker, too)."""
+
+    obs: ObsStore
+    """the T*B states (slot t*B + b) with their action masks"""
+    actions: torch.Tensor  # (T, B) long
+    logps: torch.Tensor  # (T, B) log pi_old(a|s)
+    rewards: torch.Tensor  # (T, B)
+    values: torch.Tensor  # (T, B) V(s_t)
+    terms: torch.Tensor  # (T, B) bool
+    truncs: torch.Tensor  # (T, B) bool
+    trunc_values: torch.Tensor  # (T, B) V(final state) of truncated episodes, else 0
+    last_value: torch.Tensor  # (B,) V of the state after the rollout
+    steps: int
+    """env steps taken (envs not done before the step)"""
+    stats: EpisodeStats
+    """the episodes that ended during the rollout"""
+
+
+class PPORollouts:
+    """The rollout phase: ``len(envs)`` bins of the batched engine, T steps with pi_theta.
+
+    The learner's loop calls :meth:`collect` each iteration; ``orepack train --ray`` runs the
+    same class inside rollout workers (orepack/train/distributed.py), each on its share of
+    the envs (env ``i`` always starts from seed ``seed * 100_003 + i``).
+    """
+
+    def __init__(self, cfg: PPOConfig, net_cfg: NetConfig, dev: torch.device, envs=None):
+        envs = range(cfg.num_envs) if envs is None else envs
+        self.use_nfm = net_cfg.use_nfm
+        self.engine = PackEngine(
+            cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
+        )
+        self.engine.reset([cfg.seed * 100_003 + i for i in envs])
+        self.obs = engine_obs(self.engine, self.use_nfm)
+        self.T, self.B, self.dev = cfg.num_steps, len(envs), dev
+        self.store = ObsStore(self.T * self.B, self.obs, dev)  # holds the masks too
+
+    @torch.no_grad()
+    def collect(self, net: torch.nn.Module, gen: torch.Generator) -> PPOBatch:
+        """Play T steps of every env with ``net``, sampling actions from ``gen``."""
+        T, B, dev, engine = self.T, self.B, self.dev, self.engine
+        actions = torch.zeros(T, B, dtype=torch.long, device=dev)
+        logps = torch.zeros(T, B, device=dev)
+        rewards = torch.zeros(T, B, device=dev)
+        values = torch.zeros(T, B, device=dev)
+        terms = torch.zeros(T, B, dtype=torch.bool, device=dev)
+        truncs = torch.zeros(T, B, dtype=torch.bool, device=dev)
+        trunc_values = torch.zeros(T, B, device=dev)
+        stats, steps = EpisodeStats(window=1 << 30), 0
+        for t in range(T):
+            self.store.put(torch.arange(t * B, (t + 1) * B, device=dev), self.obs)
+            o = net(self.obs)
+            a = torch.multinomial(torch.softmax(o.logits, -1).cpu(), 1, generator=gen)[:, 0].to(dev)
+            logps[t] = torch.log_softmax(o.logits, -1).gather(1, a[:, None])[:, 0]
+            values[t] = o.value
+            actions[t] = a
+            active = ~engine.done
+            res = engine.step(a)
+            rewards[t], terms[t], truncs[t] = res.reward, res.terminated, res.truncated
+            if bool(res.truncated.any()):
+                # bootstrap: the value of the state the truncated episode stopped in
+                trunc_values[t] = net(engine_obs(engine, self.use_nfm)).value
+            stats.add(active, res)
+            steps += int(active.sum())
+            engine.reset_done()
+            self.obs = engine_obs(engine, self.use_nfm)
+        last_value = net(self.obs).value
+        return PPOBatch(
+            self.store,
+            actions,
+            logps,
+            rewards,
+            values,
+            terms,
+            truncs,
+            trunc_values,
+            last_value,
+            steps,
+            stats,
+        )
+
+
+def train_ppo(
+    cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True, rollouts=None
+) -> dict:
     """Train with PPO; write ``out/name.{safetensors,json,csv,png}`` when ``out`` is given.
+
+    Args:
+        rollouts: ``(cfg, net_cfg, device) -> collector`` with the interface of
+            :class:`PPORollouts` (default: that class, in this process).
 
     Returns:
         ``{"net", "meta", "paths"}``.
@@ -96,26 +186,12 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
     dev = torch.device(cfg.device)
     gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
     net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
-    engine = PackEngine(
-        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
-    )
-    engine.reset([cfg.seed * 100_003 + i for i in range(cfg.num_envs)])
+    collector = (rollouts or PPORollouts)(cfg, net_cfg, dev)
+    engine = collector.engine
     net = ActorCritic(net_cfg)
     init_from(net, cfg.init)
     net = net.to(dev)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
-    obs = engine_obs(engine, net_cfg.use_nfm)
-
-    # ---------------------------------------------------------------- rollout storage
-    T, B = cfg.num_steps, cfg.num_envs
-    store = ObsStore(T * B, obs, dev)  # slot t*B + b; holds the masks too
-    actions = torch.zeros(T, B, dtype=torch.long, device=dev)
-    logps = torch.zeros(T, B, device=dev)
-    rewards = torch.zeros(T, B, device=dev)
-    values = torch.zeros(T, B, device=dev)
-    terms = torch.zeros(T, B, dtype=torch.bool, device=dev)
-    truncs = torch.zeros(T, B, dtype=torch.bool, device=dev)
-    trunc_values = torch.zeros(T, B, device=dev)  # V(final state) of truncated episodes
 
     eval_on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
     periodic = PeriodicEval(
@@ -129,7 +205,7 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
     )
     stats = EpisodeStats()
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
-    batch = T * B
+    batch = cfg.num_steps * cfg.num_envs
     mb = batch // cfg.num_minibatches
     step, it = 0, 0
     losses = {"policy_loss": float("nan"), "value_loss": float("nan"), "entropy": float("nan")}
@@ -139,39 +215,20 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
         for g in opt.param_groups:
             g["lr"] = cfg.lr * (1.0 - 0.9 * frac)
 
-        # ------------------------------------------------------------ rollout
-        trunc_values.zero_()
-        for t in range(T):
-            store.put(torch.arange(t * B, (t + 1) * B, device=dev), obs)
-            with torch.no_grad():
-                o = net(obs)
-                a = torch.multinomial(torch.softmax(o.logits, -1).cpu(), 1, generator=gen)[:, 0].to(
-                    dev
-                )
-                logps[t] = torch.log_softmax(o.logits, -1).gather(1, a[:, None])[:, 0]
-                values[t] = o.value
-            actions[t] = a
-            active = ~engine.done
-            res = engine.step(a)
-            rewards[t], terms[t], truncs[t] = res.reward, res.terminated, res.truncated
-            if bool(res.truncated.any()):
-                # bootstrap: the value of the state the truncated episode stopped in
-                with torch.no_grad():
-                    trunc_values[t] = net(engine_obs(engine, net_cfg.use_nfm)).value
-            stats.add(active, res)
-            step += int(active.sum())
-            engine.reset_done()
-            obs = engine_obs(engine, net_cfg.use_nfm)
+        # ------------------------------------------------------------ rollout (masks stored)
+        r = collector.collect(net, gen)
+        stats.merge(r.stats)
+        step += r.steps
 
         # ------------------------------------------------------------ bootstrap and GAE
-        with torch.no_grad():
-            last_value = net(obs).value
-        next_values = torch.cat([values[1:], last_value[None]], dim=0)
-        next_values = torch.where(truncs, trunc_values, next_values)
-        adv, ret = gae(rewards, values, next_values, terms, truncs, cfg.gamma, cfg.gae_lambda)
+        next_values = torch.cat([r.values[1:], r.last_value[None]], dim=0)
+        next_values = torch.where(r.truncs, r.trunc_values, next_values)
+        adv, ret = gae(
+            r.rewards, r.values, next_values, r.terms, r.truncs, cfg.gamma, cfg.gae_lambda
+        )
 
         # ------------------------------------------------------------ flatten
-        b_actions, b_logps = actions.reshape(-1), logps.reshape(-1)
+        b_actions, b_logps = r.actions.reshape(-1), r.logps.reshape(-1)
         b_adv, b_ret = adv.reshape(-1), ret.reshape(-1)
 
         # ------------------------------------------------------------ K epochs of minibatch SGD
@@ -179,7 +236,7 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
             perm = torch.randperm(batch, generator=gen).to(dev)
             for s in range(0, batch, mb):
                 idx = perm[s : s + mb]
-                ob = store.get(idx)
+                ob = r.obs.get(idx)
                 o = net(ob, ob["action_mask"])  # the stored mask, re-applied
                 new_logp = torch.log_softmax(o.logits, -1).gather(1, b_actions[idx][:, None])[:, 0]
                 ratio = (new_logp - b_logps[idx]).exp()
@@ -204,7 +261,7 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
         if log is not None:
             log.log(
                 step,
-                mean_reward=float(rewards.mean()),
+                mean_reward=float(r.rewards.mean()),
                 mean_pd=stats.mean_pd,
                 dangerous_rate=stats.take_dangerous_rate(),
                 episodes=stats.episodes,
