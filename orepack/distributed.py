@@ -63,13 +63,13 @@ def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iter
         OrepackError: Ray missing, a malformed address, or a cluster that cannot be reached.
     """
     ray = require_ray()
-    if ray.is_initialized():
-        yield ray
-        return
     if address is not None and not _ADDRESS.match(address):
         raise OrepackError(
             f"--ray {address!r}: not a Ray address (use auto, ray://HOST:PORT or HOST:PORT)"
         )
+    if ray.is_initialized():
+        yield ray
+        return
     kw: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
     if address in (None, "local"):
         kw.update(num_cpus=num_cpus, include_dashboard=False)

@@ -34,6 +34,8 @@ def train(
     out: str | Path | None = None,
     name: str | None = None,
     progress: bool = False,
+    ray: str | None = None,
+    workers: int = 1,
     **overrides,
 ) -> dict:
     """Train ``algo`` and (with ``out``) write ``out/name.{safetensors,json,csv,png}``.
@@ -46,6 +48,9 @@ def train(
         seed: seeds everything (the run is deterministic for a seed on one machine).
         device: ``cpu``, ``cuda`` or ``auto``.
         out: output folder; name: checkpoint name (default ``{algo}-{library}-{mode}``).
+        ray: run the rollouts in Ray actors: ``local`` (a Ray instance for this call),
+            ``auto`` or ``ray://host:port`` (see orepack/train/distributed.py; ppo, mwrl).
+        workers: rollout actors under ``ray`` (they share the ``num_envs`` bins).
         overrides: config fields of the algorithm's dataclass (e.g. ``num_envs=8``).
 
     Returns:
@@ -92,7 +97,30 @@ def train(
         cfg = Config(**common)
     except TypeError as e:  # an override that is not a config field
         raise OrepackError(f"bad training option: {e}") from None
-    return run(cfg, out, name, progress)
+    if ray is None:
+        return run(cfg, out, name, progress)
+    return _train_on_ray(algo, run, cfg, out, name, progress, ray, workers)
+
+
+def _train_on_ray(algo, run, cfg, out, name, progress, address: str, workers: int) -> dict:
+    """``run`` with its collector replaced by Ray rollout actors (closed when it ends)."""
+    from ..distributed import ray_session
+    from .distributed import RayRollouts
+
+    if algo not in ("ppo", "mwrl"):
+        raise OrepackError(f"--ray trains ppo and mwrl (their rollouts are batched), not {algo}")
+    made: list[RayRollouts] = []
+
+    def rollouts(cfg, net_cfg, dev):
+        made.append(RayRollouts(algo, workers, cfg, net_cfg, dev))
+        return made[-1]
+
+    with ray_session(None if address in ("", "local") else address):
+        try:
+            return run(cfg, out, name, progress, rollouts=rollouts)
+        finally:
+            for r in made:
+                r.close()
 
 
 def cli_train(args: argparse.Namespace) -> int:
@@ -101,6 +129,10 @@ def cli_train(args: argparse.Namespace) -> int:
     # spin-waits (measured several times slower under load)
     torch.set_num_threads(1)
     extra = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
+    if getattr(args, "ray", None) is not None:  # --ray [ADDRESS] --workers K
+        extra.update(ray=args.ray or "local", workers=args.workers)
+    elif getattr(args, "workers", 1) != 1:
+        raise OrepackError("--workers is the number of Ray rollout workers: add --ray")
     res = train(
         args.algo,
         args.mode,

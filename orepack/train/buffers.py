@@ -39,6 +39,14 @@ class ObsStore:
             for k, v in example.items()
         }
 
+    @classmethod
+    def from_data(cls, data: dict[str, torch.Tensor]) -> ObsStore:
+        """A store around existing storage tensors (e.g. rollouts merged from workers)."""
+        self = cls.__new__(cls)
+        self.capacity = len(next(iter(data.values())))
+        self.data = data
+        return self
+
     def put(
         self, idx: torch.Tensor, obs: dict[str, torch.Tensor], rows: torch.Tensor | None = None
     ) -> None:

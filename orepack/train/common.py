@@ -186,7 +186,10 @@ class RunLog:
     def __init__(self, out: Path, name: str, total: int, progress: bool = True):
         self.path = Path(out) / f"{name}.csv"
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._f = self.path.open("w", newline="")
+        # written beside the old log and renamed over it by close(): a run that fails leaves
+        # the previous run's log (which belongs to the checkpoint still there) as it was
+        self._part = self.path.with_name(self.path.name + ".part")
+        self._f = self._part.open("w", newline="")
         self._w = csv.DictWriter(self._f, fieldnames=self.FIELDS, extrasaction="ignore")
         self._w.writeheader()
         self.t0 = time.perf_counter()
@@ -236,6 +239,7 @@ class RunLog:
             self._bar.stop()
             self._bar = None
         self._f.close()
+        self._part.replace(self.path)
 
 
 def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:

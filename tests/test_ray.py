@@ -1,0 +1,155 @@
+"""``--ray``: evaluate, train and reproduce on a real local Ray cluster give the local numbers.
+
+The cluster (``ray.init(num_cpus=2)``) is started once for the module and stopped after it;
+the tests that need it are marked ``ray`` and ``slow``. Without Ray installed they skip, and
+the missing-Ray message is tested with the module hidden.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from orepack import cli
+from orepack.distributed import split_seeds
+from orepack.errors import OrepackError
+
+TINY_PPO = dict(num_envs=4, num_steps=8, eval_episodes=2)
+TINY_MWRL = dict(num_envs=4, collect_steps=4, batch_size=16, pool_size=24, eval_episodes=2)
+
+
+# ---------------------------------------------------------------------------- no cluster
+
+
+@pytest.mark.parametrize("first,count,parts", [(0, 10, 3), (5, 2, 8), (3, 7, 1), (0, 16, 16)])
+def test_split_seeds_covers_in_order(first, count, parts):
+    chunks = split_seeds(first, count, parts)
+    assert [s for c in chunks for s in c] == list(range(first, first + count))
+    assert len(chunks) == min(parts, count) and all(len(c) > 0 for c in chunks)
+    assert max(map(len, chunks)) - min(map(len, chunks)) <= 1
+
+
+def test_without_ray_one_line_and_exit_2(monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    for argv in (
+        ["evaluate", "--policy", "random", "--library", "library1", "--episodes", "2", "--ray"],
+        ["train", "--algo", "ppo", "--mode", "op1s", "--library", "library1", "--instance",
+         "S-5-1", "--steps", "10", "--out", "unused", "--ray"],
+    ):  # fmt: skip
+        assert cli.main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "pip install" in err and "[ray]" in err, err
+
+
+def test_bad_address_and_workers_without_ray(capsys):
+    pytest.importorskip("ray")
+    base = ["evaluate", "--policy", "random", "--library", "library1", "--episodes", "2"]
+    assert cli.main([*base, "--ray", "not an address"]) == 2
+    assert "not a Ray address" in capsys.readouterr().err
+    argv = ["train", "--algo", "ppo", "--mode", "op1s", "--library", "library1", "--steps", "8"]
+    assert cli.main([*argv, "--out", "unused", "--workers", "2"]) == 2
+    assert "add --ray" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------- on a cluster
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    yield ray
+    ray.shutdown()
+
+
+def _curve(path: Path) -> list[dict]:
+    """The CSV log without the wall-clock columns."""
+    rows = list(csv.DictReader(path.open()))
+    return [{k: v for k, v in r.items() if k not in ("time_s", "steps_per_s")} for r in rows]
+
+
+def _weights(res: dict) -> list[torch.Tensor]:
+    return [v.detach().cpu() for v in res["net"].state_dict().values()]
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_evaluate_ray_same_json(cluster, capsys):
+    argv = ["evaluate", "--policy", "greedy-contact", "--library", "library1", "--instance",
+            "S-5-1", "--episodes", "5", "--seed", "3", "--json"]  # fmt: skip
+    assert cli.main(argv) == 0
+    local = json.loads(capsys.readouterr().out)
+    assert cli.main([*argv, "--ray"]) == 0
+    on_ray = json.loads(capsys.readouterr().out)
+    timing = ("decision_ms_median", "decision_ms_p95")
+    assert {k: v for k, v in on_ray.items() if k not in timing} == {
+        k: v for k, v in local.items() if k not in timing
+    }
+    assert len(set(local["pd"])) > 1  # the seeds differ, so a mis-ordered merge would show
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+@pytest.mark.parametrize("algo,mode,over", [("ppo", "op2s", TINY_PPO), ("mwrl", "op1s", TINY_MWRL)])
+def test_train_one_worker_reproduces_the_local_curve(cluster, tmp_path, algo, mode, over):
+    from orepack.train import train
+
+    kw = dict(steps=160, seed=5, device="cpu", name=algo, **over)
+    local = train(algo, mode, "library1", "S-5-1", out=tmp_path / "local", **kw)
+    dist = train(algo, mode, "library1", "S-5-1", out=tmp_path / "ray", ray="local", **kw)
+    # bit for bit: the same draws on the same states (see orepack/train/distributed.py)
+    assert _curve(tmp_path / "ray" / f"{algo}.csv") == _curve(tmp_path / "local" / f"{algo}.csv")
+    for a, b in zip(_weights(dist), _weights(local), strict=True):
+        assert torch.equal(a, b)
+    assert dist["meta"]["evaluation"] == local["meta"]["evaluation"]
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_train_two_workers_cli(cluster, tmp_path, capsys):
+    argv = ["train", "--algo", "mwrl", "--mode", "op1s", "--library", "library1", "--instance",
+            "S-5-1", "--steps", "96", "--seed", "1", "--device", "cpu"]  # fmt: skip
+    assert cli.main([*argv, "--out", str(tmp_path), "--ray", "--workers", "2"]) == 0
+    rows = list(csv.DictReader((tmp_path / "mwrl-library1-op1s.csv").open()))
+    # 16 bins split 8 + 8, 16 steps per iteration: 256 env steps per iteration, as locally
+    assert int(rows[-1]["step"]) == 256 and (tmp_path / "mwrl-library1-op1s.json").exists()
+    assert cli.main([*argv, "--out", str(tmp_path), "--ray", "--workers", "3"]) == 2
+    assert "must divide" in capsys.readouterr().err
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_killed_worker_stops_cleanly_and_keeps_the_checkpoint(cluster, tmp_path):
+    from orepack.train import train
+
+    kw = dict(steps=40, seed=0, device="cpu", out=tmp_path, name="m", **TINY_MWRL)
+    train("mwrl", "op1s", "library1", "S-5-1", **kw)  # an existing checkpoint
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    killed: list[str] = []
+
+    def kill_one() -> None:
+        for _ in range(600):
+            names = [n for n in cluster.util.list_named_actors() if "orepack-rollout" in n]
+            if names:
+                time.sleep(1.0)  # let it run a few iterations
+                cluster.kill(cluster.get_actor(names[0]))
+                killed.append(names[0])
+                return
+            time.sleep(0.1)
+
+    t = threading.Thread(target=kill_one)
+    t.start()
+    with pytest.raises(OrepackError, match="rollout worker stopped mid-run"):
+        train("mwrl", "op1s", "library1", "S-5-1", ray="local", workers=2, **{**kw, "steps": 10**7})
+    t.join()
+    assert killed
+    after = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.suffix != ".part"}
+    assert after == before  # checkpoint, log and curve of the earlier run as they were
+    assert (tmp_path / "m.csv.part").exists()  # the failed run's own log, beside them
