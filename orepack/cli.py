@@ -147,6 +147,7 @@ def build_parser() -> argparse.ArgumentParser:
     sp = add("reproduce", _cmd_reproduce, "Regenerate the paper's tables and figures.")
     sp.add_argument("--quick", action="store_true")
     sp.add_argument("--out", default="results")
+    _add_ray(sp)
 
     sp = add("perceive", _cmd_perceive, "Turn a camera image into an ore or bin matrix.")
     sp.add_argument("image")

@@ -432,51 +432,77 @@ class Harness:
 
     # ------------------------------------------------------------------ cache
     def _cached(self, key: dict, compute: Callable[[], dict]) -> dict:
+        value = self.read_cell(key)
+        if value is None:
+            value = compute()
+            self.write_cell(key, value)
+        return value
+
+    def cell_path(self, key: dict) -> Path:
         h = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
-        path = self.cache / "cells" / f"{key.get('what', 'cell')}-{h}.json"
+        return self.cache / "cells" / f"{key.get('what', 'cell')}-{h}.json"
+
+    def read_cell(self, key: dict) -> dict | None:
+        """The cached value of the cell ``key``, or None (not computed, or unreadable)."""
+        path = self.cell_path(key)
         if path.exists():
             try:
                 return json.loads(path.read_text())["value"]
             except (json.JSONDecodeError, KeyError):
                 pass
-        value = compute()
+        return None
+
+    def write_cell(self, key: dict, value: dict) -> None:
+        """Cache a cell (written beside and renamed: a killed run leaves no half file)."""
+        path = self.cell_path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({"key": key, "value": value}) + "\n")
-        return value
+        tmp = path.with_name(path.name + f".{os.getpid()}.part")
+        tmp.write_text(json.dumps({"key": key, "value": value}) + "\n")
+        tmp.replace(path)
 
     # ------------------------------------------------------------------ learners
-    def checkpoint(self, algo: str, mode: str, library: str, net: dict | None = None) -> Path:
-        """The learner trained here (cached): ``OUT/models/PROFILE/NAME.json``."""
-        from .nn import NetConfig
-        from .train import train
-
-        steps = self.p.train_steps[library]
+    def learner_name(self, algo: str, mode: str, library: str, net: dict | None = None) -> str:
+        """``ALGO-LIBRARY-MODE`` plus ``-noX`` per ablated network feature."""
         tag = "".join(
             f"-{k.replace('use_', 'no')}" for k, v in sorted((net or {}).items()) if not v
         )
-        name = f"{algo}-{library}-{mode}{tag}"
+        return f"{algo}-{library}-{mode}{tag}"
+
+    def train_learner(
+        self, algo: str, mode: str, library: str, net: dict | None, models: Path
+    ) -> None:
+        """Train one learner of the profile into ``models/NAME.{json,safetensors,csv}``."""
+        from .nn import NetConfig
+        from .train import train
+
+        name = self.learner_name(algo, mode, library, net)
+        overrides: dict[str, Any] = {"eval_episodes": self.p.train_eval_episodes}
+        if net:
+            overrides["net"] = NetConfig(**net)
+        train(
+            algo,
+            mode,
+            library,
+            steps=self.p.train_steps[library],
+            seed=0,
+            device="cpu",
+            out=models,
+            name=name,
+            progress=False,
+            **overrides,
+        )
+        png = Path(models) / f"{name}.png"
+        if png.exists():
+            png.unlink()  # the combined Fig. 6 replaces the per-run curve
+
+    def checkpoint(self, algo: str, mode: str, library: str, net: dict | None = None) -> Path:
+        """The learner trained here (cached): ``OUT/models/PROFILE/NAME.json``."""
+        name = self.learner_name(algo, mode, library, net)
         path = self.models / f"{name}.json"
         if not path.exists():
-            self.log(f"training {name} for {steps} steps (seed 0) ...")
+            self.log(f"training {name} for {self.p.train_steps[library]} steps (seed 0) ...")
             t0 = time.perf_counter()
-            overrides: dict[str, Any] = {"eval_episodes": self.p.train_eval_episodes}
-            if net:
-                overrides["net"] = NetConfig(**net)
-            train(
-                algo,
-                mode,
-                library,
-                steps=steps,
-                seed=0,
-                device="cpu",
-                out=self.models,
-                name=name,
-                progress=False,
-                **overrides,
-            )
-            png = self.models / f"{name}.png"
-            if png.exists():
-                png.unlink()  # the combined Fig. 6 replaces the per-run curve
+            self.train_learner(algo, mode, library, net, self.models)
             self.log(f"  trained {name} in {time.perf_counter() - t0:.0f} s")
         meta = json.loads(path.read_text())
         self.train_log.append(
@@ -1105,8 +1131,13 @@ def reproduce(
     profile: Profile | str = "full",
     out: str | Path = "results",
     log: Callable[[str], None] | None = None,
+    ray: str | None = None,
 ) -> dict:
     """Run every experiment of a profile and write ``results.json``, the tables and figures.
+
+    Args:
+        ray: compute the cells and learners as Ray tasks first (orepack/experiments_ray.py):
+            ``local`` (a Ray instance for this call), ``auto`` or ``ray://host:port``.
 
     Returns:
         The results dictionary (also written to ``OUT/results.json``).
@@ -1118,6 +1149,12 @@ def reproduce(
     torch.set_num_threads(1)  # the machine is shared: one core for the harness
     t0 = time.perf_counter()
     try:
+        if ray is not None:
+            from .distributed import ray_session
+            from .experiments_ray import prefill
+
+            with ray_session(None if ray in ("", "local") else ray):
+                prefill(prof, outp, log)
         results = Harness(prof, outp, log).run()
     finally:
         torch.set_num_threads(threads)
@@ -1128,6 +1165,7 @@ def reproduce(
     run = {
         "command": "orepack reproduce"
         + (" --quick" if prof.name == "quick" else "")
+        + ("" if ray is None else " --ray" + (f" {ray}" if ray not in ("", "local") else ""))
         + f" --out {out}",
         "profile": prof.name,
         "wall_time_s": round(time.perf_counter() - t0, 1),
@@ -1294,7 +1332,8 @@ def cli_reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise OrepackError(f"--out {out} exists and is not a folder")
-    res = reproduce(name, out)
+    ray = getattr(args, "ray", None)
+    res = reproduce(name, out, ray=None if ray is None else (ray or "local"))
     print(
         f"wrote {out}/results.json, tables and figures ({name} profile, "
         f"{res['run']['wall_time_s']:.0f} s)"

@@ -64,9 +64,12 @@ def test_bad_address_and_workers_without_ray(capsys):
 @pytest.fixture(scope="module")
 def cluster():
     ray = pytest.importorskip("ray")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as `orepack train` and the workers: the curves are compared
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()
+    torch.set_num_threads(threads)
 
 
 def _curve(path: Path) -> list[dict]:
@@ -153,3 +156,78 @@ def test_killed_worker_stops_cleanly_and_keeps_the_checkpoint(cluster, tmp_path)
     after = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.suffix != ".part"}
     assert after == before  # checkpoint, log and curve of the earlier run as they were
     assert (tmp_path / "m.csv.part").exists()  # the failed run's own log, beside them
+
+
+# ---------------------------------------------------------------------------- reproduce
+
+
+def _tiny_profile():
+    from dataclasses import replace
+
+    import orepack.experiments as ex
+
+    return replace(
+        ex.PROFILES["tiny"],
+        name="ray-test",
+        tables={"table1": ["S-5-1"]},
+        methods=("albano", "mwrl", "greedy-reward"),
+        ablations=("full",),
+    )
+
+
+_TIMING = ("solve_s", "search_s", "wall_time_s", "decision_ms", "decision_ms_large")
+
+
+def _untimed(o):
+    """A results object without its measured times (they differ between any two runs)."""
+    if isinstance(o, dict):
+        return {k: _untimed(v) for k, v in o.items() if k not in _TIMING}
+    if isinstance(o, list):
+        return [_untimed(v) for v in o]
+    return o
+
+
+def _cells(folder: Path) -> dict:
+    return {
+        p.name: _untimed(json.loads(p.read_text()))
+        for p in sorted((folder / "cache" / "ray-test" / "cells").glob("*.json"))
+    }
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_reproduce_on_ray_same_cells_and_resumes_after_a_dead_worker(
+    cluster, tmp_path, monkeypatch
+):
+    """Local vs Ray: the same cells and cache; a worker that dies mid-task is retried by
+    Ray, or, with no retries left, the run stops with one line and a rerun resumes."""
+    import os
+
+    import orepack.experiments as ex
+    import orepack.experiments_ray as exr
+
+    prof = _tiny_profile()
+    local = _untimed(ex.Harness(prof, tmp_path / "local").run())
+
+    def dies_once(compute, marker=str(tmp_path / "died-once")):
+        try:  # the first attempt of all kills its worker process, mid-task
+            os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+            os._exit(1)
+        except FileExistsError:
+            return compute()
+
+    cluster.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    monkeypatch.setattr(exr, "_cell_task", dies_once)
+    monkeypatch.setattr(exr, "TASK_RETRIES", 0)
+    out = tmp_path / "ray"
+    with pytest.raises(OrepackError, match="1 task\\(s\\) failed .* rerun the command to resume"):
+        exr.prefill(prof, out)
+    first = _cells(out)  # every file there is whole
+    assert first and set(first) < set(_cells(tmp_path / "local"))
+
+    monkeypatch.setattr(exr, "TASK_RETRIES", 2)
+    (tmp_path / "died-once").unlink()  # dies again once: now Ray retries it
+    assert exr.prefill(prof, out) >= 1
+    assert _cells(out) == _cells(tmp_path / "local")
+    assert not list(out.rglob("*.part"))
+    assert _untimed(ex.Harness(prof, out).run()) == local
