@@ -15,6 +15,7 @@ from gymnasium import spaces
 
 from .ores import Library
 from .reward import RewardConfig
+from .types import Observation, StepInfo, engine_info, engine_observation, make_placement
 from .vector import PackEngine
 
 __all__ = ["OrePackEnv", "ENV_ID"]
@@ -31,8 +32,10 @@ class OrePackEnv(gym.Env):
     Action: ``a = k * W + y`` (rotation k, column y); the ore lands on the largest feasible x.
 
     ``info``: ``action_mask`` (bool), ``ore``/``next_ore`` (ids or None), ``ore_matrix``/
-    ``next_ore_matrix``, ``pd``, ``placed``, ``misfits``, ``dangerous``, ``steps``, and after a
-    step ``valid`` and ``landing`` (the (x, y) where the ore went, or None).
+    ``next_ore_matrix``, ``pd``, ``placed``, ``misfits``, ``dangerous``, ``steps``, ``mode``,
+    and after a step ``valid``, ``landing`` (the (x, y) where the ore went, or None) and
+    ``placement`` (the :class:`~orepack.types.Placement` played, or None). The typed form of
+    both dicts is :class:`~orepack.types.Observation` / :class:`~orepack.types.StepInfo`.
 
     Args:
         library, instance, bin: what to pack (defaults: library 1, instance S-5-1, its bin).
@@ -77,18 +80,33 @@ class OrePackEnv(gym.Env):
         seq = (options or {}).get("sequence")
         self.engine.reset_env(0, self.np_random, sequence=list(seq) if seq is not None else None)
         self._last = {}
-        return self._obs(), self._info()
+        obs = self._obs()
+        return obs, self._info(obs)
 
     def step(self, action):
-        res = self.engine.step(torch.tensor([int(np.asarray(action).reshape(-1)[0])]))
+        a = int(np.asarray(action).reshape(-1)[0])
+        e = self.engine
+        ore = e.ore(int(e.cur[0]))
+        before = (
+            make_placement(ore.matrix, a, e.landing()[0].numpy())
+            if ore is not None and 0 <= a < 4 * e.W
+            else None
+        )
+        res = e.step(torch.tensor([a]))
         valid = bool(res.valid[0])
-        self._last = {"valid": valid}
+        placement = before if valid else None
+        self._last = {
+            "valid": valid,
+            "landing": (placement.row, placement.column) if placement else None,
+            "placement": placement,
+        }
+        obs = self._obs()
         return (
-            self._obs(),
+            obs,
             float(res.reward[0]),
             bool(res.terminated[0]),
             bool(res.truncated[0]),
-            self._info(),
+            self._info(obs),
         )
 
     def action_masks(self) -> np.ndarray:
@@ -109,34 +127,12 @@ class OrePackEnv(gym.Env):
     def pool(self):
         return self.engine.pool
 
-    def _obs(self) -> dict[str, np.ndarray]:
-        o = self.engine.observe()
-        out = {
-            "bin": o["bin"][0].numpy().astype(np.float32, copy=True),
-            "nfm": o["nfm"][0].numpy().astype(np.float32, copy=True),
-            "action_mask": o["action_mask"][0].numpy().astype(np.int8),
-        }
-        if "next_nfm" in o:
-            out["next_nfm"] = o["next_nfm"][0].numpy().astype(np.float32, copy=True)
-        return out
+    def _obs(self) -> Observation:
+        return engine_observation(self.engine, 0)
 
-    def _info(self) -> dict[str, Any]:
-        e = self.engine
-        cur, nxt = e.ore(int(e.cur[0])), e.ore(int(e.nxt[0]))
-        info = {
-            "action_mask": self.action_masks(),
-            "ore": cur.id if cur else None,
-            "ore_matrix": cur.matrix.copy() if cur else None,
-            "next_ore": nxt.id if nxt else None,
-            "next_ore_matrix": nxt.matrix.copy() if nxt else None,
-            "pd": float(e.pd()[0]),
-            "placed": int(e.placed[0]),
-            "misfits": int(e.misfits[0]),
-            "dangerous": int(e.dangerous[0]),
-            "steps": int(e.steps[0]),
-            "mode": self.mode,
-        }
-        info.update(self._last)
+    def _info(self, obs: Observation) -> StepInfo:
+        info = engine_info(self.engine, 0, mask=obs["action_mask"])
+        info.update(self._last)  # type: ignore[typeddict-item]
         return info
 
 

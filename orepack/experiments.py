@@ -51,6 +51,7 @@ import torch
 
 from .errors import OrepackError
 from .ores import load_instances
+from .types import engine_info, engine_observation
 from .vector import PackEngine
 
 __all__ = [
@@ -300,32 +301,6 @@ def ci95(values: Sequence[float]) -> float:
 # ---------------------------------------------------------------------------- rollouts
 
 
-def _views(eng: PackEngine, obs: dict[str, torch.Tensor], i: int) -> tuple[dict, dict]:
-    """Env ``i`` of a batched engine as the (obs, info) an :class:`OrePackEnv` would give."""
-    o = {
-        "bin": obs["bin"][i].numpy().astype(np.float32, copy=True),
-        "nfm": obs["nfm"][i].numpy().astype(np.float32, copy=True),
-        "action_mask": obs["action_mask"][i].numpy().astype(np.int8),
-    }
-    if "next_nfm" in obs:
-        o["next_nfm"] = obs["next_nfm"][i].numpy().astype(np.float32, copy=True)
-    cur, nxt = eng.ore(int(eng.cur[i])), eng.ore(int(eng.nxt[i]))
-    info = {
-        "action_mask": o["action_mask"].astype(bool),
-        "ore": cur.id if cur else None,
-        "ore_matrix": cur.matrix.copy() if cur else None,
-        "next_ore": nxt.id if nxt else None,
-        "next_ore_matrix": nxt.matrix.copy() if nxt else None,
-        "pd": float(eng.pd()[i]),
-        "placed": int(eng.placed[i]),
-        "misfits": int(eng.misfits[i]),
-        "dangerous": int(eng.dangerous[i]),
-        "steps": int(eng.steps[i]),
-        "mode": eng.mode,
-    }
-    return o, info
-
-
 def policy_actor(policies: Sequence[Any]) -> Callable[[PackEngine], torch.Tensor]:
     """Batched actions from one Policy object per env (``policies[i]`` plays env ``i``)."""
 
@@ -333,8 +308,8 @@ def policy_actor(policies: Sequence[Any]) -> Callable[[PackEngine], torch.Tensor
         obs = eng.observe()
         a = torch.zeros(eng.B, dtype=torch.long)
         for i in (~eng.done).nonzero()[:, 0].tolist():
-            o, info = _views(eng, obs, i)
-            a[i] = int(policies[i].decide(o, info).action)
+            o = engine_observation(eng, i, obs)
+            a[i] = int(policies[i].decide(o, engine_info(eng, i, o["action_mask"])).action)
         return a
 
     return act

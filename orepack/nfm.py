@@ -39,6 +39,7 @@ __all__ = [
     "place",
     "overlap_counts_np",
     "landing_np",
+    "canonical_rotations",
     "analyse",
     "Analysis",
 ]
@@ -204,6 +205,13 @@ def _ore_info(ore: np.ndarray) -> tuple[list[np.ndarray], list[int | None], np.n
             _ORE_CACHE.clear()
         hit = _ORE_CACHE[key] = (rots, same, uniq)
     return hit
+
+
+def canonical_rotations(ore: np.ndarray) -> np.ndarray:
+    """``(4,)`` int: for each rotation k the smallest j with ``rot90(ore, j) == rot90(ore, k)``
+    (the duplicate-rotation rule: only rotations with ``canonical[k] == k`` are allowed)."""
+    _, same, _ = _ore_info(ore)
+    return np.array([k if d is None else d for k, d in enumerate(same)], np.int64)
 
 
 def overlap_counts_np(bin: np.ndarray, ore: np.ndarray, rotate: bool = True) -> np.ndarray:

@@ -12,13 +12,14 @@ from pathlib import Path
 from ..errors import OrepackError
 from ..ores import Library
 from ..reward import RewardConfig
-from .base import Decision, Policy, masked_argmax
+from .base import Decision, Policy, decision, masked_argmax
 from .heuristics import BottomLeft, GreedyContact, GreedyReward, Lookahead, RandomPolicy
 
 __all__ = [
     "Decision",
     "Policy",
     "masked_argmax",
+    "decision",
     "make_policy",
     "HEURISTICS",
     "LEARNED",

@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from ..errors import OrepackError
 from ..nfm import KernelBank, landing_from_counts, overlap_counts, place_batched
 from ..ores import Library, Ore, resolve_instance
-from .base import Decision
+from .base import Decision, decision
 from .exact import Placement, Plan
 
 __all__ = ["AlbanoSearch", "solve_albano", "AlbanoPolicy", "POLICIES"]
@@ -296,14 +296,14 @@ class AlbanoPolicy:
             )
         acts = np.flatnonzero(mask)
         if len(acts) == 0:
-            return Decision(action=0)
+            return decision(obs, info, 0)
         t = ids.index(info["ore"])
         hist, waste = self.best_history(board, t, acts)
         first = hist[0]
         a = first[1] * W + first[3]
         scores = np.full(4 * W, -np.inf)
         scores[acts] = -waste.numpy().astype(np.float64)
-        return Decision(action=int(a), scores=scores)
+        return decision(obs, info, int(a), scores=scores)
 
     @torch.inference_mode()
     def best_history(

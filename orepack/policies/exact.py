@@ -47,7 +47,7 @@ import numpy as np
 from ..errors import OrepackError
 from ..nfm import landing_rows
 from ..ores import Library, Ore, resolve_instance, unique_rotations
-from .base import Decision
+from .base import Decision, decision
 
 __all__ = [
     "Placement",
@@ -360,7 +360,7 @@ class ToledoPolicy:
         land = landing_rows(board, self.pool[t].matrix)
         acts = np.flatnonzero(mask)
         if len(acts) == 0:
-            return Decision(action=0)
+            return decision(obs, info, 0)
         force = [(t, int(a // W), int(land[a // W, a % W]), int(a % W)) for a in acts]
         # warm start: the Albano plan from this bin with the current ore first
         if self._albano is None:
@@ -394,10 +394,10 @@ class ToledoPolicy:
                 scores = np.full(4 * W, -np.inf)
                 scores[acts] = 0.0
                 scores[a] = plan.pd
-                return Decision(
-                    action=a, scores=scores, extra={"plan_pd": plan.pd, "bound": plan.bound}
+                return decision(
+                    obs, info, a, scores=scores, extra={"plan_pd": plan.pd, "bound": plan.bound}
                 )
-        return Decision(action=int(acts[0]))  # solver found nothing in time: first allowed
+        return decision(obs, info, int(acts[0]))  # solver found nothing in time: first allowed
 
 
 def plan_report(plan: Plan, policy: str | None = None, mode: str = "op1s", seed: int = 0) -> dict:

@@ -22,7 +22,7 @@ from ..nfm import (
     place_batched,
 )
 from ..reward import RewardConfig, all_candidates, combine, placement_terms
-from .base import Decision, masked_argmax
+from .base import Decision, decision, masked_argmax
 
 __all__ = ["RandomPolicy", "BottomLeft", "GreedyContact", "GreedyReward", "Lookahead", "OreScorer"]
 
@@ -94,7 +94,7 @@ class _Heuristic:
         landing = self.scorer.landing(obs["nfm"])
         s = np.asarray(self.scores(obs, info, landing), dtype=np.float64)
         s = np.where(mask, s, -np.inf)
-        return Decision(action=masked_argmax(s, mask), scores=s)
+        return decision(obs, info, masked_argmax(s, mask), scores=s)
 
 
 class RandomPolicy(_Heuristic):
@@ -114,7 +114,7 @@ class RandomPolicy(_Heuristic):
         p = mask / max(1, mask.sum())
         allowed = np.flatnonzero(mask)
         a = int(self.rng.choice(allowed)) if len(allowed) else 0
-        return Decision(action=a, probabilities=p)
+        return decision(obs, info, a, probabilities=p)
 
 
 class BottomLeft(_Heuristic):

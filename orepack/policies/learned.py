@@ -25,7 +25,7 @@ import torch
 from ..checkpoints import Checkpoint, load_checkpoint
 from ..errors import OrepackError
 from ..ores import Library, load_library, parse_bin
-from .base import Decision
+from .base import Decision, decision
 
 __all__ = ["LearnedPolicy", "default_checkpoint", "MODELS_DIR", "embedded_models"]
 
@@ -141,7 +141,7 @@ class LearnedPolicy:
         with torch.inference_mode():
             if self.is_q:
                 q = self.net(x)[0].numpy().astype(np.float64)
-                return Decision(action=int(np.argmax(q)), scores=q, extra={"unmasked": True})
+                return decision(obs, info, int(np.argmax(q)), scores=q, extra={"unmasked": True})
             out = self.net(x, x["action_mask"], value=self.with_value)
             logits = out.logits[0].numpy().astype(np.float64)
         probs = np.zeros_like(logits)
@@ -155,7 +155,7 @@ class LearnedPolicy:
             action = int(self._rng.choice(len(probs), p=probs))
         value = float(out.value[0]) if out.value is not None else None
         scores = np.where(mask, logits, -np.inf)
-        return Decision(action=action, probabilities=probs, value=value, scores=scores)
+        return decision(obs, info, action, probabilities=probs, value=value, scores=scores)
 
 
 # ---------------------------------------------------------------------------- defaults
