@@ -18,8 +18,7 @@ import torch
 from orepack.evaluate import evaluate
 from orepack.ores import parse_bin
 from orepack.policies.learned import LearnedPolicy, default_checkpoint
-from orepack.train.common import greedy_eval
-from orepack.train.report import greedy_actor
+from orepack.rollout import greedy_actor, greedy_eval
 
 CASES = [
     ("generalization", "E-1", None),

@@ -9,7 +9,7 @@ For every instance of the model's library (library 1: all eight) it plays seeds
 checkpoint: the training command, steps, wall time, and the table. The heuristics run through
 :func:`orepack.evaluate.evaluate` (in OP-1s: they do not look at the next ore, and the stream
 of a seed is the same in both modes), cached in ``runs/heuristics-cache.json``. The model runs
-all episodes at once on the batched engine (:func:`orepack.train.common.greedy_eval`), which
+all episodes at once on the batched engine (:func:`orepack.rollout.greedy_eval`), which
 gives the same episodes as ``evaluate`` with the greedy ``LearnedPolicy`` (checked episode
 by episode) at a fraction of the time. Nothing here is tuned to the model.
 """
@@ -25,8 +25,7 @@ import torch
 from orepack.evaluate import evaluate
 from orepack.ores import load_instances
 from orepack.policies.learned import LearnedPolicy
-from orepack.train.common import greedy_eval
-from orepack.train.report import greedy_actor
+from orepack.rollout import greedy_actor, greedy_eval
 
 HEURISTICS = ("bottom-left", "greedy-contact", "greedy-reward")
 CACHE = Path("runs/heuristics-cache.json")
@@ -60,7 +59,6 @@ def card(path: Path, episodes: int, command: str | None) -> str:
             mode,
             episodes=episodes,
             seed=0,
-            use_nfm=pol.cfg.use_nfm,
         )[inst]
         h = {p: _cached(p, lib, inst, "op1s", episodes) for p in HEURISTICS}
         rows.append((inst, r, h))

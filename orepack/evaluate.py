@@ -1,42 +1,17 @@
 """``evaluate``: run a policy over seeded episodes and summarise (the ``orepack evaluate``
-contract of DESIGN.md)."""
+contract of docs/architecture.md)."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 
 import numpy as np
 
-from .env import OrePackEnv
 from .policies import Policy, make_policy
+from .rollout import policy_actor, rollout
+from .vector import PackEngine
 
-__all__ = ["evaluate", "run_episode", "format_report"]
-
-
-def run_episode(
-    env: OrePackEnv, policy: Policy, seed: int, sequence: list[str] | None = None
-) -> dict:
-    """Play one episode; returns pd, placed, misfits, dangerous, steps and decision times."""
-    options = {"sequence": sequence} if sequence is not None else None
-    obs, info = env.reset(seed=seed, options=options)
-    policy.reset(seed)
-    times: list[float] = []
-    done = False
-    while not done:
-        t = time.perf_counter()
-        d = policy.decide(obs, info)
-        times.append((time.perf_counter() - t) * 1e3)
-        obs, _, term, trunc, info = env.step(d.action)
-        done = term or trunc
-    return {
-        "pd": info["pd"],
-        "placed": info["placed"],
-        "misfits": info["misfits"],
-        "dangerous": info["dangerous"],
-        "steps": info["steps"],
-        "decision_ms": times,
-    }
+__all__ = ["evaluate", "format_report"]
 
 
 def evaluate(
@@ -53,7 +28,9 @@ def evaluate(
     """Mean packing density and friends of ``policy`` over ``episodes`` seeded episodes.
 
     Episode ``i`` uses seed ``seed + i`` for the ore stream and the policy, so every policy
-    sees the same sequences for the same ``seed``.
+    sees the same sequences for the same ``seed``. The episodes are played one after the
+    other on one env (:func:`orepack.rollout.rollout` with a batch of one), so each decision
+    is timed alone.
 
     Returns:
         The contract's JSON object: ``policy, library, instance, bin, mode, episodes, seed,
@@ -63,32 +40,36 @@ def evaluate(
     Raises:
         OrepackError: unknown policy, library, instance, or a bad bin.
     """
-    env = OrePackEnv(library=library, instance=instance, bin=bin, mode=mode)
+    eng = PackEngine(library, instance, bin, mode, num_envs=1)
     pol = (
         policy
         if not isinstance(policy, str)
         else make_policy(
             policy,
-            library=env.engine.library,
+            library=eng.library,
             mode=mode,
-            bin=env.bin_size,
+            bin=(eng.L, eng.W),
             notice=notice,
-            instance=env.engine.instance,
+            instance=eng.instance,
         )
     )
     runs = []
+    ms: list[float] = []
+    act = policy_actor([pol], ms)
     for i in range(episodes):
-        runs.append(run_episode(env, pol, seed + i))
+        pol.reset(seed + i)
+        r = rollout(act, eng, [seed + i])
+        runs.append({k: v[0] for k, v in r.items()})
         if progress:
             progress(i + 1, episodes)
-    pds = np.array([r["pd"] for r in runs])
-    times = np.concatenate([r["decision_ms"] for r in runs]) if runs else np.zeros(1)
+    pds = np.array([r["pd_exact"] for r in runs])
+    times = np.asarray(ms) if ms else np.zeros(1)
     steps = sum(r["steps"] for r in runs)
     return {
         "policy": policy if isinstance(policy, str) else getattr(pol, "name", "policy"),
-        "library": env.engine.library.name,
-        "instance": env.engine.instance,
-        "bin": list(env.bin_size),
+        "library": eng.library.name,
+        "instance": eng.instance,
+        "bin": [eng.L, eng.W],
         "mode": mode,
         "episodes": episodes,
         "seed": seed,

@@ -223,8 +223,7 @@ def test_embedded_library1_defaults_beat_bottom_left_without_danger():
     """A regression guard on the shipped models (5 seeded episodes; the full table is in the
     model cards): denser than bottom-left on S-5-1 and S-20-1, no dangerous action."""
     from orepack.evaluate import evaluate
-    from orepack.train.common import greedy_eval
-    from orepack.train.report import greedy_actor
+    from orepack.rollout import greedy_actor, greedy_eval
 
     n = torch.get_num_threads()
     torch.set_num_threads(1)

@@ -14,6 +14,7 @@ from orepack import experiments as ex
 from orepack.cli import main
 from orepack.evaluate import evaluate
 from orepack.policies import make_policy
+from orepack.rollout import play, policy_actor
 
 
 @pytest.fixture(autouse=True)
@@ -43,7 +44,7 @@ def test_batched_rollout_plays_the_same_episodes_as_evaluate(name, mode):
     pols = [make_policy(name, library="generalization", mode=mode) for _ in range(2)]
     for i, p in enumerate(pols):
         p.reset(7 + i)
-    run = ex.rollout(ex.policy_actor(pols), "generalization", "E-1", mode, 2, 7)
+    run = play(policy_actor(pols), "generalization", "E-1", mode, 2, 7)
     assert run["pd"] == ref["pd"]
     assert ex.summarize(run)["dangerous_rate"] == ref["dangerous_rate"]
 

@@ -11,9 +11,9 @@ import torch
 
 from orepack.cli import main
 from orepack.errors import OrepackError
+from orepack.rollout import greedy_actor, greedy_eval
 from orepack.train import train
-from orepack.train.common import gae, greedy_eval
-from orepack.train.report import greedy_actor
+from orepack.train.common import gae
 
 
 @pytest.fixture(autouse=True)
@@ -211,8 +211,8 @@ def test_tiny_mwrl_beats_random():
 
     g = torch.Generator().manual_seed(0)
 
-    def random_act(obs):
-        m = obs["action_mask"].float()
+    def random_act(eng):
+        m = eng.action_masks().float()
         m[m.sum(dim=1) == 0] = 1.0  # finished episodes have no allowed action; ignored
         return torch.multinomial(m, 1, generator=g)[:, 0]
 

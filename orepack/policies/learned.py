@@ -25,6 +25,7 @@ import torch
 from ..checkpoints import Checkpoint, load_checkpoint
 from ..errors import OrepackError
 from ..ores import Library, load_library, parse_bin
+from ..rollout import Actor, greedy_actor, greedy_choice
 from .base import Decision, decision
 
 __all__ = ["LearnedPolicy", "default_checkpoint", "MODELS_DIR", "embedded_models"]
@@ -135,27 +136,33 @@ class LearnedPolicy:
         return t
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
-        """Greedy (or sampled) action with the masked probabilities and the critic's value."""
+        """Greedy (or sampled) action with the masked probabilities and the critic's value.
+
+        The greedy action is :func:`orepack.rollout.greedy_choice`'s, the rule of the batched
+        :meth:`actor`."""
         x = self._inputs(obs, info)
-        mask = x["action_mask"][0].numpy()
         with torch.inference_mode():
-            if self.is_q:
-                q = self.net(x)[0].numpy().astype(np.float64)
-                return decision(obs, info, int(np.argmax(q)), scores=q, extra={"unmasked": True})
-            out = self.net(x, x["action_mask"], value=self.with_value)
-            logits = out.logits[0].numpy().astype(np.float64)
-        probs = np.zeros_like(logits)
+            acts, scores_t, v = greedy_choice(self.net, x, self.is_q, value=self.with_value)
+        scores = scores_t[0].numpy().astype(np.float64)
+        if self.is_q:
+            return decision(obs, info, int(acts[0]), scores=scores, extra={"unmasked": True})
+        mask = x["action_mask"][0].numpy()
+        probs = np.zeros_like(scores)
         if mask.any():
-            z = np.where(mask, logits - logits[mask].max(), -np.inf)
-            e = np.exp(z)
+            e = np.exp(scores - scores[mask].max())  # masked scores are -inf: probability 0
             probs = e / e.sum()
-        if self.deterministic or not mask.any():
-            action = int(np.argmax(np.where(mask, probs, -1.0)))
+        if not mask.any():
+            action = 0
+        elif self.deterministic:
+            action = int(acts[0])
         else:
             action = int(self._rng.choice(len(probs), p=probs))
-        value = float(out.value[0]) if out.value is not None else None
-        scores = np.where(mask, logits, -np.inf)
+        value = float(v[0]) if v is not None else None
         return decision(obs, info, action, probabilities=probs, value=value, scores=scores)
+
+    def actor(self) -> Actor:
+        """The batched greedy actor of this network (what the experiments roll out)."""
+        return greedy_actor(self.net, self.is_q)
 
 
 # ---------------------------------------------------------------------------- defaults

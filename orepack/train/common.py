@@ -1,6 +1,6 @@
-"""What the trainers share: devices and seeds, observations from the engine, GAE, episode
-statistics, the run log (rich progress bar + CSV + learning-curve PNG) and a fast batched
-greedy evaluation."""
+"""What the trainers share: devices and seeds, GAE, episode statistics, the run log (rich
+progress bar + CSV + learning-curve PNG) and the periodic greedy evaluation (the network input
+and the rollout are in :mod:`orepack.rollout`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import csv
 import math
 import random
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,19 +15,17 @@ import numpy as np
 import torch
 
 from ..errors import OrepackError
-from ..vector import PackEngine
+from ..rollout import greedy_actor, greedy_eval
 
 __all__ = [
     "init_from",
     "PeriodicEval",
     "resolve_device",
     "seed_everything",
-    "engine_obs",
     "gae",
     "EpisodeStats",
     "RunLog",
     "plot_curve",
-    "greedy_eval",
 ]
 
 
@@ -74,15 +71,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
-
-
-def engine_obs(engine: PackEngine, use_nfm: bool = True) -> dict[str, torch.Tensor]:
-    """The network's input from the engine: ``bin, nfm, action_mask`` (+ ``next_nfm`` in
-    OP-2s, + ``ore (B, 4, s, s)``, the raw rotations, for the use_nfm=False ablation)."""
-    o = dict(engine.observe())
-    if not use_nfm:
-        o["ore"] = engine.bank.kernels[engine.cur.clamp(min=0)]
-    return o
 
 
 def gae(
@@ -265,47 +253,6 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
     plt.close(fig)
 
 
-@torch.no_grad()
-def greedy_eval(
-    act,
-    library: str,
-    instances: Sequence[str | None],
-    mode: str,
-    bin: tuple[int, int] | None = None,
-    episodes: int = 20,
-    seed: int = 0,
-    use_nfm: bool = True,
-    device: torch.device | str = "cpu",
-) -> dict[str, dict[str, float]]:
-    """Play ``episodes`` seeded episodes per instance, all at once on a batched engine.
-
-    Episode i uses seed ``seed + i``, the same streams as :func:`orepack.evaluate.evaluate`.
-
-    Args:
-        act: ``obs -> (B,) actions`` (greedy).
-
-    Returns:
-        ``{instance: {"pd_mean", "pd_std", "dangerous_rate", "episodes"}}``.
-    """
-    out: dict[str, dict[str, float]] = {}
-    for inst in instances:
-        eng = PackEngine(library, inst, bin, mode, num_envs=episodes, device=device)
-        eng.reset([seed + i for i in range(episodes)])
-        final = torch.zeros(episodes)
-        while not bool(eng.done.all()):
-            a = act(engine_obs(eng, use_nfm))
-            res = eng.step(a)
-            final = torch.where(res.terminated | res.truncated, res.final_pd.cpu(), final)
-        steps = int(eng.steps.sum())
-        out[inst or "pool"] = {
-            "pd_mean": round(float(final.mean()), 4),
-            "pd_std": round(float(final.std()), 4) if episodes > 1 else 0.0,
-            "dangerous_rate": round(int(eng.dangerous.sum()) / max(steps, 1), 4),
-            "episodes": episodes,
-        }
-    return out
-
-
 class PeriodicEval:
     """Greedy PD on one instance every ``every`` env steps (the ``eval_pd`` column of the log).
 
@@ -323,13 +270,12 @@ class PeriodicEval:
         mode: str,
         bin: tuple[int, int] | None,
         episodes: int = 10,
-        use_nfm: bool = True,
         q: bool = False,
         device: torch.device | str = "cpu",
     ):
         self.every, self.next = int(every), int(every)
         self.args = (library, [instance], mode, bin)
-        self.kw = dict(episodes=episodes, seed=0, use_nfm=use_nfm, device=device)
+        self.kw = dict(episodes=episodes, seed=0, device=device)
         self.q = q
 
     def __call__(self, step: int, net: torch.nn.Module) -> float:
@@ -338,8 +284,6 @@ class PeriodicEval:
             return float("nan")
         while self.next <= step:
             self.next += self.every
-        from .report import greedy_actor
-
         was = net.training
         net.eval()
         res = greedy_eval(greedy_actor(net, self.q), *self.args, **self.kw)

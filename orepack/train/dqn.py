@@ -23,9 +23,10 @@ import torch
 
 from ..nn import NetConfig, QNetwork
 from ..reward import RewardConfig
+from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
-from .common import EpisodeStats, PeriodicEval, RunLog, engine_obs, init_from, seed_everything
+from .common import EpisodeStats, PeriodicEval, RunLog, init_from, seed_everything
 from .report import eval_instances, finish_run
 
 __all__ = ["DQNConfig", "train_dqn", "VARIANTS"]
@@ -137,7 +138,6 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
         eval_on,
         cfg.mode,
         (engine.L, engine.W),
-        use_nfm=net_cfg.use_nfm,
         q=True,
         device=dev,
     )

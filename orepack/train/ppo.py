@@ -15,9 +15,10 @@ import torch
 
 from ..nn import ActorCritic, NetConfig, masked_entropy
 from ..reward import RewardConfig
+from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
-from .common import EpisodeStats, PeriodicEval, RunLog, engine_obs, gae, init_from, seed_everything
+from .common import EpisodeStats, PeriodicEval, RunLog, gae, init_from, seed_everything
 from .report import eval_instances, finish_run
 
 __all__ = ["PPOConfig", "train_ppo"]
@@ -124,7 +125,6 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
         eval_on,
         cfg.mode,
         (engine.L, engine.W),
-        use_nfm=net_cfg.use_nfm,
         device=dev,
     )
     stats = EpisodeStats()

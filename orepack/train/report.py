@@ -11,10 +11,11 @@ import torch
 from ..checkpoints import save_checkpoint
 from ..nn import NetConfig
 from ..ores import load_instances
+from ..rollout import greedy_actor, greedy_eval
 from ..vector import PackEngine
-from .common import RunLog, greedy_eval, plot_curve
+from .common import RunLog, plot_curve
 
-__all__ = ["finish_run", "eval_instances", "greedy_actor"]
+__all__ = ["finish_run", "eval_instances"]
 
 
 def eval_instances(engine: PackEngine, trained_on: str | None) -> list[str | None]:
@@ -30,17 +31,6 @@ def eval_instances(engine: PackEngine, trained_on: str | None) -> list[str | Non
         if i.library == engine.library.name and tuple(i.bin) == (engine.L, engine.W)
     ]
     return same or [trained_on]
-
-
-def greedy_actor(net: torch.nn.Module, q: bool = False):
-    """``obs -> argmax action`` for an actor-critic (masked logits) or a Q-network (no mask)."""
-
-    def act(obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        if q:
-            return net(obs).argmax(-1)
-        return net(obs, value=False).logits.argmax(-1)
-
-    return act
 
 
 def finish_run(
@@ -70,7 +60,6 @@ def finish_run(
             (engine.L, engine.W),
             episodes=cfg.eval_episodes,
             seed=0,
-            use_nfm=net_cfg.use_nfm,
             device=engine.device,
         )
         if cfg.eval_episodes > 0

@@ -1,0 +1,401 @@
+"""The cached harness of one ``reproduce`` run: resolves the methods, trains (or reuses) the
+learners, computes every cell once (cached by its key under ``OUT/cache/PROFILE/cells/``) and
+assembles ``results.json``."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import OrepackError
+from ..ores import load_instances
+from .profiles import ABLATIONS, METHODS, PAIRS, PAPER, TRAIN_LIBRARY, Method, Profile
+from .rollouts import play_network, play_policies
+from .statistics import ci95, plan_cell, summarize
+
+__all__ = ["Harness", "checkpoint_name"]
+
+
+def checkpoint_name(algo: str, mode: str, library: str, net: dict | None = None) -> str:
+    """The name of a learner trained by the harness (``OUT/models/PROFILE/NAME.json``):
+    ``ALGO-LIBRARY-MODE`` plus ``-noX`` for each network switch turned off (ablations)."""
+    tag = "".join(f"-{k.replace('use_', 'no')}" for k, v in sorted((net or {}).items()) if not v)
+    return f"{algo}-{library}-{mode}{tag}"
+
+
+class Harness:
+    """One ``reproduce`` run: resolves methods, caches cells and models, writes the outputs."""
+
+    def __init__(self, profile: Profile, out: Path, log: Callable[[str], None] | None = None):
+        self.p = profile
+        self.out = Path(out)
+        self.cache = self.out / "cache" / profile.name
+        self.models = self.out / "models" / profile.name
+        self.log = log or (lambda m: print(m, file=sys.stderr, flush=True))
+        self.instances = load_instances()
+        self.train_log: list[dict] = []
+        self._policies: dict[tuple[str, str], Any] = {}
+        self.unavailable: dict[str, str] = {}
+        self.skipped: dict[str, list[str]] = {}
+        self.methods = [m for m in METHODS if profile.methods is None or m.key in profile.methods]
+
+    # ------------------------------------------------------------------ cache
+    def _cached(self, key: dict, compute: Callable[[], dict]) -> dict:
+        h = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+        path = self.cache / "cells" / f"{key.get('what', 'cell')}-{h}.json"
+        if path.exists():
+            try:
+                return json.loads(path.read_text())["value"]
+            except (json.JSONDecodeError, KeyError):
+                pass
+        value = compute()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"key": key, "value": value}) + "\n")
+        return value
+
+    # ------------------------------------------------------------------ learners
+    def checkpoint(self, algo: str, mode: str, library: str, net: dict | None = None) -> Path:
+        """The learner trained here (cached): ``OUT/models/PROFILE/NAME.json``."""
+        from ..nn import NetConfig
+        from ..train import train
+
+        steps = self.p.train_steps[library]
+        name = checkpoint_name(algo, mode, library, net)
+        path = self.models / f"{name}.json"
+        if not path.exists():
+            self.log(f"training {name} for {steps} steps (seed 0) ...")
+            t0 = time.perf_counter()
+            overrides: dict[str, Any] = {"eval_episodes": self.p.train_eval_episodes}
+            if net:
+                overrides["net"] = NetConfig(**net)
+            train(
+                algo,
+                mode,
+                library,
+                steps=steps,
+                seed=0,
+                device="cpu",
+                out=self.models,
+                name=name,
+                progress=False,
+                **overrides,
+            )
+            png = self.models / f"{name}.png"
+            if png.exists():
+                png.unlink()  # the combined Fig. 6 replaces the per-run curve
+            self.log(f"  trained {name} in {time.perf_counter() - t0:.0f} s")
+        meta = json.loads(path.read_text())
+        self.train_log.append(
+            {
+                "name": name,
+                "algo": algo,
+                "mode": mode,
+                "library": library,
+                "net": net or {},
+                "steps": meta.get("steps"),
+                "wall_time_s": meta.get("wall_time_s"),
+                "csv": str((self.models / f"{name}.csv").relative_to(self.out)),
+            }
+        )
+        return path
+
+    def learned_policy(self, m: Method, library: str, net: dict | None = None) -> Any:
+        from ..policies.learned import LearnedPolicy
+
+        key = (m.key + json.dumps(net or {}), library)
+        if key not in self._policies:
+            path = self.checkpoint(m.algo or m.key, m.mode, library, net)
+            self._policies[key] = LearnedPolicy.load(path)
+        return self._policies[key]
+
+    def default_policy(self, m: Method, library: str, bin: tuple[int, int]) -> tuple[Any, str]:
+        from ..policies.learned import LearnedPolicy, default_checkpoint
+
+        algo = m.key.split("-")[0]
+        path, note = default_checkpoint(algo, library, bin, m.mode)
+        return LearnedPolicy.load(path), f"{path.stem}: {note}"
+
+    # ------------------------------------------------------------------ cells
+    def episodes_for(self, m: Method, iid: str, episodes: int | None = None) -> int:
+        """Episodes ``m`` plays on ``iid`` (its cap, if any; 0: not run)."""
+        L, W = self.instances[iid].bin
+        n = self.p.episodes if episodes is None else episodes
+        caps = self.p.episode_caps.get(m.key)
+        return n if caps is None else min(n, caps[1] if L * W > 1000 else caps[0])
+
+    def online_cell(self, m: Method, table: str, iid: str) -> dict | None:
+        inst = self.instances[iid]
+        lib = inst.library
+        p = replace(self.p, episodes=self.episodes_for(m, iid))
+        if p.episodes == 0:
+            self.skipped.setdefault(m.key, []).append(iid)
+            return None
+        base = {
+            "what": "online",
+            "method": m.key,
+            "instance": iid,
+            "episodes": p.episodes,
+            "seed": p.seed,
+            "mode": m.mode,
+        }
+        if m.kind == "heuristic":
+            from ..policies import make_policy
+
+            def compute() -> dict:
+                def make() -> Any:
+                    return make_policy(m.key, library=lib, mode=m.mode, bin=inst.bin)
+
+                return summarize(play_policies(make, lib, iid, m.mode, p.episodes, p.seed))
+
+            return self._cached(base, compute)
+        if m.kind == "learned":
+            tlib = TRAIN_LIBRARY[table]
+            pol = self.learned_policy(m, tlib)
+            key = {**base, "checkpoint": str(pol.ckpt.path.name), "hash": _file_hash(pol.ckpt.path)}
+            return self._cached(
+                key,
+                lambda: summarize(play_network(pol, lib, iid, m.mode, p.episodes, p.seed)),
+            )
+        if m.kind == "default":
+            try:
+                pol, note = self.default_policy(m, lib, inst.bin)
+            except OrepackError as e:
+                self.unavailable[m.key] = str(e)
+                return None
+            key = {**base, "checkpoint": note, "hash": _file_hash(pol.ckpt.path)}
+            cell = self._cached(
+                key,
+                lambda: summarize(play_network(pol, lib, iid, m.mode, p.episodes, p.seed)),
+            )
+            return {**cell, "note": note}
+        raise ValueError(m.kind)
+
+    def planner_cell(self, m: Method, iid: str) -> dict:
+        from ..policies.albano import solve_albano
+        from ..policies.exact import solve_toledo
+
+        inst = self.instances[iid]
+        p = self.p
+        if m.key == "albano":
+            key = {
+                "what": "albano",
+                "instance": iid,
+                "beam": p.albano_beam,
+                "nodes": p.albano_nodes,
+            }
+
+            def compute() -> dict:
+                plan = solve_albano(
+                    inst.library, iid, beam=p.albano_beam, time_limit=None, max_nodes=p.albano_nodes
+                )
+                return plan_cell(plan)
+
+            return self._cached(key, compute)
+        key = {
+            "what": "toledo",
+            "instance": iid,
+            "time": p.toledo_time,
+            "hint": "albano-greedy",
+            "terms": p.toledo_terms,
+        }
+
+        def compute_t() -> dict:
+            hint = solve_albano(inst.library, iid, beam=1, widths=(1,), time_limit=None)
+            plan = solve_toledo(
+                inst.library,
+                iid,
+                time_limit=p.toledo_time,
+                seed=0,
+                workers=1,
+                hint=hint,
+                term_budget=p.toledo_terms,
+            )
+            return plan_cell(plan)
+
+        return self._cached(key, compute_t)
+
+    def decision_ms(self, m: Method, iid: str) -> float | None:
+        """Median ms per decision at batch 1 (one env, the ``evaluate`` path)."""
+        from ..evaluate import evaluate
+
+        inst = self.instances[iid]
+        tlib = "library2" if inst.library == "library2" else "library1"
+        if m.kind == "heuristic":
+            pol: Any = m.key
+        elif m.kind == "learned":
+            pol = self.learned_policy(m, tlib)
+        elif m.kind == "default":
+            try:
+                pol = self.default_policy(m, inst.library, inst.bin)[0]
+            except OrepackError:
+                return None
+        else:
+            return None
+        n = self.episodes_for(m, iid, self.p.timing_episodes)
+        if n == 0:
+            return None
+        res = evaluate(pol, inst.library, iid, mode=m.mode, episodes=n, seed=self.p.seed)
+        return float(res["decision_ms_median"])
+
+    # ------------------------------------------------------------------ the run
+    def run(self) -> dict:
+        t_start = time.perf_counter()
+        p = self.p
+        results: dict[str, Any] = {
+            "profile": asdict(p),
+            "paper": PAPER,
+            "methods": {m.key: asdict(m) for m in METHODS},
+        }
+        for table, iids in p.tables.items():
+            results[table] = {}
+            results[table + "_std"] = {}
+            results[table + "_n"] = {}
+            cells: dict[str, dict[str, dict]] = {}
+            for iid in iids:
+                cells[iid] = {}
+                for m in self.methods:
+                    t0 = time.perf_counter()
+                    cell = (
+                        self.planner_cell(m, iid)
+                        if m.kind == "planner"
+                        else self.online_cell(m, table, iid)
+                    )
+                    if cell is None:
+                        continue
+                    cells[iid][m.key] = cell
+                    self.log(
+                        f"{table} {iid:>16} {m.key:>15}: {cell['mean']:.4f} "
+                        f"± {cell['ci95']:.4f} (n={cell['n']}, {time.perf_counter() - t0:.1f} s)"
+                    )
+            results[table] = {i: {k: c["mean"] for k, c in row.items()} for i, row in cells.items()}
+            results[table + "_std"] = {
+                i: {k: c["std"] for k, c in row.items()} for i, row in cells.items()
+            }
+            results[table + "_n"] = {
+                i: {k: c["n"] for k, c in row.items()} for i, row in cells.items()
+            }
+            results[table + "_cells"] = cells
+        # ablation (Fig. 7): MWRL variants trained with the same budget, on table 1's instances
+        results["ablation"], results["ablation_cells"] = self.ablation()
+        # dangerous actions (Fig. 9) and the overall average (Fig. 8), over tables 1-3
+        results["dangerous"], results["overall"] = self.aggregate(results)
+        results["decision_ms"], results["decision_ms_large"] = {}, {}
+        for m in self.methods:
+            small = self.decision_ms(m, p.timing_instances[0])
+            large = self.decision_ms(m, p.timing_instances[1])
+            if m.kind == "planner":
+                # a planner decides a whole instance at once: its time per instance
+                small = _mean_solve_ms(results, m.key, "table1")
+                large = _mean_solve_ms(results, m.key, "table2")
+            if small is not None:
+                results["decision_ms"][m.key] = small
+            if large is not None:
+                results["decision_ms_large"][m.key] = large
+        results["paired"] = self.paired(results)
+        results["training"] = self.train_log_unique()
+        results["unavailable"] = self.unavailable
+        results["skipped"] = self.skipped
+        results["wall_time_s"] = round(time.perf_counter() - t_start, 1)
+        return results
+
+    def ablation(self) -> tuple[dict, dict]:
+        mw = next(m for m in METHODS if m.key == "mwrl")
+        iids = self.p.tables["table1"]
+        values, cells = {}, {}
+        for variant, net in ABLATIONS.items():
+            if self.p.ablations is not None and variant not in self.p.ablations:
+                continue
+            pol = self.learned_policy(mw, "library1", net or None)
+            per = {}
+            for iid in iids:
+                key = {
+                    "what": "online",
+                    "method": f"mwrl-{variant}",
+                    "instance": iid,
+                    "episodes": self.p.episodes,
+                    "seed": self.p.seed,
+                    "mode": "op1s",
+                    "hash": _file_hash(pol.ckpt.path),
+                }
+                per[iid] = self._cached(
+                    key,
+                    lambda iid=iid, pol=pol: summarize(
+                        play_network(pol, "library1", iid, "op1s", self.p.episodes, self.p.seed)
+                    ),
+                )
+            means = [c["mean"] for c in per.values()]
+            # the CI of an average of independent cell means: sqrt(sum ci_i^2) / n
+            ci = math.sqrt(sum(c["ci95"] ** 2 for c in per.values())) / len(per)
+            values[variant] = float(np.mean(means))
+            cells[variant] = {
+                "mean": float(np.mean(means)),
+                "ci95": ci,
+                "per_instance": {
+                    i: {"mean": c["mean"], "ci95": c["ci95"], "n": c["n"]} for i, c in per.items()
+                },
+            }
+            self.log(f"ablation {variant:>12}: {values[variant]:.4f} ± {ci:.4f}")
+        return values, cells
+
+    def aggregate(self, results: dict) -> tuple[dict, dict]:
+        dangerous, overall = {}, {}
+        for m in METHODS:
+            cells = [
+                results[t + "_cells"][i][m.key]
+                for t in ("table1", "table2", "table3")
+                for i in results.get(t + "_cells", {})
+                if m.key in results[t + "_cells"][i]
+            ]
+            if not cells:
+                continue
+            means = [c["mean"] for c in cells]
+            ci = math.sqrt(sum(c["ci95"] ** 2 for c in cells)) / len(cells)
+            overall[m.key] = {"mean": float(np.mean(means)), "ci95": ci, "instances": len(cells)}
+            if m.kind != "planner":
+                d = sum(c["dangerous"] for c in cells)
+                s = sum(c["steps"] for c in cells)
+                dangerous[m.key] = d / max(1, s)
+        return dangerous, overall
+
+    def paired(self, results: dict) -> dict:
+        out: dict[str, dict] = {}
+        for t in ("table1", "table2", "table3", "table4"):
+            for iid, row in results.get(t + "_cells", {}).items():
+                for a, b in PAIRS:
+                    # episode i has seed seed + i for every method: the first n are shared
+                    n = min(row[a]["n"], row[b]["n"]) if a in row and b in row else 0
+                    if n > 1 and row[a]["n"] > 1 and row[b]["n"] > 1:
+                        d = np.asarray(row[a]["pd"][:n]) - np.asarray(row[b]["pd"][:n])
+                        out.setdefault(f"{a} - {b}", {})[iid] = {
+                            "mean": float(d.mean()),
+                            "ci95": ci95(d),
+                            "n": int(len(d)),
+                        }
+        return out
+
+    def train_log_unique(self) -> list[dict]:
+        seen, out = set(), []
+        for r in self.train_log:
+            if r["name"] not in seen:
+                seen.add(r["name"])
+                out.append(r)
+        return out
+
+
+def _file_hash(path: Path) -> str:
+    w = Path(path).with_suffix(".safetensors")
+    return hashlib.sha256(w.read_bytes()).hexdigest()[:16] if w.exists() else "none"
+
+
+def _mean_solve_ms(results: dict, key: str, table: str) -> float | None:
+    cells = [row[key] for row in results.get(table + "_cells", {}).values() if key in row]
+    return float(np.mean([c["solve_s"] for c in cells]) * 1e3) if cells else None
