@@ -1,4 +1,4 @@
-"""Core speed benchmarks (issue 2). Prints a Markdown table; numbers go to docs/benchmarks.md.
+"""Core speed benchmarks. Prints a Markdown table; numbers go to docs/benchmarks.md.
 
     .venv/bin/python benchmarks/bench_core.py
 

@@ -1,4 +1,4 @@
-"""Perception quality and speed on seeded synthetic photos (issue 4's numbers).
+"""Perception quality and speed on seeded synthetic photos (the numbers of docs/perception.md).
 
 Ore photos (1280 x 720, one ore beside a 50 mm ArUco marker on a random floor, with light
 gradients, vignetting, colour casts, blur, noise, JPEG, camera roll up to 10 degrees, tilt up

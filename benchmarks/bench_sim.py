@@ -1,4 +1,4 @@
-"""Simulation benchmark (issue 5): whole S-5-1 episodes of the PyBullet cell, headless.
+"""Simulation benchmark: whole S-5-1 episodes of the PyBullet cell, headless.
 
     .venv/bin/python benchmarks/bench_sim.py                       # bottom-left, seed 0
     .venv/bin/python benchmarks/bench_sim.py --policy mwrl --episodes 2 --json out.json

@@ -1,4 +1,4 @@
-"""Mean ± std packing density of every heuristic on every library-1 instance (issue 2).
+"""Mean ± std packing density of every heuristic on every library-1 instance.
 
     .venv/bin/python benchmarks/heuristics_table.py [--episodes 100] [--out docs/heuristics.md]
 

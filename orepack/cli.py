@@ -1,4 +1,4 @@
-"""The ``orepack`` command (contract in DESIGN.md: scripts and checks call it).
+"""The ``orepack`` command (contract in docs/architecture.md: scripts and checks call it).
 
 Each verb parses its options here and calls one library function; bad input (an
 :class:`~orepack.errors.OrepackError`) prints one line naming what is wrong and exits with 2.
@@ -170,9 +170,12 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.command not in ("train", "lab"):
-        # Decisions are small tensor ops: one thread is faster than two fighting for 2 cores.
-        # (The lab sets it itself once its ports are checked, so a taken port fails fast.)
+    if args.command != "lab":
+        # The one place a command's torch threads are set (the process starts here). Decisions
+        # and training steps are many small tensor ops: on shared cores a second OpenMP thread
+        # only spin-waits (measured several times slower under load), and one thread keeps a
+        # seeded training run reproducible. (The lab sets it itself once its ports are
+        # checked, so a taken port fails fast.)
         import torch
 
         torch.set_num_threads(1)

@@ -36,7 +36,9 @@ from typing import Any
 
 import numpy as np
 
+from ._jsonio import read_json
 from .ores import Library, LibraryError, parse_bin
+from .preview import preview
 
 __all__ = ["rasterize", "convert", "cli_import_esicup", "preview"]
 
@@ -211,31 +213,6 @@ def convert(
     return lib
 
 
-def preview(lib: dict, path: str | Path) -> None:
-    """A PNG sheet of a library's ores (matplotlib, headless)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ores = lib["ores"]
-    n = len(ores)
-    cols = min(8, n)
-    nrows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(nrows, cols, figsize=(1.6 * cols, 1.8 * nrows), squeeze=False)
-    for ax in axes.ravel():
-        ax.axis("off")
-    for ax, o in zip(axes.ravel(), ores, strict=False):
-        m = np.array([[c == "1" for c in r] for r in o["rows"]], float)
-        ax.imshow(m, cmap="copper_r", vmin=0, vmax=1.3)
-        ax.set_title(o["id"], fontsize=7)
-    L, W = lib["bins"]["default"]
-    fig.suptitle(f"{lib['name']}  (unit {lib['unit_length_mm']:g}, bin {L}x{W})", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-
-
 def import_file(
     file: str | Path,
     unit: float,
@@ -245,16 +222,7 @@ def import_file(
 ) -> dict:
     """Read an ESICUP file, convert it and write ``out`` (JSON) and ``out`` with ``.png``."""
     p = Path(file)
-    try:
-        text = p.read_text()
-    except FileNotFoundError:
-        raise EsicupError(f"{p}: no such file") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
-        raise EsicupError(f"{p}: cannot read ({e.__class__.__name__})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise EsicupError(f"{p}: not valid JSON (line {e.lineno}, column {e.colno})") from None
+    data = read_json(p, EsicupError)
     outp = Path(out)
     if outp.suffix != ".json":
         raise EsicupError(f"output {outp} must be a .json file")

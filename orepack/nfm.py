@@ -1,6 +1,6 @@
 """No-fit matrix (Eq. 5), landing rows and action mask (Eq. 6): numpy API and batched torch.
 
-Conventions (DESIGN.md): the bin ``M`` is ``(L, W)`` with 1 = occupied; an ore's rotation k is
+Conventions (docs/architecture.md): the bin ``M`` is ``(L, W)`` with 1 = occupied; an ore's rotation k is
 ``numpy.rot90(m, k)``; ``NFM_k[x, y] = sum(rot_k(m) * M[x:x+h, y:y+w]) / sum(m)`` with the
 cells outside the bin counted as occupied, so NFM has the bin's shape and 0 means "fits".
 

@@ -1,11 +1,14 @@
-"""Ores, ore libraries and instances: the JSON formats of DESIGN.md, validation, rotations
+"""Ores, ore libraries and instances: the JSON formats of docs/architecture.md, validation, rotations
 and a seeded generator of random irregular ores.
 
-Conventions (DESIGN.md): an ore matrix ``m`` of shape ``(h, w)`` is the tight bounding box of
+Conventions (docs/architecture.md): an ore matrix ``m`` of shape ``(h, w)`` is the tight bounding box of
 the ore (at least one 1 in its first/last row and column); rotation ``k`` is
 ``numpy.rot90(m, k)``. Empty border rows/columns in a file are **trimmed** on load (the
 reference point is then the upper-left corner of the tight box); every other defect is refused
 with a :class:`LibraryError` naming the ore and the problem.
+
+Why this file is long: the ore, library and instance types and their JSON validation are
+one format; split apart, each half would need the other's checks.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._jsonio import read_json
 from .errors import OrepackError
 
 __all__ = [
@@ -297,19 +301,6 @@ class Instance:
         }
 
 
-def _read_json(path: Path) -> object:
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise LibraryError(f"{path}: no such file") from None
-    except (IsADirectoryError, PermissionError, UnicodeDecodeError) as e:
-        raise LibraryError(f"{path}: cannot read ({e.__class__.__name__})") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise LibraryError(f"{path}: not valid JSON (line {e.lineno}, column {e.colno})") from None
-
-
 def sample_names() -> list[str]:
     """Names of the sample libraries (files in the package's data folder)."""
     return sorted(p.stem for p in SAMPLE_DIR.glob("*.json") if not p.stem.startswith("instances"))
@@ -339,7 +330,7 @@ def load_library(name_or_path: str | Path | Library) -> Library:
     except FileNotFoundError:
         raise LibraryError(f"{p}: no such file") from None
     if key not in _LIB_CACHE:
-        _LIB_CACHE[key] = Library.from_json(_read_json(p), source=str(p))
+        _LIB_CACHE[key] = Library.from_json(read_json(p, LibraryError), source=str(p))
     return _LIB_CACHE[key]
 
 
@@ -347,7 +338,7 @@ def load_instances(path: str | Path | None = None) -> dict[str, Instance]:
     """Load instances (default: the package's ``instances.json``), validated against their
     libraries."""
     p = Path(path) if path else SAMPLE_DIR / "instances.json"
-    data = _read_json(p)
+    data = read_json(p, LibraryError)
     if not isinstance(data, dict) or not isinstance(data.get("instances"), list):
         raise LibraryError(f"{p}: expected an object with a list 'instances'")
     out: dict[str, Instance] = {}

@@ -13,7 +13,7 @@ an ore of area ``a`` and perimeter ``P`` (unit edges) with its box's upper-left 
   the placement encloses completely (all four neighbours then occupied or wall). No ore of
   our libraries can fill a one-cell hole in a corner of other ores, so these cells are lost.
 * **height** ``= (x + h_k) / L``, in (0, 1]: 1 when the ore's box touches the bottom wall
-  (x = L - 1 is the bottom, DESIGN.md). It keeps the packing low, like the landing-row rule.
+  (x = L - 1 is the bottom, docs/architecture.md). It keeps the packing low, like the landing-row rule.
 * **orientation** ``= share of the last row of rot_k that is ore``: the flat side down.
 
 ``r = scale * (a / (L*W)) * (w_fit + w_contact*contact + w_height*height + w_orient*orient

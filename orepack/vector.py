@@ -1,6 +1,6 @@
 """The batched packing engine: B bins stepped together in torch.
 
-This is the one place where the episode rules of DESIGN.md live; :class:`orepack.env.OrePackEnv`
+This is the one place where the episode rules of docs/architecture.md live; :class:`orepack.env.OrePackEnv`
 is a Gymnasium wrapper around an engine with B = 1, and the trainers use it with B > 1.
 
 Episode rules: ores arrive at random from the pool (uniform over the pool's ore types, each

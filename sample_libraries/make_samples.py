@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from orepack.preview import preview
+
 HERE = Path(__file__).resolve().parent
 
 LIB1 = {
@@ -108,30 +110,6 @@ def rows(m) -> list[str]:
     if isinstance(m, list):
         return m
     return ["".join(str(int(v)) for v in r) for r in m]
-
-
-def preview(lib: dict, path: Path) -> None:
-    """A PNG sheet of the library's ores (matplotlib)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    ores = lib["ores"]
-    n = len(ores)
-    cols = min(8, n)
-    nrows = (n + cols - 1) // cols
-    fig, axes = plt.subplots(nrows, cols, figsize=(1.6 * cols, 1.8 * nrows), squeeze=False)
-    for ax in axes.ravel():
-        ax.axis("off")
-    for ax, o in zip(axes.ravel(), ores, strict=False):
-        m = np.array([[c == "1" for c in r] for r in o["rows"]], float)
-        ax.imshow(m, cmap="copper_r" if not o["train_only"] else "Blues", vmin=0, vmax=1.3)
-        ax.set_title(o["id"] + (" (train)" if o["train_only"] else ""), fontsize=8)
-    fig.suptitle(f"{lib['name']}  (unit {lib['unit_length_mm']:g} mm)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
 
 
 def main() -> None:

@@ -11,7 +11,8 @@ from orepack.errors import OrepackError
 from orepack.evaluate import evaluate
 from orepack.ores import Library, Ore, resolve_instance
 from orepack.policies.albano import AlbanoPolicy, solve_albano
-from orepack.policies.exact import ToledoPolicy, board_of, plan_report, solve_toledo
+from orepack.policies.exact import ToledoPolicy, plan_report, solve_toledo
+from orepack.policies.plans import board_of
 
 
 @pytest.fixture(autouse=True)

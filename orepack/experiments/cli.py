@@ -39,13 +39,8 @@ def reproduce(
     prof = PROFILES[profile] if isinstance(profile, str) else profile
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # the machine is shared: one core for the harness
     t0 = time.perf_counter()
-    try:
-        results = Harness(prof, outp, log).run()
-    finally:
-        torch.set_num_threads(threads)
+    results = Harness(prof, outp, log).run()  # torch threads: set once by ``orepack`` (cli.py)
     (outp / "results.json").write_text(json.dumps(_jsonable(results), indent=1) + "\n")
     write_tables(results, outp)
     write_figures(results, outp)

@@ -17,10 +17,12 @@ __all__ = [
     "PAIRS",
 ]
 
+#: Numbers of the paper known here: the two decision times its text quotes (§4). Nothing else
+#: is filled in: an unknown number is left out, never guessed.
 PAPER: dict[str, Any] = {
     "decision_ms": {"mwrl": 530.0, "toledo": 16270.0},
     "note": "The paper's table values are not available here; only the decision times quoted "
-    "in issue 7 (MWRL 0.53 s, Toledo 16.27 s) are known. The paper's libraries differ "
+    "in its text (MWRL 0.53 s, Toledo 16.27 s) are known. The paper's libraries differ "
     "from ours (its figures of them are not available), so only orderings and ratios "
     "could compare anyway.",
 }

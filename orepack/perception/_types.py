@@ -16,6 +16,7 @@ __all__ = [
     "DEFAULT_THRESHOLD",
     "CONSERVATIVE_THRESHOLD",
     "draw_label",
+    "check_threshold",
 ]
 
 #: Default coverage threshold for ore cells: a cell is occupied when the ore covers more than
@@ -94,3 +95,22 @@ class Perception:
         what = "ore" if self.kind == "ore" else "bin"
         lines.append(f"{what} {h}x{w} cells, {self.area_cells} occupied, {self.ms:.1f} ms")
         return "\n".join(lines)
+
+
+def check_threshold(threshold: float | None) -> float:
+    """The coverage threshold to use (None: :data:`DEFAULT_THRESHOLD`); must lie in [0, 1).
+
+    The one check of the threshold of ore and bin perception: a cell is occupied when more
+    than this share of it is covered (by the ore, or by what differs from the floor)."""
+    if threshold is None:
+        return DEFAULT_THRESHOLD
+    try:
+        t = float(threshold)
+    except (TypeError, ValueError):
+        raise PerceptionError(f"threshold must be a number in [0, 1), got {threshold!r}") from None
+    if not (0.0 <= t < 1.0):
+        raise PerceptionError(
+            f"threshold {threshold!r} out of range: a cell is occupied when its covered share "
+            f"exceeds it, so it must lie in [0, 1) ({CONSERVATIVE_THRESHOLD} = conservative)"
+        )
+    return t

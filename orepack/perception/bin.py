@@ -20,6 +20,10 @@ The bin is its own reference: its inner floor is L x W cells. Method:
    cells that look like floor, seeded by the most common cell colour, with more weight on the
    top rows, which the packing fills last); a cell is occupied when more than ``threshold``
    of its core differs from the floor.
+
+Why this file is long: the bin pipeline above is one sequence of steps sharing the same
+intermediate images (candidates, outline, sides, floor model); each step is a function, the
+file keeps them in reading order.
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ import numpy as np
 
 from ..ores import parse_bin
 from ._image import load_image
-from ._types import Perception, PerceptionError, draw_label
+from ._types import Perception, PerceptionError, check_threshold, draw_label
 from .ore import _delta_e
 
 __all__ = ["perceive_bin", "find_bin_floor"]
@@ -603,21 +607,6 @@ def _refuse_marker(img: np.ndarray, corners: np.ndarray) -> None:
             )
 
 
-def _check_share(threshold: float | None) -> float:
-    if threshold is None:
-        return 0.5
-    try:
-        t = float(threshold)
-    except (TypeError, ValueError):
-        raise PerceptionError(f"threshold must be a number in [0, 1), got {threshold!r}") from None
-    if not (0.0 <= t < 1.0):
-        raise PerceptionError(
-            f"threshold {threshold!r} out of range: a cell is occupied when more than this "
-            "share of it differs from the floor; it must lie in [0, 1)"
-        )
-    return t
-
-
 def _floor_model(
     cell_lab: np.ndarray,
     weights: np.ndarray,
@@ -721,7 +710,7 @@ def perceive_bin(
     """
     t_start = time.perf_counter()
     L, W = parse_bin(bin)
-    thr = _check_share(threshold)
+    thr = check_threshold(threshold)
     img = load_image(image)
     corners = find_bin_floor(img, (L, W))
     _refuse_marker(img, corners)

@@ -19,6 +19,9 @@ Method (docs/perception.md has the reasoning and the numbers):
    ``unit_mm`` cells anchored at the ore's top-left extent; a cell's coverage is the share
    of it the ore covers (a soft edge from step 3 keeps sub-pixel area), and the cell is
    occupied when ``coverage > threshold``. The matrix is trimmed to its tight box.
+
+Why this file is long: the marker, the floor model, the segmentation and the rasterization
+are the steps of one pipeline and share its intermediate images, kept in reading order.
 """
 
 from __future__ import annotations
@@ -32,10 +35,9 @@ import numpy as np
 
 from ._image import load_image
 from ._types import (
-    CONSERVATIVE_THRESHOLD,
-    DEFAULT_THRESHOLD,
     Perception,
     PerceptionError,
+    check_threshold,
     draw_label,
 )
 
@@ -312,22 +314,6 @@ def _check_length(value: Any, name: str, option: str) -> float:
     if v > 10_000:
         raise PerceptionError(f"absurd {name}: {v:g} mm ({option} above 10 m)")
     return v
-
-
-def check_threshold(threshold: float | None) -> float:
-    """The coverage threshold to use (default 0.5); must lie in [0, 1)."""
-    if threshold is None:
-        return DEFAULT_THRESHOLD
-    try:
-        t = float(threshold)
-    except (TypeError, ValueError):
-        raise PerceptionError(f"threshold must be a number in [0, 1), got {threshold!r}") from None
-    if not (0.0 <= t < 1.0):
-        raise PerceptionError(
-            f"threshold {threshold!r} out of range: a cell is occupied when its covered share "
-            f"exceeds it, so it must lie in [0, 1) ({CONSERVATIVE_THRESHOLD} = conservative)"
-        )
-    return t
 
 
 def perceive_ore(

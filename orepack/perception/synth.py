@@ -12,6 +12,9 @@ Two scenes, both drawn with OpenCV from a known matrix and both seeded:
 The nuisances are those of a hand-eye camera: scale (camera height), roll, a slight tilt
 (a small perspective term), a lighting gradient and vignetting, colour casts, blur, sensor
 noise and JPEG compression.
+
+Why this file is long: the synthetic ore and bin photos share the scene model (lighting,
+floor texture, marker, camera warp) that makes them testable against a known truth.
 """
 
 from __future__ import annotations

@@ -91,18 +91,8 @@ def make_policy(
 
 
 def _extra_policies() -> dict[str, Callable[..., Policy]]:
-    """Baselines that live in optional modules (exact / offline planners)."""
-    out: dict[str, Callable[..., Policy]] = {}
-    try:
-        from . import exact
+    """The full-information baselines (exact / offline planners), imported when first asked
+    for (they are slower to import). An import error in them is a bug and surfaces as one."""
+    from . import albano, exact
 
-        out.update(getattr(exact, "POLICIES", {}))
-    except ImportError:
-        pass
-    try:
-        from . import albano
-
-        out.update(getattr(albano, "POLICIES", {}))
-    except ImportError:
-        pass
-    return out
+    return {**exact.POLICIES, **albano.POLICIES}

@@ -41,7 +41,7 @@ from ..errors import OrepackError
 from ..nfm import KernelBank, landing_from_counts, overlap_counts, place_batched
 from ..ores import Library, Ore, resolve_instance
 from .base import Decision, decision
-from .exact import Placement, Plan
+from .plans import Plan, PlannedPlacement
 
 __all__ = ["AlbanoSearch", "solve_albano", "AlbanoPolicy", "POLICIES"]
 
@@ -214,7 +214,7 @@ def solve_albano(
         widths: the widths to run (default ``(1, beam)``).
 
     Returns:
-        A :class:`~orepack.policies.exact.Plan` with the placements, the ore ``sequence`` and
+        A :class:`~orepack.policies.plans.Plan` with the placements, the ore ``sequence`` and
         the env ``actions`` that replay it (``env.reset(options={"sequence": ...})``).
     """
     if beam < 1:
@@ -234,7 +234,7 @@ def solve_albano(
         "runs": {r[4]["width"]: r[0] / (L * W) for r in runs},
         "time_cut_any": any(r[4]["time_cut"] for r in runs),
     }
-    placements = [Placement(pool[t].id, k, x, y) for (t, k, x, y) in hist]
+    placements = [PlannedPlacement(pool[t].id, k, x, y) for (t, k, x, y) in hist]
     return Plan(
         method="albano",
         library=lib.name,

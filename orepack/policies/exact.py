@@ -39,7 +39,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -48,11 +47,9 @@ from ..errors import OrepackError
 from ..nfm import landing_rows
 from ..ores import Library, Ore, resolve_instance, unique_rotations
 from .base import Decision, decision
+from .plans import Plan, PlannedPlacement
 
 __all__ = [
-    "Placement",
-    "Plan",
-    "board_of",
     "solve_toledo",
     "ToledoPolicy",
     "POLICIES",
@@ -61,68 +58,6 @@ __all__ = [
 
 #: Coverage terms (placements x ore area) above which the position grid is coarsened.
 TERM_BUDGET = 1_500_000
-
-
-@dataclass(frozen=True)
-class Placement:
-    """Rotation ``rotation`` of ore ``ore`` with its box's upper-left corner at ``(x, y)``."""
-
-    ore: str
-    rotation: int
-    x: int
-    y: int
-
-
-@dataclass
-class Plan:
-    """The outcome of an offline planner on one instance.
-
-    ``pd`` is the density of the plan's placements; ``bound`` (Toledo only) a proven upper bound
-    on any packing of the instance, ``gap = (bound - pd) / bound``.
-    """
-
-    method: str
-    library: str
-    instance: str | None
-    bin: tuple[int, int]
-    placements: list[Placement]
-    pd: float
-    solve_s: float
-    status: str = ""
-    bound: float | None = None
-    gap: float | None = None
-    bound_valid: bool = True
-    restricted_bound: float | None = None
-    sequence: list[str] | None = None  # ore ids in placement order (sequence planners)
-    actions: list[int] | None = None  # env actions a = k*W + y replaying the plan
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def to_json(self) -> dict:
-        d = asdict(self)
-        d["bin"] = list(self.bin)
-        d["placements"] = [asdict(p) for p in self.placements]
-        return d
-
-
-def board_of(plan: Plan, pool: Sequence[Ore]) -> np.ndarray:
-    """``(L, W)`` int board: 0 free, ``i + 1`` where placement ``i`` lies.
-
-    Raises:
-        ValueError: a placement leaves the bin or overlaps another (a planner bug).
-    """
-    by_id = {o.id: o for o in pool}
-    L, W = plan.bin
-    board = np.zeros((L, W), np.int32)
-    for i, p in enumerate(plan.placements):
-        r = by_id[p.ore].rotation(p.rotation)
-        h, w = r.shape
-        if p.x < 0 or p.y < 0 or p.x + h > L or p.y + w > W:
-            raise ValueError(f"placement {i} ({p}) leaves the {L}x{W} bin")
-        win = board[p.x : p.x + h, p.y : p.y + w]
-        if ((win > 0) & (r > 0)).any():
-            raise ValueError(f"placement {i} ({p}) overlaps an earlier placement")
-        win[r > 0] = i + 1
-    return board
 
 
 def _candidates(
@@ -265,11 +200,11 @@ def solve_toledo(
     status = solver.Solve(model)
     elapsed = time.perf_counter() - t0
     base = int(occ.sum())
-    placements: list[Placement] = []
+    placements: list[PlannedPlacement] = []
     if status in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         for i, (t, k, x, y, _) in enumerate(cands):
             if solver.BooleanValue(v[i]):
-                placements.append(Placement(pool[t].id, k, x, y))
+                placements.append(PlannedPlacement(pool[t].id, k, x, y))
         covered = int(round(solver.ObjectiveValue()))
         bound_cells = int(math.floor(solver.BestObjectiveBound() + 1e-6))
     else:
@@ -279,7 +214,9 @@ def solve_toledo(
     if hinted and hinted_cells > covered:
         # the solver stopped before it returned the warm start (presolve can eat a short
         # limit): the hint is feasible by construction, so it is the best solution known
-        placements = [Placement(pool[cands[i][0]].id, *cands[i][1:4]) for i in sorted(hinted)]
+        placements = [
+            PlannedPlacement(pool[cands[i][0]].id, *cands[i][1:4]) for i in sorted(hinted)
+        ]
         covered = hinted_cells
     # deepest first: a readable order (the model itself has no order)
     placements.sort(key=lambda p: (-p.x, p.y))
@@ -373,7 +310,7 @@ class ToledoPolicy:
             self.library.name,
             self.instance,
             (L, W),
-            [Placement(ids[h[0]], h[1], h[2], h[3]) for h in hist],
+            [PlannedPlacement(ids[h[0]], h[1], h[2], h[3]) for h in hist],
             0.0,
             0.0,
         )

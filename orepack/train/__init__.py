@@ -12,8 +12,6 @@ import json
 import sys
 from pathlib import Path
 
-import torch
-
 from ..errors import OrepackError
 from ..ores import parse_bin
 
@@ -97,9 +95,6 @@ def train(
 
 def cli_train(args: argparse.Namespace) -> int:
     """``orepack train``: train, write the checkpoint, the CSV log and the curve, print a summary."""
-    # one thread: the loops are many small ops, and on shared cores a second OpenMP thread
-    # spin-waits (measured several times slower under load)
-    torch.set_num_threads(1)
     extra = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
     res = train(
         args.algo,

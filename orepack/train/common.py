@@ -22,6 +22,7 @@ __all__ = [
     "PeriodicEval",
     "resolve_device",
     "seed_everything",
+    "training_stream_seeds",
     "gae",
     "EpisodeStats",
     "RunLog",
@@ -64,6 +65,17 @@ def init_from(net: torch.nn.Module, path: str | Path | None) -> None:
     if c.net.cfg != net.cfg:
         raise OrepackError(f"--init {path}: its network config {c.net.cfg} differs from {net.cfg}")
     net.load_state_dict(c.net.state_dict())
+
+
+#: Spacing of the training ore streams of two run seeds: env ``i`` of a run with seed ``s``
+#: draws its ores with seed ``s * TRAIN_STREAM_STRIDE + i``, so runs with different seeds
+#: never share a stream (up to 100,003 envs per run).
+TRAIN_STREAM_STRIDE = 100_003
+
+
+def training_stream_seeds(seed: int, num_envs: int) -> list[int]:
+    """The ore-stream seeds of a training run's ``num_envs`` envs."""
+    return [seed * TRAIN_STREAM_STRIDE + i for i in range(num_envs)]
 
 
 def seed_everything(seed: int) -> None:

@@ -26,7 +26,14 @@ from ..reward import RewardConfig
 from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
-from .common import EpisodeStats, PeriodicEval, RunLog, init_from, seed_everything
+from .common import (
+    EpisodeStats,
+    PeriodicEval,
+    RunLog,
+    init_from,
+    seed_everything,
+    training_stream_seeds,
+)
 from .report import eval_instances, finish_run
 
 __all__ = ["DQNConfig", "train_dqn", "VARIANTS"]
@@ -114,7 +121,7 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
     engine = PackEngine(
         cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
     )
-    engine.reset([cfg.seed * 100_003 + i for i in range(cfg.num_envs)])
+    engine.reset(training_stream_seeds(cfg.seed, cfg.num_envs))
     q = QNetwork(net_cfg, dueling=cfg.variant == "dueling")
     init_from(q, cfg.init)
     q = q.to(dev)

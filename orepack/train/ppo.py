@@ -18,7 +18,15 @@ from ..reward import RewardConfig
 from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
-from .common import EpisodeStats, PeriodicEval, RunLog, gae, init_from, seed_everything
+from .common import (
+    EpisodeStats,
+    PeriodicEval,
+    RunLog,
+    gae,
+    init_from,
+    seed_everything,
+    training_stream_seeds,
+)
 from .report import eval_instances, finish_run
 
 __all__ = ["PPOConfig", "train_ppo"]
@@ -100,7 +108,7 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
     engine = PackEngine(
         cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
     )
-    engine.reset([cfg.seed * 100_003 + i for i in range(cfg.num_envs)])
+    engine.reset(training_stream_seeds(cfg.seed, cfg.num_envs))
     net = ActorCritic(net_cfg)
     init_from(net, cfg.init)
     net = net.to(dev)
