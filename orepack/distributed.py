@@ -133,14 +133,15 @@ def _first_line(e: BaseException) -> str:
     return s.splitlines()[-1] if s else type(e).__name__
 
 
-def _evaluate_chunk(kw: dict, seeds: range) -> list[dict]:
+def _evaluate_chunk(kw: dict, seeds: range) -> tuple[list[dict], list[float]]:
     """One Ray task of :func:`evaluate_ray`: the episodes of ``seeds`` (one thread)."""
     import torch
 
     from .evaluate import episode_runs
 
     torch.set_num_threads(1)
-    return episode_runs(seeds=seeds, **kw)[0]
+    runs, _, _, ms = episode_runs(seeds=seeds, **kw)
+    return runs, ms
 
 
 def evaluate_ray(
@@ -174,13 +175,11 @@ def evaluate_ray(
     kw = dict(policy=policy, library=library, instance=instance, bin=bin, mode=mode)
     # resolve everything once here: bad input fails fast with its one line, and the notices
     # (which default checkpoint a policy uses) are printed once, not once per task
-    _, env, pol = episode_runs(seeds=range(0), notice=notice, **kw)
+    _, eng, pol, _ = episode_runs(seeds=range(0), notice=notice, **kw)
     with ray_session(address) as ray:
         task = ray.remote(num_cpus=1)(_evaluate_chunk)
         parts = split_seeds(seed, episodes, chunks or cluster_cpus())
-        runs = [
-            r
-            for chunk in gather_in_order([task.remote(kw, c) for c in parts], "evaluate")
-            for r in chunk
-        ]
-    return summarize_runs(runs, policy, pol, env, mode, seed)
+        done = gather_in_order([task.remote(kw, c) for c in parts], "evaluate")
+    runs = [r for chunk, _ in done for r in chunk]
+    ms = [t for _, times in done for t in times]
+    return summarize_runs(runs, ms, policy, pol, eng, mode, seed)

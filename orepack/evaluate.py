@@ -1,42 +1,17 @@
 """``evaluate``: run a policy over seeded episodes and summarise (the ``orepack evaluate``
-contract of DESIGN.md)."""
+contract of docs/architecture.md)."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from .env import OrePackEnv
 from .policies import Policy, make_policy
+from .rollout import policy_actor, rollout
+from .vector import PackEngine
 
-__all__ = ["evaluate", "episode_runs", "summarize_runs", "run_episode", "format_report"]
-
-
-def run_episode(
-    env: OrePackEnv, policy: Policy, seed: int, sequence: list[str] | None = None
-) -> dict:
-    """Play one episode; returns pd, placed, misfits, dangerous, steps and decision times."""
-    options = {"sequence": sequence} if sequence is not None else None
-    obs, info = env.reset(seed=seed, options=options)
-    policy.reset(seed)
-    times: list[float] = []
-    done = False
-    while not done:
-        t = time.perf_counter()
-        d = policy.decide(obs, info)
-        times.append((time.perf_counter() - t) * 1e3)
-        obs, _, term, trunc, info = env.step(d.action)
-        done = term or trunc
-    return {
-        "pd": info["pd"],
-        "placed": info["placed"],
-        "misfits": info["misfits"],
-        "dangerous": info["dangerous"],
-        "steps": info["steps"],
-        "decision_ms": times,
-    }
+__all__ = ["evaluate", "episode_runs", "summarize_runs", "format_report"]
 
 
 def episode_runs(
@@ -48,35 +23,42 @@ def episode_runs(
     seeds: Sequence[int] = range(100),
     notice: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> tuple[list[dict], OrePackEnv, Policy]:
-    """Play one episode per seed (the ore stream and the policy both seeded with it).
+) -> tuple[list[dict], PackEngine, Policy, list[float]]:
+    """Play one episode per seed (the ore stream and the policy both seeded with it), one
+    after the other on one env (:func:`orepack.rollout.rollout` with a batch of one), so each
+    decision is timed alone.
 
     Returns:
-        ``(runs, env, policy)``: :func:`run_episode`'s dict per seed, in order, and the
-        env and policy they were played with.
+        ``(runs, engine, policy, decision_ms)``: per seed in order, the rollout's ``pd,
+        placed, misfits, dangerous, steps, pd_exact``; the engine and policy they were
+        played with; every decision's time in ms.
 
     Raises:
         OrepackError: unknown policy, library, instance, or a bad bin.
     """
-    env = OrePackEnv(library=library, instance=instance, bin=bin, mode=mode)
+    eng = PackEngine(library, instance, bin, mode, num_envs=1)
     pol = (
         policy
         if not isinstance(policy, str)
         else make_policy(
             policy,
-            library=env.engine.library,
+            library=eng.library,
             mode=mode,
-            bin=env.bin_size,
+            bin=(eng.L, eng.W),
             notice=notice,
-            instance=env.engine.instance,
+            instance=eng.instance,
         )
     )
     runs = []
+    ms: list[float] = []
+    act = policy_actor([pol], ms)
     for i, s in enumerate(seeds):
-        runs.append(run_episode(env, pol, s))
+        pol.reset(s)
+        r = rollout(act, eng, [s])
+        runs.append({k: v[0] for k, v in r.items()})
         if progress:
             progress(i + 1, len(seeds))
-    return runs, env, pol
+    return runs, eng, pol, ms
 
 
 def evaluate(
@@ -93,7 +75,7 @@ def evaluate(
     """Mean packing density and friends of ``policy`` over ``episodes`` seeded episodes.
 
     Episode ``i`` uses seed ``seed + i`` for the ore stream and the policy, so every policy
-    sees the same sequences for the same ``seed``.
+    sees the same sequences for the same ``seed`` (played as :func:`episode_runs` says).
 
     Returns:
         The contract's JSON object: ``policy, library, instance, bin, mode, episodes, seed,
@@ -104,22 +86,29 @@ def evaluate(
         OrepackError: unknown policy, library, instance, or a bad bin.
     """
     seeds = range(seed, seed + episodes)
-    runs, env, pol = episode_runs(policy, library, instance, bin, mode, seeds, notice, progress)
-    return summarize_runs(runs, policy, pol, env, mode, seed)
+    runs, eng, pol, ms = episode_runs(policy, library, instance, bin, mode, seeds, notice, progress)
+    return summarize_runs(runs, ms, policy, pol, eng, mode, seed)
 
 
 def summarize_runs(
-    runs: list[dict], policy: str | Policy, pol: Policy, env: OrePackEnv, mode: str, seed: int
+    runs: list[dict],
+    ms: list[float],
+    policy: str | Policy,
+    pol: Policy,
+    eng: PackEngine,
+    mode: str,
+    seed: int,
 ) -> dict:
-    """:func:`evaluate`'s JSON object from the per-episode ``runs`` (in seed order)."""
-    pds = np.array([r["pd"] for r in runs])
-    times = np.concatenate([r["decision_ms"] for r in runs]) if runs else np.zeros(1)
+    """:func:`evaluate`'s JSON object from the per-episode ``runs`` (in seed order) and the
+    decision times ``ms``."""
+    pds = np.array([r["pd_exact"] for r in runs])
+    times = np.asarray(ms) if ms else np.zeros(1)
     steps = sum(r["steps"] for r in runs)
     return {
         "policy": policy if isinstance(policy, str) else getattr(pol, "name", "policy"),
-        "library": env.engine.library.name,
-        "instance": env.engine.instance,
-        "bin": list(env.bin_size),
+        "library": eng.library.name,
+        "instance": eng.instance,
+        "bin": [eng.L, eng.W],
         "mode": mode,
         "episodes": len(runs),
         "seed": seed,

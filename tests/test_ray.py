@@ -204,7 +204,7 @@ def test_reproduce_on_ray_same_cells_and_resumes_after_a_dead_worker(
     import os
 
     import orepack.experiments as ex
-    import orepack.experiments_ray as exr
+    import orepack.experiments.distributed as exr
 
     prof = _tiny_profile()
     local = _untimed(ex.Harness(prof, tmp_path / "local").run())

@@ -1,7 +1,8 @@
 """``orepack train --ray --workers K``: the trainers' own rollout classes in Ray actors.
 
 Each rollout worker is a Ray actor holding a batched :class:`~orepack.vector.PackEngine`
-with its share of the ``num_envs`` bins (env ``i`` keeps its seed ``seed * 100_003 + i``) and
+with its share of the ``num_envs`` bins (env ``i`` keeps its seed,
+``training_stream_seeds(seed, num_envs)[i]``) and
 a copy of the network. Each iteration the learner puts the weights into Ray's object store
 once (every worker reads the same copy), each worker runs the trainer's own
 :class:`~orepack.train.ppo.PPORollouts` / :class:`~orepack.train.mwrl.MWRLCollector` on them
@@ -29,6 +30,7 @@ import torch
 from ..distributed import gather_in_order, require_ray
 from ..errors import OrepackError
 from ..nn import ActorCritic, NetConfig
+from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import EpisodeStats
@@ -158,8 +160,6 @@ class RayRollouts:
         self.engine = PackEngine(
             cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, 1, device=dev
         )
-        from .common import engine_obs
-
         self.obs = engine_obs(self.engine, net_cfg.use_nfm)  # the pool's shapes (MWRL)
         self.dev = dev
 

@@ -21,9 +21,17 @@ import torch
 
 from ..nn import ActorCritic, NetConfig, masked_entropy
 from ..reward import RewardConfig
+from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
-from .common import EpisodeStats, PeriodicEval, RunLog, engine_obs, init_from, seed_everything
+from .common import (
+    EpisodeStats,
+    PeriodicEval,
+    RunLog,
+    init_from,
+    seed_everything,
+    training_stream_seeds,
+)
 from .report import eval_instances, finish_run
 
 __all__ = ["MWRLConfig", "MWRLBatch", "MWRLCollector", "train_mwrl"]
@@ -112,7 +120,7 @@ class MWRLCollector:
 
     The learner's loop calls :meth:`collect` each iteration; ``orepack train --ray`` runs the
     same class inside rollout workers that fill the learner's pool (see
-    orepack/train/distributed.py; env ``i`` always starts from seed ``seed * 100_003 + i``).
+    orepack/train/distributed.py; env ``i`` keeps its seed ``training_stream_seeds(seed, num_envs)[i]``).
     """
 
     def __init__(self, cfg: MWRLConfig, net_cfg: NetConfig, dev: torch.device, envs=None):
@@ -121,7 +129,8 @@ class MWRLCollector:
         self.engine = PackEngine(
             cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
         )
-        self.engine.reset([cfg.seed * 100_003 + i for i in envs])
+        seeds = training_stream_seeds(cfg.seed, cfg.num_envs)
+        self.engine.reset([seeds[i] for i in envs])
         self.obs = engine_obs(self.engine, self.use_nfm)
 
     @torch.no_grad()
@@ -196,7 +205,6 @@ def train_mwrl(
         eval_on,
         cfg.mode,
         (engine.L, engine.W),
-        use_nfm=net_cfg.use_nfm,
         device=dev,
     )
     stats = EpisodeStats()

@@ -15,9 +15,18 @@ import torch
 
 from ..nn import ActorCritic, NetConfig, masked_entropy
 from ..reward import RewardConfig
+from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
-from .common import EpisodeStats, PeriodicEval, RunLog, engine_obs, gae, init_from, seed_everything
+from .common import (
+    EpisodeStats,
+    PeriodicEval,
+    RunLog,
+    gae,
+    init_from,
+    seed_everything,
+    training_stream_seeds,
+)
 from .report import eval_instances, finish_run
 
 __all__ = ["PPOConfig", "PPOBatch", "PPORollouts", "train_ppo"]
@@ -110,7 +119,7 @@ class PPORollouts:
 
     The learner's loop calls :meth:`collect` each iteration; ``orepack train --ray`` runs the
     same class inside rollout workers (orepack/train/distributed.py), each on its share of
-    the envs (env ``i`` always starts from seed ``seed * 100_003 + i``).
+    the envs (env ``i`` keeps its seed ``training_stream_seeds(seed, num_envs)[i]``).
     """
 
     def __init__(self, cfg: PPOConfig, net_cfg: NetConfig, dev: torch.device, envs=None):
@@ -119,7 +128,8 @@ class PPORollouts:
         self.engine = PackEngine(
             cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
         )
-        self.engine.reset([cfg.seed * 100_003 + i for i in envs])
+        seeds = training_stream_seeds(cfg.seed, cfg.num_envs)
+        self.engine.reset([seeds[i] for i in envs])
         self.obs = engine_obs(self.engine, self.use_nfm)
         self.T, self.B, self.dev = cfg.num_steps, len(envs), dev
         self.store = ObsStore(self.T * self.B, self.obs, dev)  # holds the masks too
@@ -200,7 +210,6 @@ def train_ppo(
         eval_on,
         cfg.mode,
         (engine.L, engine.W),
-        use_nfm=net_cfg.use_nfm,
         device=dev,
     )
     stats = EpisodeStats()

@@ -1,6 +1,6 @@
 """``orepack reproduce --ray``: every cell and every learner's training run as a Ray task.
 
-The harness is the local one (:class:`~orepack.experiments.Harness`); only where its work
+The harness is the local one (:class:`~orepack.experiments.harness.Harness`); only where its work
 happens changes. :func:`prefill` runs the harness in rounds in which a cell that is not
 cached becomes a Ray task (its own compute function, shipped as it is) and a learner that
 is not trained becomes a training task, instead of being computed on the spot; the driver
@@ -20,9 +20,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .distributed import require_ray
-from .errors import OrepackError
-from .experiments import ABLATIONS, METHODS, Harness, Profile
+from ..distributed import require_ray
+from ..errors import OrepackError
+from .harness import Harness, checkpoint_name
+from .profiles import ABLATIONS, METHODS, Profile
 
 __all__ = ["prefill", "RayHarness", "TASK_RETRIES"]
 
@@ -91,7 +92,7 @@ class RayHarness(Harness):
         return _Pending()
 
     def checkpoint(self, algo: str, mode: str, library: str, net: dict | None = None) -> Path:
-        name = self.learner_name(algo, mode, library, net)
+        name = checkpoint_name(algo, mode, library, net)
         if (self.models / f"{name}.json").exists():
             return super().checkpoint(algo, mode, library, net)
         if name not in self._submitted:
