@@ -143,6 +143,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--init", default=None, help="start from this checkpoint (fine-tuning)")
     _add_ray(sp)
     sp.add_argument("--workers", type=_positive, default=1, help="Ray rollout workers (--ray)")
+    sp.add_argument(
+        "--num-envs", type=_positive, default=None, help="parallel bins (default: the algorithm's)"
+    )
 
     sp = add("reproduce", _cmd_reproduce, "Regenerate the paper's tables and figures.")
     sp.add_argument("--quick", action="store_true")

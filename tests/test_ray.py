@@ -187,6 +187,11 @@ def _untimed(o):
     return o
 
 
+def _as_written(results: dict) -> dict:
+    """The results as ``results.json`` holds them (tuples become lists), without times."""
+    return json.loads(json.dumps(_untimed(results)))
+
+
 def _cells(folder: Path) -> dict:
     return {
         p.name: _untimed(json.loads(p.read_text()))
@@ -207,7 +212,7 @@ def test_reproduce_on_ray_same_cells_and_resumes_after_a_dead_worker(
     import orepack.experiments.distributed as exr
 
     prof = _tiny_profile()
-    local = _untimed(ex.Harness(prof, tmp_path / "local").run())
+    local = _as_written(ex.Harness(prof, tmp_path / "local").run())
 
     def dies_once(compute, marker=str(tmp_path / "died-once")):
         try:  # the first attempt of all kills its worker process, mid-task
@@ -230,4 +235,4 @@ def test_reproduce_on_ray_same_cells_and_resumes_after_a_dead_worker(
     assert exr.prefill(prof, out) >= 1
     assert _cells(out) == _cells(tmp_path / "local")
     assert not list(out.rglob("*.part"))
-    assert _untimed(ex.Harness(prof, out).run()) == local
+    assert _as_written(ex.Harness(prof, out).run()) == local

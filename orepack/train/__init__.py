@@ -124,6 +124,8 @@ def _train_on_ray(algo, run, cfg, out, name, progress, address: str, workers: in
 def cli_train(args: argparse.Namespace) -> int:
     """``orepack train``: train, write the checkpoint, the CSV log and the curve, print a summary."""
     extra = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
+    if getattr(args, "num_envs", None):
+        extra["num_envs"] = args.num_envs
     if getattr(args, "ray", None) is not None:  # --ray [ADDRESS] --workers K
         extra.update(ray=args.ray or "local", workers=args.workers)
     elif getattr(args, "workers", 1) != 1:
