@@ -6,7 +6,8 @@
 
 1. Wall time of ``reproduce`` (a fresh output folder each: nothing cached) locally and with
    ``--ray`` on a local Ray of all this machine's CPUs; says whether the cells are identical.
-2. Training throughput (env steps per wall second, and per CPU second of this process) of
+2. Training throughput (env steps per second of the training loop, i.e. without starting Ray,
+   and per CPU second of this process) of
    PPO and MWRL at their default sizes, locally and on Ray with 1 and 2 rollout workers;
    the learner's share of an iteration (local: the time outside ``collect``), the bytes of
    one trajectory batch as it travels (pickled) and of the weights broadcast per iteration,
@@ -118,6 +119,7 @@ def bench_train(algo: str, mode: str, steps: int, library: str, instance: str) -
                 "wall_s": round(wall, 1),
                 "steps_per_s": round(n / wall, 1),
                 "steps_per_driver_cpu_s": round(n / (time.process_time() - c0), 1),
+                "loop_s": res["meta"]["wall_time_s"],
                 "learner_share": round(1 - made[0].seconds / wall, 3),
                 "batch_bytes": made[0].batches[0],
                 "weights_bytes": sum(
@@ -154,6 +156,7 @@ def bench_train(algo: str, mode: str, steps: int, library: str, instance: str) -
                     "wall_s": round(wall, 1),
                     "steps_per_s": round(n / wall, 1),
                     "steps_per_driver_cpu_s": round(n / (time.process_time() - c0), 1),
+                    "loop_s": res["meta"]["wall_time_s"],
                 }
             )
             print(rows[-1], file=sys.stderr, flush=True)
@@ -196,12 +199,16 @@ def main() -> None:
     Path(a.json).write_text(json.dumps(doc, indent=1) + "\n")
 
     print(f"machine: {doc['machine']}, load average {doc['load_avg_start'][0]:.1f} at start\n")
-    print("| algo | where | workers | env steps | wall s | steps/s | steps per driver CPU s |")
-    print("|---|---|---|---|---|---|---|")
+    print(
+        "| algo | where | workers | env steps | wall s (with Ray start) | loop s | "
+        "steps per loop s | steps per driver CPU s |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
     for r in doc["train"]:
         print(
             f"| {r['algo']} | {r['where']} | {r['workers'] or '-'} | {r['steps']} | "
-            f"{r['wall_s']} | {r['steps_per_s']} | {r['steps_per_driver_cpu_s']} |"
+            f"{r['wall_s']} | {r['loop_s']} | {r['steps'] / r['loop_s']:.0f} | "
+            f"{r['steps_per_driver_cpu_s']} |"
         )
     for r in doc["train"]:
         if r["where"] == "local":

@@ -48,10 +48,12 @@ def test_without_ray_one_line_and_exit_2(monkeypatch, capsys):
         assert len(err.splitlines()) == 1 and "pip install" in err and "[ray]" in err, err
 
 
-def test_bad_address_and_workers_without_ray(capsys):
+def test_bad_address_and_workers_without_ray(tmp_path, capsys):
     pytest.importorskip("ray")
     base = ["evaluate", "--policy", "random", "--library", "library1", "--episodes", "2"]
     assert cli.main([*base, "--ray", "not an address"]) == 2
+    assert "not a Ray address" in capsys.readouterr().err
+    assert cli.main(["reproduce", "--quick", "--out", str(tmp_path), "--ray", "x y"]) == 2
     assert "not a Ray address" in capsys.readouterr().err
     argv = ["train", "--algo", "ppo", "--mode", "op1s", "--library", "library1", "--steps", "8"]
     assert cli.main([*argv, "--out", "unused", "--workers", "2"]) == 2
@@ -170,7 +172,7 @@ def _tiny_profile():
         ex.PROFILES["tiny"],
         name="ray-test",
         tables={"table1": ["S-5-1"]},
-        methods=("albano", "mwrl", "greedy-reward"),
+        methods=("albano", "mwrl", "mwrl-default", "greedy-reward"),
         ablations=("full",),
     )
 

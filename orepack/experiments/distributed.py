@@ -36,7 +36,13 @@ class _NotYet(Exception):
 
 
 class _Pending(dict):
-    """Stands for a cell that is being computed: every statistic reads as 0."""
+    """Stands for a cell that is being computed: every statistic reads as 0 (the usual ones
+    are real keys, so a copy such as ``{**cell, "note": ...}`` keeps them)."""
+
+    _ZERO = ("mean", "std", "ci95", "placed_mean", "misfits_mean", "dangerous_rate", "solve_s")
+
+    def __init__(self) -> None:
+        super().__init__({k: 0.0 for k in self._ZERO}, n=0, pd=[], dangerous=0, steps=0)
 
     def __missing__(self, key: str) -> Any:
         return 0
