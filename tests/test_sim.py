@@ -122,18 +122,20 @@ def test_short_episode_places_every_ore(episode):
 def test_failure_checks_catch_a_displaced_ore(episode):
     import pybullet as p
 
+    from orepack.sim.checks import check_placement
+
     s, steps = episode
     sc = s.scene
     ob = [o for o in sc.ores if o.placed][-1]
     target = steps[-1].target
-    err, failure, _ = s._check(ob, target)
+    err, failure, _ = check_placement(sc, ob, target, s.cfg)
     assert failure is None and err <= 0.5
     # push it 0.7 cells sideways: off target
     pos, orn = p.getBasePositionAndOrientation(ob.body, physicsClientId=sc.client)
     p.resetBasePositionAndOrientation(
         ob.body, [pos[0] + 0.7 * sc.cell, pos[1], pos[2]], orn, physicsClientId=sc.client
     )
-    err, failure, _ = s._check(ob, target)
+    err, failure, _ = check_placement(sc, ob, target, s.cfg)
     assert failure == "off-target" and err > 0.5
     # lay it on top of another ore: not flat / overlapping
     other = [o for o in sc.ores if o.placed and o is not ob][0]
@@ -142,7 +144,7 @@ def test_failure_checks_catch_a_displaced_ore(episode):
         ob.body, [opos[0], opos[1], opos[2]], orn, physicsClientId=sc.client
     )
     moved = dict(target, position=[opos[0], opos[1], target["position"][2]])
-    _, failure, _ = s._check(ob, dict(moved, yaw=target["yaw"]))
+    _, failure, _ = check_placement(sc, ob, dict(moved, yaw=target["yaw"]), s.cfg)
     assert failure in ("overlap", "not-flat", "off-target")
     p.resetBasePositionAndOrientation(ob.body, pos, orn, physicsClientId=sc.client)
 
