@@ -14,6 +14,8 @@ docs/sim.md explains the scene, the scale model, the loop and the numbers.
 """
 
 from .cli import cli_sim, run_episodes
-from .session import SimConfig, SimError, SimSession, SimStep, summarize
+from .config import SimConfig, SimError
+from .session import SimSession
+from .summary import SimStep, summarize
 
 __all__ = ["SimSession", "SimStep", "SimConfig", "SimError", "cli_sim", "run_episodes", "summarize"]
