@@ -112,6 +112,20 @@ def test_short_episode_places_every_ore(episode):
         assert set(st.phase_s) == {"perceive", "decide", "move"}
         assert st.sim_steps > 0
     assert np.array_equal(steps[-1].perceived_bin, steps[-1].true_bin)
+    # the move the arm made is the decision's placement, and the referee filled those cells
+    before = np.zeros_like(steps[0].true_bin)
+    for st in steps:
+        pl = st.decision.placement
+        assert pl is not None and pl.action == st.decision.action
+        assert (st.rotation, st.column, st.row) == (pl.rotation, pl.column, pl.row)
+        new = {tuple(int(v) for v in c) for c in np.argwhere(st.true_bin > before)}
+        assert new == set(pl.cells)
+        before = st.true_bin
+    # summarize copies the meta it is given and does not change it
+    from orepack.sim import summarize
+
+    meta = s.meta()
+    assert summarize([steps], meta)["irregular_ores"] == 3 and meta == s.meta()
     summ = s.summary()
     assert CONTRACT_KEYS <= set(summ)
     assert summ["failures"] == 0 and summ["steps"] == 3 and summ["irregular_ores"] == 3
@@ -191,6 +205,39 @@ def test_op2s_perceives_the_next_ore_on_a_second_pad():
         assert any(
             np.array_equal(np.rot90(lib[cur].matrix, k), st.perceived_next) for k in range(4)
         )
+
+
+def test_decision_without_placement_and_a_wrong_one():
+    """A policy that leaves the placement out gets its action decoded by the contract; a
+    placement that is not the move of the action is refused."""
+    import dataclasses
+
+    from orepack.policies import make_policy
+    from orepack.sim import SimError, SimSession
+
+    class Bare:
+        name, modes = "bare", ("op1s",)
+
+        def __init__(self, shift: int = 0):
+            self.inner, self.shift = make_policy("bottom-left"), shift
+
+        def reset(self, seed=None):
+            self.inner.reset(seed)
+
+        def decide(self, obs, info):
+            d = self.inner.decide(obs, info)
+            if not self.shift:
+                return dataclasses.replace(d, placement=None)
+            return dataclasses.replace(d, action=d.action + self.shift)
+
+    with SimSession() as s:
+        s.reset("library1", "S-5-1", Bare(), seed=0, bin=(6, 6), max_steps=1)
+        st = s.step()
+        assert st.failure is None and st.env_valid and st.decision.placement is None
+        assert st.rotation * 6 + st.column == st.decision.action and st.row >= 0
+        s.reset("library1", "S-5-1", Bare(shift=1), seed=0, bin=(6, 6), max_steps=1)
+        with pytest.raises(SimError, match="placement of action"):
+            s.step()
 
 
 def test_sim_refuses_bad_input():

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from ..types import Placement
 from .arm import Arm, down_quaternion
 from .config import SimConfig
 from .geometry import cell_offsets, quat_to_yaw
@@ -36,14 +37,15 @@ def pick_and_place(
     pad: Pad,
     m: np.ndarray,
     m_center: np.ndarray,
-    k: int,
-    x: int,
-    y: int,
+    placement: Placement,
     lap: Callable[[str], None],
 ) -> dict[str, Any]:
-    """Carry ``ob`` from ``pad`` so that ``rot90(m, k)`` lands at cell (x, y); return the
-    body's target pose (``cells``, ``position``, ``yaw``, ``pad_error_mm``,
-    ``release_tcp_error_mm``). ``lap(phase)`` is called as each phase ends."""
+    """Carry ``ob`` (perceived as ``m``, its box centre at ``m_center``) from ``pad`` so that
+    ``rot90(m, k)`` lands with its upper-left cell at (x, y): the placement's rotation, landing
+    row and column. Returns the body's target pose (``cells`` ``[x, y, k]``, ``position``,
+    ``yaw``, ``pad_error_mm``, ``release_tcp_error_mm``); ``lap(phase)`` is called as each
+    phase ends."""
+    k, x, y = placement.rotation, placement.row, placement.column
     sc = scene
     g, c, t = sc.grid, sc.cell, sc.thickness
     # Where the perceived matrix says the ore is: box centre m_center on the pad, yaw 0.

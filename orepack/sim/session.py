@@ -7,9 +7,12 @@ One step (one ore):
    matrix ``m`` and tells where the ore lies relative to the marker. The bin matrix ``M`` comes
    from the bin image taken at the end of the previous step (:func:`perceive_bin`). The
    simulator never reads a matrix from the environment.
-2. **Decide.** The observation is built from ``M`` and ``m`` with the same ``orepack.nfm``
-   functions the environment uses (no-fit matrices, action mask) and handed to the policy.
-3. **Move.** The action ``(k, y)`` and its landing row ``x`` give the ore's target pose; the
+2. **Decide.** The observation is built from ``M`` and ``m`` by the contract's
+   :func:`orepack.types.make_observation` (the environment's no-fit matrices and action mask)
+   and handed to the policy; its :class:`~orepack.policies.Decision` carries the move as a
+   :class:`~orepack.types.Placement` decoded on the perceived bin.
+3. **Move.** The placement's rotation ``k``, column ``y`` and landing row ``x`` give the ore's
+   target pose; the
    arm approaches the ore, descends, grasps it (suction: a fixed constraint), lifts, carries
    and turns it, descends into the bin, releases it, and goes to the bin view pose while the
    physics settles; then the bin is perceived again.
@@ -37,9 +40,9 @@ import numpy as np
 
 from ..env import OrePackEnv
 from ..errors import OrepackError
-from ..nfm import action_mask, landing_rows, no_fit_matrices
 from ..ores import Library
-from ..policies.base import Policy
+from ..policies.base import Decision, Policy
+from ..types import Observation, Placement, StepInfo, make_info, make_observation, placement_of
 from .arm import Arm
 from .camera import HandEye, load_perception, third_person_image
 from .checks import check_placement, freeze
@@ -238,13 +241,11 @@ class SimSession:
             lap("perceive_ore")
         M = self._bin_M
 
-        # 2. decide, on the perceived matrices, through the env's own NFM and mask functions
+        # 2. decide, on the perceived matrices, through the observation contract
         obs, info = self._observation(M, m, m_next)
         decision = self.policy.decide(obs, info)
-        L, W = M.shape
-        a = int(decision.action)
-        k, y = a // W, a % W
-        x = int(landing_rows(M, m)[k, y]) if 0 <= a < 4 * W else -1
+        pl = self._placement(decision, obs, info)
+        k, y, x = (pl.rotation, pl.column, pl.row) if pl is not None else (-1, -1, -1)
         lap("decide")
 
         target: dict[str, Any] = {"cells": [x, y, k]}
@@ -260,7 +261,7 @@ class SimSession:
             stop = failure == "no-room-seen"
         else:
             target = pick_and_place(
-                self.scene, arm, self.cfg, ore_body, cur_pad, m, m_center, k, x, y, lap
+                self.scene, arm, self.cfg, ore_body, cur_pad, m, m_center, pl, lap
             )
 
         # 3. look at the bin (the physics settles on the way), check, perceive
@@ -273,9 +274,11 @@ class SimSession:
         M_after, bin_img, retakes, corner_err = cam.perceive_bin()
         lap("perceive_bin")
 
-        # 4. the referee places the same shape at the same column
-        j = self._env_rotation(m, k)
-        _, _, term, trunc, self._info = env.step(j * W + y)
+        # 4. the referee places the same shape at the same column (an action out of range
+        # goes to it as it is: it rejects it)
+        W = M.shape[1]
+        a_env = self._env_rotation(m, k) * W + y if pl is not None else int(decision.action)
+        _, _, term, trunc, self._info = env.step(a_env)
         true_bin = env.bin
         acc = float((M_after == true_bin).mean())
         self._bin_M, self._bin_image = M_after, bin_img
@@ -313,36 +316,42 @@ class SimSession:
         self.steps.append(st)
         return st
 
-    def _observation(self, M: np.ndarray, m: np.ndarray, m_next: np.ndarray | None):
-        """The env's observation and info, computed from perceived matrices only."""
-        mask = action_mask(M, m)
-        obs = {
-            "bin": M.astype(np.float32),
-            "nfm": no_fit_matrices(M, m).astype(np.float32),
-            "action_mask": mask.astype(np.int8),
-        }
-        if self.mode == "op2s":
-            L, W = M.shape
-            obs["next_nfm"] = (
-                no_fit_matrices(M, m_next).astype(np.float32)
-                if m_next is not None
-                else np.ones((4, L, W), np.float32)
-            )
+    def _observation(
+        self, M: np.ndarray, m: np.ndarray, m_next: np.ndarray | None
+    ) -> tuple[Observation, StepInfo]:
+        """The env's observation and info, built from the perceived matrices only (the ore
+        ids and counters come from the referee, the density from the perceived bin)."""
+        obs = make_observation(M, m, m_next, self.mode)
         ri = self._info
-        info = {
-            "action_mask": mask.astype(bool),
-            "ore": ri["ore"],
-            "ore_matrix": m,
-            "next_ore": ri.get("next_ore") if m_next is not None else None,
-            "next_ore_matrix": m_next,
-            "pd": float(M.mean()),
-            "placed": ri["placed"],
-            "misfits": ri["misfits"],
-            "dangerous": ri["dangerous"],
-            "steps": ri["steps"],
-            "mode": self.mode,
-        }
+        info = make_info(
+            obs["action_mask"],
+            (ri["ore"], m),
+            (ri.get("next_ore"), m_next) if m_next is not None else None,
+            float(M.mean()),
+            ri["placed"],
+            ri["misfits"],
+            ri["dangerous"],
+            ri["steps"],
+            self.mode,
+        )
         return obs, info
+
+    def _placement(self, decision: Decision, obs: Observation, info: StepInfo) -> Placement | None:
+        """The move of ``decision`` on the perceived bin: the placement it carries, or for a
+        policy that leaves it out the contract's decoding of its action (None: out of range).
+
+        Raises:
+            SimError: the decision's placement is not the move of its action.
+        """
+        pl = decision.placement
+        if pl is None:
+            return placement_of(obs, info, decision.action)
+        if pl.action != int(decision.action):
+            raise SimError(
+                f"policy {self.policy_name!r} returned action {int(decision.action)} with the "
+                f"placement of action {pl.action}"
+            )
+        return pl
 
     def _env_rotation(self, m: np.ndarray, k: int) -> int:
         """The referee's rotation index that gives the same rotated matrix as ``rot90(m, k)``."""
