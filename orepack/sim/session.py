@@ -254,7 +254,7 @@ class SimSession:
         err_cells = 0.0
         stop = False
         if x < 0:
-            # The policy chose an action the perceived mask forbids; with an empty mask the
+            # The policy chose a move with no landing row in the perceived bin; with an empty mask the
             # camera sees no room for this ore although the referee offered it (it offers
             # only ores that fit): the cell stops rather than loop on it.
             failure = "no-landing" if obs["action_mask"].any() else "no-room-seen"
