@@ -51,6 +51,8 @@ from .motion import pick_and_place
 from .scene import OreBody, Pad, Scene
 from .summary import SimStep, summarize
 
+# SimConfig, SimStep, SimError and summarize live in config.py and summary.py; they stay
+# importable from here for callers that import them from the session (orepack/sim/cli.py).
 __all__ = ["SimConfig", "SimSession", "SimStep", "SimError", "summarize"]
 
 
