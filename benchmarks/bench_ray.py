@@ -120,7 +120,9 @@ def bench_train(algo: str, mode: str, steps: int, library: str, instance: str) -
                 "steps_per_s": round(n / wall, 1),
                 "steps_per_driver_cpu_s": round(n / (time.process_time() - c0), 1),
                 "loop_s": res["meta"]["wall_time_s"],
-                "learner_share": round(1 - made[0].seconds / wall, 3),
+                "collect_s": round(made[0].seconds, 2),
+                # the share of the training loop (not of the setup) spent outside collect
+                "learner_share": round(1 - made[0].seconds / res["meta"]["wall_time_s"], 3),
                 "batch_bytes": made[0].batches[0],
                 "weights_bytes": sum(
                     v.numel() * v.element_size() for v in res["net"].state_dict().values()
