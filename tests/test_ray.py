@@ -58,6 +58,9 @@ def test_bad_address_and_workers_without_ray(tmp_path, capsys):
     argv = ["train", "--algo", "ppo", "--mode", "op1s", "--library", "library1", "--steps", "8"]
     assert cli.main([*argv, "--out", "unused", "--workers", "2"]) == 2
     assert "add --ray" in capsys.readouterr().err
+    argv[2] = "ddqn"
+    assert cli.main([*argv, "--out", "unused", "--ray"]) == 2
+    assert "--ray trains ppo and mwrl" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------- on a cluster
