@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_ray.py                 # reproduce --quick + training
     .venv/bin/python benchmarks/bench_ray.py --profile tiny,quick
     .venv/bin/python benchmarks/bench_ray.py --skip-reproduce --steps 2048
+    .venv/bin/python benchmarks/bench_ray.py --skip-train --profile quick
 
 1. Wall time of ``reproduce`` (a fresh output folder each: nothing cached) locally and with
    ``--ray`` on a local Ray of all this machine's CPUs; says whether the cells are identical.
@@ -59,7 +60,10 @@ def bench_reproduce(profile: str) -> dict:
                 "wall_s": round(time.perf_counter() - t0, 1),
                 "driver_cpu_s": round(time.process_time() - c0, 1),
             }
-            res[where] = _untimed({k: v for k, v in r.items() if k.endswith("_cells")})
+            # as results.json holds them (a fresh run's tuples are the cache's lists)
+            res[where] = json.loads(
+                json.dumps(_untimed({k: v for k, v in r.items() if k.endswith("_cells")}))
+            )
         print(f"reproduce {profile} {where}: {out[where]}", file=sys.stderr, flush=True)
     out["cells_identical"] = res["local"] == res["ray"]
     return out
@@ -180,6 +184,7 @@ def main() -> None:
         "--profile", default="quick", help="reproduce profiles, comma-separated (quick, tiny)"
     )
     ap.add_argument("--skip-reproduce", action="store_true")
+    ap.add_argument("--skip-train", action="store_true")
     ap.add_argument("--steps", type=int, default=4096, help="env steps per training run")
     ap.add_argument("--library", default="library1")
     ap.add_argument("--instance", default="S-10-1")
@@ -191,7 +196,7 @@ def main() -> None:
         "torch": torch.__version__,
     }
     doc["train"] = []
-    for algo, mode in (("ppo", "op2s"), ("mwrl", "op1s")):
+    for algo, mode in () if a.skip_train else (("ppo", "op2s"), ("mwrl", "op1s")):
         doc["train"] += bench_train(algo, mode, a.steps, a.library, a.instance)
     doc["reproduce"] = []
     for prof in [] if a.skip_reproduce else a.profile.split(","):
