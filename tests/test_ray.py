@@ -197,10 +197,23 @@ def _as_written(results: dict) -> dict:
     return json.loads(json.dumps(_untimed(results)))
 
 
-def _cells(folder: Path) -> dict:
+def _cells(folder: Path) -> list:
+    """The cached cells, keys and values, without times and without the checkpoint file's
+    sha: safetensors writes its metadata map in a per-process order, so two processes that
+    train the same weights (two local runs, too) write files whose bytes differ."""
+    out = []
+    for p in (folder / "cache" / "ray-test" / "cells").glob("*.json"):
+        c = _untimed(json.loads(p.read_text()))
+        c["key"].pop("hash", None)
+        out.append(c)
+    return sorted(out, key=lambda c: json.dumps(c, sort_keys=True))
+
+
+def _weights_of(folder: Path) -> dict:
+    from safetensors.torch import load_file
+
     return {
-        p.name: _untimed(json.loads(p.read_text()))
-        for p in sorted((folder / "cache" / "ray-test" / "cells").glob("*.json"))
+        p.name: load_file(p) for p in sorted((folder / "models" / "ray-test").glob("*.safetensors"))
     }
 
 
@@ -233,11 +246,16 @@ def test_reproduce_on_ray_same_cells_and_resumes_after_a_dead_worker(
     with pytest.raises(OrepackError, match="1 task\\(s\\) failed .* rerun the command to resume"):
         exr.prefill(prof, out)
     first = _cells(out)  # every file there is whole
-    assert first and set(first) < set(_cells(tmp_path / "local"))
+    assert first and all(c in _cells(tmp_path / "local") for c in first)
+    assert len(first) < len(_cells(tmp_path / "local"))
 
     monkeypatch.setattr(exr, "TASK_RETRIES", 2)
     (tmp_path / "died-once").unlink()  # dies again once: now Ray retries it
     assert exr.prefill(prof, out) >= 1
     assert _cells(out) == _cells(tmp_path / "local")
+    ours, theirs = _weights_of(out), _weights_of(tmp_path / "local")
+    assert ours.keys() == theirs.keys() and ours
+    for name, tensors in ours.items():  # the learners trained on Ray: the same weights
+        assert all(torch.equal(v, theirs[name][k]) for k, v in tensors.items())
     assert not list(out.rglob("*.part"))
     assert _as_written(ex.Harness(prof, out).run()) == local
