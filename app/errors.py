@@ -8,6 +8,7 @@ from orepack.errors import OrepackError
 __all__ = [
     "OrepackError",
     "NotFound",
+    "Forbidden",
     "Conflict",
     "TooLarge",
     "Unsupported",
@@ -22,6 +23,12 @@ class NotFound(OrepackError):
     """No such session, game or ore (404)."""
 
     status = 404
+
+
+class Forbidden(OrepackError):
+    """The client may not do this: delete an ore another client saved (403)."""
+
+    status = 403
 
 
 class Conflict(OrepackError):

@@ -45,18 +45,20 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
     Raises:
         OrepackError: a data file in ``settings.data_dir`` is malformed.
     """
-    from fastapi import FastAPI, Request
+    from fastapi import Request
     from fastapi.responses import JSONResponse
     from fastapi.staticfiles import StaticFiles
+    from fastapi_offline import FastAPIOffline
     from starlette.concurrency import run_in_threadpool
 
     from .lab import Lab
-    from .middleware import BodyLimitMiddleware, ClientIdMiddleware
+    from .middleware import AccessMiddleware, BodyLimitMiddleware, ClientIdMiddleware, access_of
     from .routers import games, meta, ores, pages, sessions
     from .routers.pages import STATIC_DIR
 
     settings = settings or LabSettings()
     lab = Lab(settings)
+    access = access_of(lab)  # the token (made here) and the Host/Origin rules
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -77,7 +79,10 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
                 await sweeper
             await run_in_threadpool(lab.stop)
 
-    app = FastAPI(
+    # FastAPIOffline: /docs (Swagger UI) and /redoc from assets bundled in a package, no CDN
+    app = FastAPIOffline(
+        static_url="/static/docs",
+        favicon_url="/static/favicon.svg",
         title="orepack lab",
         version="0.1.0",
         summary="Inspect, step and play the ore-packing policies; draw and upload ores.",
@@ -100,6 +105,8 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
         default=settings.max_body_bytes,
         per_path={"/api/ores/perceive": settings.max_upload_bytes + 64 * 1024},
     )
+    # outermost: a refused Host, Origin or missing token costs nothing else
+    app.add_middleware(AccessMiddleware, access=access)
     return app
 
 
@@ -116,15 +123,35 @@ async def _sweep(lab: Lab) -> None:
 
 
 def _announce(lab: Lab, seconds: float) -> None:
+    from .middleware import access_of
+
     s = lab.settings
-    host = s.host if s.host not in ("0.0.0.0", "::") else "localhost"
-    lines = [
-        f"orepack lab ready in {seconds:.1f} s",
-        f"  pages and API  http://{host}:{lab.bound_port or s.port}/   (API docs at /docs)",
-    ]
+    acc = access_of(lab)
+    port = lab.bound_port or s.port
+    wildcard = s.host in ("0.0.0.0", "::", "")
+    hosts = ["127.0.0.1", socket.gethostname()] if wildcard else [s.host]
+    q = f"?token={acc.token}" if acc.token else ""
+    lines = [f"orepack lab ready in {seconds:.1f} s"]
+    for i, h in enumerate(hosts):
+        h = f"[{h}]" if ":" in h else h
+        label = "pages and API " if i == 0 else "              "
+        lines.append(f"  {label} http://{h}:{port}/{q}")
+    lines.append("                 (API docs at /docs and /redoc)")
+    if acc.token:
+        lines.append(
+            "  token          required: open the address above once (it sets a cookie), "
+            "scripts send 'Authorization: Bearer TOKEN'"
+        )
     if lab.viser is not None:
-        lines.append(f"  Viser view     http://{host}:{lab.viser.port}/")
-    lines.append(f"  data           {s.data_dir.resolve()}")
+        h = hosts[-1]
+        h = f"[{h}]" if ":" in h else h
+        lines.append(f"  Viser view     http://{h}:{lab.viser.port}/   (also at /viser)")
+    lines.append(f"  data           {s.data_dir.resolve()}   (leaderboard, user library)")
+    if acc.warn_open:
+        lines.append(
+            f"  WARNING        --no-token on {s.host}: anyone who can reach port {port} "
+            "may use this lab, its arm view and its user library"
+        )
     print("\n".join(lines), file=sys.stderr, flush=True)
 
 
@@ -180,14 +207,22 @@ def run_lab(
     port: int = 8000,
     viser_port: int = 8080,
     data_dir: str | Path | None = None,
+    token: str | None = None,
+    no_token: bool = False,
+    allowed_hosts: list[str] | None = None,
 ) -> int:
     """Serve the lab until interrupted (what ``orepack lab`` runs).
 
     Args:
-        host: address for both servers (loopback by default: the lab has no authentication).
+        host: address for both servers (loopback by default; any other address asks for a
+            token unless ``no_token``).
         port: FastAPI port.
         viser_port: Viser port.
-        data_dir: user library, leaderboard and checkpoints folder (default ``lab_data``).
+        data_dir: user library, leaderboard and checkpoints folder (default: the user's data
+            folder, :func:`app.settings.default_data_dir`).
+        token: the access token (default: a random one when ``host`` is not loopback).
+        no_token: serve a non-loopback ``host`` without a token (a warning is printed).
+        allowed_hosts: more ``Host`` names to answer to (``*``: any).
 
     Returns:
         0 after a clean stop, 2 when the lab could not start (a port taken: message printed).
@@ -197,7 +232,19 @@ def run_lab(
     """
     if port != 0 and port == viser_port:
         raise OrepackError(f"--port and --viser-port are both {port}; they must differ")
-    kw = {"data_dir": Path(data_dir)} if data_dir else {}
+    if token is not None and no_token:
+        raise OrepackError("--token and --no-token exclude each other")
+    if token is not None and not (
+        8 <= len(token) <= 256 and token.isprintable() and " " not in token
+    ):
+        raise OrepackError("--token must be 8 to 256 printable characters without spaces")
+    kw: dict = {"data_dir": Path(data_dir)} if data_dir else {}
+    if token is not None:
+        kw["token"] = token
+    if no_token:
+        kw["no_token"] = True
+    if allowed_hosts:
+        kw["allowed_hosts"] = list(allowed_hosts)
     settings = LabSettings(host=host, port=port, viser_port=viser_port, **kw)
     sock = bind_socket(host, port)
     try:
@@ -211,6 +258,7 @@ def run_lab(
 
         app = create_app(settings, announce=True)
         app.state.lab.bound_port = sock.getsockname()[1]
+        app.state.lab.access.ports.add(app.state.lab.bound_port)
         config = uvicorn.Config(
             app, log_level="warning", lifespan="on", timeout_graceful_shutdown=3
         )

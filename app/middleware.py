@@ -1,20 +1,408 @@
-"""Pure-ASGI middleware: client identity and request body limits (both cheap enough to run
-on every request, and neither reads more than it must)."""
+"""Pure-ASGI middleware: who may use the lab (Host, Origin and token checks, also applied to
+the Viser websocket), client identity and request body limits. All cheap enough to run on
+every request, and none reads more than it must."""
 
 from __future__ import annotations
 
+import hashlib
+import html
+import ipaddress
 import json
+import logging
 import re
 import secrets
+import socket
+from collections.abc import Iterable
+from dataclasses import dataclass, field
 from http.cookies import SimpleCookie
+from typing import Any
+from urllib.parse import parse_qsl, urlencode, urlsplit
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-__all__ = ["ClientIdMiddleware", "BodyLimitMiddleware", "CLIENT_COOKIE", "CLIENT_HEADER"]
+__all__ = [
+    "Access",
+    "AccessMiddleware",
+    "ClientIdMiddleware",
+    "BodyLimitMiddleware",
+    "access_of",
+    "guard_viser",
+    "CLIENT_COOKIE",
+    "CLIENT_HEADER",
+    "TOKEN_COOKIE",
+]
+
+log = logging.getLogger("orepack.lab")
 
 CLIENT_COOKIE = "orepack_client"
 CLIENT_HEADER = b"x-orepack-client"
 _ID = re.compile(r"^[A-Za-z0-9_-]{8,64}$")
+
+TOKEN_COOKIE = "orepack_token"
+"""Prefix of the token cookie; the full name carries the lab's port (``orepack_token_8000``),
+so two labs on one machine keep their own tokens (cookies are per host, not per port)."""
+TOKEN_QUERY = "token"
+_OPEN_PATHS = frozenset({"/api/health"})
+_UNSAFE = frozenset({"POST", "PUT", "PATCH", "DELETE"})
+
+
+def _hostname(host: str) -> str:
+    """``name`` of a Host value ``name[:port]`` or ``[v6][:port]``, lower case."""
+    h = host.strip().lower()
+    if h.startswith("["):
+        return h[1 : h.find("]")] if "]" in h else h[1:]
+    if h.count(":") == 1:
+        h = h.split(":", 1)[0]
+    return h.rstrip(".")
+
+
+def _is_ip(name: str) -> bool:
+    try:
+        ipaddress.ip_address(name)
+        return True
+    except ValueError:
+        return False
+
+
+def client_owner(client_id: str) -> str:
+    """What the user library records as an ore's owner: a hash of the client id (the id is
+    the client's secret cookie, so it is not written to disk as is)."""
+    return hashlib.sha256(b"orepack-client:" + client_id.encode()).hexdigest()[:32]
+
+
+@dataclass
+class Access:
+    """Who may use the lab: the ``Host`` names served, the token (None: none is asked for)
+    and the lab's ports (an ``Origin`` on the same host name and one of these ports is the
+    lab's own page).
+
+    ``Host``: an IP address (DNS rebinding needs a name the attacker controls), a name
+    without a dot (``localhost``, this machine's short name, the test client's
+    ``testserver``), ``*.localhost``, this machine's fully qualified name, the bind address,
+    or a name in ``allowed_hosts`` (``*``: any). Anything else is refused with 403.
+
+    ``Origin``: checked on websocket upgrades and on POST/PUT/PATCH/DELETE; absent (a script)
+    is fine, otherwise it must be the lab's own page (the same host name, the pages or the
+    Viser port, or exactly the ``Host`` of the request).
+    """
+
+    token: str | None
+    allowed_hosts: frozenset[str] = frozenset()
+    ports: set[int] = field(default_factory=set)
+    warn_open: bool = False  # a non-loopback host served without a token
+
+    @classmethod
+    def from_settings(cls, settings: Any) -> Access:
+        from .settings import is_loopback
+
+        token = settings.token
+        if token is None and settings.token_required:
+            token = secrets.token_hex(24)
+        if settings.no_token:
+            token = None
+        names = {h.strip().lower().rstrip(".") for h in settings.allowed_hosts if h.strip()}
+        for n in (socket.gethostname(), _safe_fqdn(), settings.host):
+            if n:
+                names.add(_hostname(n))
+        ports = {p for p in (settings.port, settings.viser_port) if p}
+        return cls(
+            token=token,
+            allowed_hosts=frozenset(names),
+            ports=ports,
+            warn_open=settings.no_token and not is_loopback(settings.host),
+        )
+
+    # ------------------------------------------------------------------ checks
+    def host_allowed(self, host: str | None) -> bool:
+        if host is None:
+            return True  # HTTP/1.0 without Host: not a browser
+        name = _hostname(host)
+        if not name:
+            return False
+        if "*" in self.allowed_hosts or name in self.allowed_hosts:
+            return True
+        return _is_ip(name) or "." not in name or name.endswith(".localhost")
+
+    def origin_allowed(self, origin: str | None, host: str | None) -> bool:
+        if origin is None:
+            return True  # not sent by a browser page
+        try:
+            u = urlsplit(origin)
+            port = u.port
+        except ValueError:
+            return False
+        if u.scheme not in ("http", "https") or not u.hostname:
+            return False
+        if host is not None and u.netloc.lower() == host.strip().lower():
+            return True
+        if host is None or u.hostname.rstrip(".") != _hostname(host):
+            return False
+        port = port or (443 if u.scheme == "https" else 80)
+        return port in self.ports
+
+    def token_ok(self, candidate: str | None) -> bool:
+        if self.token is None:
+            return True
+        return candidate is not None and secrets.compare_digest(
+            candidate.encode("utf-8", "replace"), self.token.encode()
+        )
+
+    def cookie_name(self, port: int | None) -> str:
+        return f"{TOKEN_COOKIE}_{port}" if port else TOKEN_COOKIE
+
+    def credentials(self, headers: Iterable[tuple[bytes, bytes]], query: str) -> dict[str, Any]:
+        """The token candidates of a request: ``bearer`` (Authorization header), ``query``
+        (``?token=``) and ``cookies`` (every ``orepack_token*`` cookie value)."""
+        out: dict[str, Any] = {"bearer": None, "query": None, "cookies": [], "host": None}
+        for k, v in headers:
+            if k == b"authorization":
+                val = v.decode("latin-1").strip()
+                if val[:7].lower() == "bearer ":
+                    out["bearer"] = val[7:].strip()
+            elif k == b"cookie":
+                c = SimpleCookie()
+                try:
+                    c.load(v.decode("latin-1"))
+                except Exception:
+                    continue
+                out["cookies"] += [m.value for n, m in c.items() if n.startswith(TOKEN_COOKIE)]
+            elif k == b"host":
+                out["host"] = v.decode("latin-1")
+            elif k == b"origin":
+                out["origin"] = v.decode("latin-1")
+        for k, v in parse_qsl(query, keep_blank_values=True):
+            if k == TOKEN_QUERY:
+                out["query"] = v
+        return out
+
+
+def _safe_fqdn() -> str:
+    try:
+        return socket.getfqdn()
+    except OSError:
+        return ""
+
+
+def access_of(lab: Any) -> Access:
+    """The lab's :class:`Access`, made from its settings on first use (one token per lab)."""
+    acc = getattr(lab, "access", None)
+    if not isinstance(acc, Access):
+        acc = Access.from_settings(lab.settings)
+        lab.access = acc
+    return acc
+
+
+class AccessMiddleware:
+    """Refuse requests the lab must not serve, before anything else runs:
+
+    * a ``Host`` the lab does not answer to (DNS rebinding) -> 403;
+    * a websocket upgrade or a POST/PUT/PATCH/DELETE from another site's page (``Origin``)
+      -> 403;
+    * when a token is set, a request without it -> 401. The token is accepted as
+      ``Authorization: Bearer TOKEN`` (scripts), as ``?token=TOKEN`` (the printed address:
+      the answer sets the cookie, and a page is redirected to the same address without
+      the token) or as the ``orepack_token_PORT`` cookie. ``/api/health`` stays open.
+
+    Args:
+        app: the ASGI app.
+        access: what is allowed (:func:`access_of`).
+    """
+
+    def __init__(self, app: ASGIApp, access: Access):
+        self.app = app
+        self.access = access
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] not in ("http", "websocket"):
+            await self.app(scope, receive, send)
+            return
+        acc = self.access
+        cred = acc.credentials(scope["headers"], scope.get("query_string", b"").decode("latin-1"))
+        host = cred["host"]
+        if not acc.host_allowed(host):
+            await _deny(
+                scope,
+                send,
+                403,
+                f"this lab does not answer to the host name {_hostname(host or '')!r}; "
+                "start it with --allowed-host NAME to serve it under that name",
+            )
+            return
+        method = scope.get("method", "GET")
+        if (scope["type"] == "websocket" or method in _UNSAFE) and not acc.origin_allowed(
+            cred.get("origin"), host
+        ):
+            await _deny(
+                scope, send, 403, f"requests from pages of {cred.get('origin')!r} are refused"
+            )
+            return
+        if acc.token is None or scope["path"] in _OPEN_PATHS:
+            await self.app(scope, receive, send)
+            return
+        port = (scope.get("server") or (None, None))[1]
+        bearer = cred["bearer"]
+        if bearer is not None:
+            if acc.token_ok(bearer):
+                # a script holding the token: the lab's operator (may delete any user ore)
+                scope.setdefault("state", {})["token_bearer"] = True
+                await self.app(scope, receive, send)
+            else:
+                await _deny(scope, send, 401, "wrong token in the Authorization header")
+            return
+        if any(acc.token_ok(c) for c in cred["cookies"]):
+            await self.app(scope, receive, send)
+            return
+        if cred["query"] is not None and acc.token_ok(cred["query"]):
+            cookie = (
+                f"{acc.cookie_name(port)}={acc.token}; Path=/; HttpOnly; SameSite=Lax; "
+                "Max-Age=2592000"
+            ).encode()
+            if scope["type"] == "http" and method in ("GET", "HEAD") and _wants_html(scope):
+                # a page: set the cookie and drop the token from the address bar
+                rest = [(k, v) for k, v in parse_qsl(scope.get("query_string", b"").decode())]
+                rest = [(k, v) for k, v in rest if k != TOKEN_QUERY]
+                loc = scope["path"] + ("?" + urlencode(rest) if rest else "")
+                await send(
+                    {
+                        "type": "http.response.start",
+                        "status": 303,
+                        "headers": [
+                            (b"location", loc.encode("latin-1", "replace")),
+                            (b"set-cookie", cookie),
+                            (b"content-length", b"0"),
+                            (b"cache-control", b"no-store"),
+                        ],
+                    }
+                )
+                await send({"type": "http.response.body", "body": b""})
+                return
+
+            async def send_with_cookie(message: Message) -> None:
+                if message["type"] == "http.response.start":
+                    message["headers"] = [*message.get("headers", []), (b"set-cookie", cookie)]
+                await send(message)
+
+            await self.app(scope, receive, send_with_cookie)
+            return
+        await _deny(
+            scope,
+            send,
+            401,
+            "this lab needs its token: open the address `orepack lab` printed "
+            "(it ends in ?token=...), or send the header 'Authorization: Bearer TOKEN'",
+        )
+
+
+def _wants_html(scope: Scope) -> bool:
+    if scope["path"].startswith("/api/") or scope["path"] == "/openapi.json":
+        return False
+    for k, v in scope["headers"]:
+        if k == b"accept":
+            return b"text/html" in v
+    return False
+
+
+_LOGIN = """<!doctype html><html lang="en"><head><meta charset="utf-8">
+<title>Token needed · orepack lab</title>
+<style>body{{font:15px system-ui,sans-serif;max-width:34rem;margin:12vh auto;padding:0 1rem;color:#0f172a}}
+input{{font:inherit;padding:.4rem;width:22rem}}button{{font:inherit;padding:.4rem .8rem}}
+code{{background:#f1f5f9;padding:0 .2rem}}</style></head><body>
+<h1>This lab needs its token</h1>
+<p>{detail}</p>
+<p>Open the address <code>orepack lab</code> printed when it started (it ends in
+<code>?token=...</code>), or paste the token here:</p>
+<form method="get" action="{path}"><input name="token" aria-label="token" autocomplete="off" autofocus>
+<button type="submit">Open</button></form></body></html>
+"""
+
+
+async def _deny(scope: Scope, send: Send, status: int, detail: str) -> None:
+    if scope["type"] == "websocket":
+        # refused before the handshake: the client sees an HTTP error, not a socket
+        if "websocket.http.response" in scope.get("extensions", {}):
+            await send({"type": "websocket.http.response.start", "status": status, "headers": []})
+            await send({"type": "websocket.http.response.body", "body": detail.encode()})
+        else:
+            await send({"type": "websocket.close", "code": 1008, "reason": detail[:120]})
+        return
+    if status == 401 and scope.get("method") in ("GET", "HEAD") and _wants_html(scope):
+        body = _LOGIN.format(detail="", path=html.escape(scope["path"], quote=True)).encode()
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 401,
+                "headers": [
+                    (b"content-type", b"text/html; charset=utf-8"),
+                    (b"content-length", str(len(body)).encode()),
+                    (b"www-authenticate", b"Bearer"),
+                    (b"cache-control", b"no-store"),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": body})
+        return
+    extra = [(b"www-authenticate", b"Bearer")] if status == 401 else []
+    await _refuse(send, status, detail, extra)
+
+
+# ---------------------------------------------------------------------- the Viser websocket
+def guard_viser(server: Any, access: Access) -> None:
+    """Give the Viser server the checks of :class:`AccessMiddleware`: every websocket is
+    checked for its ``Host``, its ``Origin`` and (when the lab has one) its token, right
+    after the handshake and before Viser sends or reads a single message; a refused one is
+    closed with code 1008 (policy violation).
+
+    Viser has no option for this: its websocket server (``websockets.serve`` inside
+    ``viser.infra``) accepts any ``Origin``. The check is added as the last of its
+    connection callbacks, which run before its message loops start, and reads the
+    handshake request of the connection. The token comes as the ``orepack_token_PORT``
+    cookie (the browser sends the cookie of the lab's pages to the Viser port too: cookies
+    are per host, not per port), as ``Authorization: Bearer`` or as ``?token=`` on the
+    websocket address (scripts).
+
+    Raises:
+        RuntimeError: this Viser version does not expose what the check needs (the lab
+            then refuses to start the Viser view rather than serve it unchecked).
+    """
+    ws = getattr(server, "_websock_server", None)
+    live = getattr(ws, "_live_connections", None)
+    if ws is None or not isinstance(live, dict) or not hasattr(ws, "on_client_connect"):
+        raise RuntimeError(
+            "this Viser version does not let the lab check websocket origins and tokens; "
+            "install viser 1.1 or start the lab with OREPACK_LAB_VISER=false"
+        )
+
+    async def check(conn: Any) -> None:
+        connection = live.get(conn.client_id)
+        request = getattr(connection, "request", None)
+        if connection is None or request is None:
+            return
+        why = viser_refusal(access, list(request.headers.raw_items()), request.path)
+        if why is not None:
+            log.warning("Viser websocket refused: %s", why)
+            await connection.close(1008, why[:120])
+
+    ws.on_client_connect(check)
+    access.ports.add(int(server.get_port()))
+    # a tab that connected between Viser's start and this line reconnects and is checked
+    ws.disconnect_all_clients()
+
+
+def viser_refusal(access: Access, headers: list[tuple[str, str]], path: str) -> str | None:
+    """Why a Viser websocket with these handshake headers must be refused, or None."""
+    raw = [(k.lower().encode("latin-1"), v.encode("latin-1", "replace")) for k, v in headers]
+    query = path.partition("?")[2]
+    cred = access.credentials(raw, query)
+    host = cred["host"]
+    if not access.host_allowed(host):
+        return f"host {host!r} is not served"
+    if not access.origin_allowed(cred.get("origin"), host):
+        return f"origin {cred.get('origin')!r} is not the lab's page"
+    if access.token is not None:
+        cands = [cred["bearer"], cred["query"], *cred["cookies"]]
+        if not any(access.token_ok(c) for c in cands if c is not None):
+            return "the lab's token is missing (open the lab's pages first)"
+    return None
 
 
 class ClientIdMiddleware:
@@ -54,7 +442,7 @@ class ClientIdMiddleware:
                     headers.append(
                         (
                             b"set-cookie",
-                            f"{CLIENT_COOKIE}={cid}; Path=/; HttpOnly; SameSite=Strict; "
+                            f"{CLIENT_COOKIE}={cid}; Path=/; HttpOnly; SameSite=Lax; "
                             f"Max-Age=31536000".encode(),
                         )
                     )
@@ -120,7 +508,9 @@ class BodyLimitMiddleware:
         await self.app(scope, replay_receive, send)
 
 
-async def _refuse(send: Send, status: int, detail: str) -> None:
+async def _refuse(
+    send: Send, status: int, detail: str, extra: list[tuple[bytes, bytes]] | None = None
+) -> None:
     body = json.dumps({"detail": detail}).encode()
     await send(
         {
@@ -130,6 +520,7 @@ async def _refuse(send: Send, status: int, detail: str) -> None:
                 (b"content-type", b"application/json"),
                 (b"content-length", str(len(body)).encode()),
                 (b"connection", b"close"),
+                *(extra or []),
             ],
         }
     )

@@ -2,28 +2,73 @@
 
 from __future__ import annotations
 
+import ipaddress
 from pathlib import Path
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-__all__ = ["LabSettings"]
+__all__ = [
+    "LabSettings",
+    "default_data_dir",
+    "is_loopback",
+    "PERCEIVE_UNIT_MM",
+    "PERCEIVE_MARKER_MM",
+]
+
+PERCEIVE_UNIT_MM = 40.0
+"""Default cell size of a photographed ore (the sample libraries' unit)."""
+PERCEIVE_MARKER_MM = 50.0
+"""Default side of the reference marker's black square (the printed marker of docs/perception.md)."""
+
+
+def default_data_dir() -> Path:
+    """The user's data folder for the lab (``platformdirs``): ``~/.local/share/orepack/lab`` on
+    Linux, ``~/Library/Application Support/orepack/lab`` on macOS, ``%LOCALAPPDATA%`` on
+    Windows. The same folder wherever the lab is started from."""
+    import platformdirs
+
+    return Path(platformdirs.user_data_dir("orepack", appauthor=False)) / "lab"
+
+
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and the loopback addresses (127.0.0.0/8, ::1)."""
+    h = host.strip().strip("[]").lower()
+    if h == "localhost" or h.endswith(".localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(h).is_loopback
+    except ValueError:
+        return False
 
 
 class LabSettings(BaseSettings):
-    """Everything the lab can be configured with. ``orepack lab`` fills host, ports and data dir
-    from its options; the rest comes from ``OREPACK_LAB_<FIELD>`` environment variables."""
+    """Everything the lab can be configured with. ``orepack lab`` fills host, ports, data dir
+    and the token options from its flags; the rest comes from ``OREPACK_LAB_<FIELD>``
+    environment variables."""
 
     model_config = SettingsConfigDict(env_prefix="OREPACK_LAB_", extra="ignore")
 
     host: str = "127.0.0.1"
-    """Address both servers bind (loopback by default: the lab has no authentication)."""
+    """Address both servers bind. Loopback by default; any other address needs a token
+    (see ``token``) unless ``no_token`` is set."""
     port: int = Field(8000, ge=0, le=65535)
     """FastAPI port (0 = any free port)."""
     viser_port: int = Field(8080, ge=0, le=65535)
     """Viser port (0 = any free port)."""
-    data_dir: Path = Path("lab_data")
-    """User library (``user_library.json``), leaderboard (``lab.sqlite3``), checkpoints folder."""
+    data_dir: Path = Field(default_factory=default_data_dir)
+    """User library (``user_library.json``), leaderboard (``lab.sqlite3``), checkpoints folder.
+    Default: :func:`default_data_dir`."""
+
+    token: str | None = Field(None, min_length=8, max_length=256)
+    """Access token. None: a random one is made at start when ``host`` is not loopback (and
+    none is needed on loopback). Set: always required, on loopback too."""
+    no_token: bool = False
+    """Serve a non-loopback ``host`` without a token (anyone who can reach the port may use
+    the lab; the start-up lines warn)."""
+    allowed_hosts: list[str] = Field(default_factory=list)
+    """Extra names the ``Host`` header may carry (besides IP addresses, ``localhost`` and this
+    machine's names); ``*`` allows any. Guards against DNS rebinding."""
 
     viser: bool = True
     """Start the Viser view (tests of the REST API switch it off)."""
@@ -51,6 +96,11 @@ class LabSettings(BaseSettings):
     max_player_steps: int = Field(2000, ge=1)
     """Upper bound on the agent's moves in one game call (the env also truncates)."""
 
+    perceive_unit_mm: float = Field(PERCEIVE_UNIT_MM, gt=0)
+    """Cell size used for an ore photo when the request gives none (and the /draw default)."""
+    perceive_marker_mm: float = Field(PERCEIVE_MARKER_MM, gt=0)
+    """Marker side used for an ore photo when the request gives none (and the /draw default)."""
+
     @property
     def checkpoints_dir(self) -> Path:
         """User checkpoints (``NAME.json`` + ``NAME.safetensors``) offered by file name."""
@@ -63,3 +113,11 @@ class LabSettings(BaseSettings):
     @property
     def db_path(self) -> Path:
         return self.data_dir / "lab.sqlite3"
+
+    @property
+    def token_required(self) -> bool:
+        """A token is asked for: one was given, or the host is not loopback (and ``no_token``
+        is off)."""
+        if self.no_token:
+            return False
+        return self.token is not None or not is_loopback(self.host)

@@ -4,7 +4,9 @@ SQLite runs in WAL mode with ``synchronous=FULL`` and every write in one transac
 finished game that was acknowledged survives a crash. The user library is written to a
 temporary file, flushed to disk and renamed over the old one (atomic on POSIX), so a crash
 leaves either the old or the new library, never half a file; it is an ordinary library file
-(``orepack evaluate --library lab_data/user_library.json`` works on it).
+(``orepack evaluate --library DATA_DIR/user_library.json`` works on it). Its extra top-level
+``owners`` object maps each ore to a hash of the client that saved it (other readers ignore
+it); only that client, or the lab's operator, may delete the ore.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Any
 from orepack.errors import OrepackError
 from orepack.ores import Library, LibraryError, Ore, load_library
 
-from .errors import Conflict
+from .errors import Conflict, Forbidden
 
 __all__ = ["Leaderboard", "GameRecord", "UserLibrary", "USER_LIBRARY"]
 
@@ -139,7 +141,9 @@ class UserLibrary:
     """The ores users drew or photographed, persisted as ``user_library.json``.
 
     The file is an ordinary library (name ``user``, unit 40 mm, default bin 20x20). It does not
-    exist until the first ore is saved, because a library must hold at least one ore.
+    exist until the first ore is saved, because a library must hold at least one ore. Each ore
+    belongs to the client that saved it (``owners`` in the file, by
+    :func:`app.middleware.client_owner` hash).
 
     Args:
         path: the library file.
@@ -156,6 +160,7 @@ class UserLibrary:
         # The lab is the only writer, so the library is held in memory and the file is only
         # read once; a corrupt file fails here with a clear message (the CLI exits with 2).
         self._lib: Library | None = load_library(path) if path.exists() else None
+        self._owners: dict[str, str] = _read_owners(path) if self._lib is not None else {}
 
     def library(self) -> Library | None:
         """The current library, or None when no ore has been saved yet."""
@@ -175,8 +180,15 @@ class UserLibrary:
             )
         return name
 
-    def add(self, name: str, rows: Any, kind: str = "drawn") -> Ore:
+    def owner_of(self, name: str) -> str | None:
+        """The owner hash of an ore (None: saved before owners were recorded, or no such ore)."""
+        return self._owners.get(name)
+
+    def add(self, name: str, rows: Any, kind: str = "drawn", owner: str | None = None) -> Ore:
         """Validate and append an ore; returns it (trimmed to its tight box).
+
+        Args:
+            owner: who saved it (:func:`app.middleware.client_owner` of the client id).
 
         Raises:
             OrepackError: bad name, bad rows, too large, or a name already taken.
@@ -193,12 +205,31 @@ class UserLibrary:
             old = self._lib.ores if self._lib else ()
             if any(o.id == name for o in old):
                 raise Conflict(f"the user library already has an ore named {name!r}")
-            self._write(old + (ore,))
+            owners = dict(self._owners)
+            if owner is not None:
+                owners[name] = owner
+            self._write(old + (ore,), owners)
         return ore
 
-    def remove(self, name: str) -> bool:
+    def remove(
+        self,
+        name: str,
+        owner: str | None = None,
+        operator: bool = False,
+        unowned_ok: bool = False,
+    ) -> bool:
         """Delete an ore by name; False when there is none. Deleting the last ore deletes the
-        file (a library cannot be empty)."""
+        file (a library cannot be empty).
+
+        Args:
+            owner: the requesting client's owner hash; it must be the ore's owner.
+            operator: the lab's operator (a script holding the token) may delete any ore.
+            unowned_ok: an ore with no recorded owner (saved by an older lab) may be deleted
+                by anyone (the lab passes True when it has no token).
+
+        Raises:
+            Forbidden: the ore belongs to another client (or to no one recorded).
+        """
         with self._lock:
             if self._lib is None:
                 return False
@@ -206,14 +237,23 @@ class UserLibrary:
             new = tuple(o for o in old if o.id != name)
             if len(new) == len(old):
                 return False
+            recorded = self._owners.get(name)
+            mine = owner is not None and recorded == owner
+            if not (operator or mine or (recorded is None and unowned_ok)):
+                raise Forbidden(
+                    f"ore {name!r} was saved by another client; only that client (or the "
+                    "lab's operator, with the token) may delete it"
+                )
+            owners = {k: v for k, v in self._owners.items() if k != name}
             if new:
-                self._write(new)
+                self._write(new, owners)
             else:
                 self.path.unlink()
                 self._lib = None
+                self._owners = {}
             return True
 
-    def _write(self, ores: tuple[Ore, ...]) -> None:
+    def _write(self, ores: tuple[Ore, ...], owners: dict[str, str]) -> None:
         lib = Library(
             name=USER_LIBRARY,
             ores=ores,
@@ -222,7 +262,9 @@ class UserLibrary:
             source=str(self.path),
         )
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        text = json.dumps(lib.to_json(), indent=1) + "\n"
+        ids = {o.id for o in ores}
+        owners = {k: v for k, v in owners.items() if k in ids}
+        text = json.dumps(lib.to_json() | {"owners": owners}, indent=1) + "\n"
         fd, tmp = tempfile.mkstemp(prefix=".user_library.", suffix=".tmp", dir=self.path.parent)
         try:
             with os.fdopen(fd, "w") as f:
@@ -234,8 +276,22 @@ class UserLibrary:
             Path(tmp).unlink(missing_ok=True)
             raise
         self._lib = lib
+        self._owners = owners
         dir_fd = os.open(self.path.parent, os.O_RDONLY)
         try:
             os.fsync(dir_fd)
         finally:
             os.close(dir_fd)
+
+
+def _read_owners(path: Path) -> dict[str, str]:
+    """The ``owners`` object of a user library file (empty when absent or malformed: then
+    only the operator may delete those ores)."""
+    try:
+        d = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    o = d.get("owners") if isinstance(d, dict) else None
+    if not isinstance(o, dict):
+        return {}
+    return {str(k): str(v) for k, v in o.items() if isinstance(v, str)}

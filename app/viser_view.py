@@ -144,6 +144,13 @@ class LabViser:
                 f"Viser port {port} on {host} is already in use (Viser moved to {got}); "
                 f"choose another with --viser-port"
             )
+        try:  # Host, Origin and token checks on every websocket (app.middleware)
+            from .middleware import access_of, guard_viser
+
+            guard_viser(server, access_of(self.lab))
+        except RuntimeError as e:
+            server.stop()
+            raise LabStartupError(str(e)) from None
         self.server, self.port = server, got
         server.gui.configure_theme(
             control_width="large", show_share_button=False, brand_color=(13, 148, 136)

@@ -19,7 +19,15 @@ __all__ = ["main", "build_parser"]
 def _cmd_lab(a: argparse.Namespace) -> int:
     from app.main import run_lab
 
-    return run_lab(host=a.host, port=a.port, viser_port=a.viser_port, data_dir=a.data_dir)
+    return run_lab(
+        host=a.host,
+        port=a.port,
+        viser_port=a.viser_port,
+        data_dir=a.data_dir,
+        token=a.token,
+        no_token=a.no_token,
+        allowed_hosts=a.allowed_host,
+    )
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
@@ -97,10 +105,27 @@ def build_parser() -> argparse.ArgumentParser:
         return sp
 
     sp = add("lab", _cmd_lab, "Start the lab (FastAPI + Viser) on the embedded default models.")
-    sp.add_argument("--host", default="127.0.0.1")
+    sp.add_argument(
+        "--host", default="127.0.0.1", help="bind address (not loopback: a token is asked for)"
+    )
     sp.add_argument("--port", type=int, default=8000)
     sp.add_argument("--viser-port", type=int, default=8080)
-    sp.add_argument("--data-dir", default=None, help="user library and leaderboard folder")
+    sp.add_argument(
+        "--data-dir",
+        default=None,
+        help="user library and leaderboard folder (default: the user's data folder)",
+    )
+    sp.add_argument("--token", default=None, help="access token (default: a random one)")
+    sp.add_argument(
+        "--no-token", action="store_true", help="no token even off loopback (anyone may use it)"
+    )
+    sp.add_argument(
+        "--allowed-host",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="also answer to this Host name (repeatable; '*' any)",
+    )
 
     sp = add("evaluate", _cmd_evaluate, "Evaluate a policy over seeded episodes.")
     sp.add_argument("--policy", required=True, help="policy name or checkpoint path")

@@ -505,7 +505,7 @@ def test_uploads_refused_before_decoding(tmp_path, monkeypatch):
         assert not called  # no decoder ever ran
         # missing options are refused too
         small = fake_png_header(10, 10)
-        assert perceive(c, small, unit_mm="").status_code == 422
+        assert perceive(c, small, unit_mm="0").status_code == 422
         assert perceive(c, small, kind="bin").status_code == 422
         assert perceive(c, small, kind="cube").status_code == 422
         assert perceive(c, small, threshold="2").status_code == 422

@@ -7,6 +7,7 @@ from typing import Any
 from fastapi import APIRouter
 
 from ..deps import LabDep
+from ..middleware import access_of
 
 router = APIRouter(prefix="/api", tags=["lab"])
 
@@ -31,5 +32,12 @@ def policies(lab: LabDep) -> list[dict[str, Any]]:
 
 @router.get("/lab")
 def lab_info(lab: LabDep) -> dict[str, Any]:
-    """Viser port, optional parts (perception, simulator), defaults and limits."""
-    return lab.info()
+    """Viser port, optional parts (perception, simulator), defaults and limits;
+    ``perception_defaults`` are the cell and marker sizes a photo is read with when the
+    request gives none (the /draw page starts from them); ``token`` says whether this lab
+    asks for one."""
+    s = lab.settings
+    return lab.info() | {
+        "perception_defaults": {"unit_mm": s.perceive_unit_mm, "marker_mm": s.perceive_marker_mm},
+        "token": access_of(lab).token is not None,
+    }

@@ -6,13 +6,14 @@ from __future__ import annotations
 import logging
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, File, Form, Response, UploadFile
+from fastapi import APIRouter, File, Form, Request, Response, UploadFile
 
 from orepack.errors import OrepackError
 from orepack.ores import parse_bin
 
-from ..deps import LabDep
+from ..deps import ClientDep, LabDep
 from ..errors import NotFound, Unavailable
+from ..middleware import access_of, client_owner
 from ..schemas import OreCreate
 from ..uploads import check_image
 
@@ -21,27 +22,39 @@ log = logging.getLogger("orepack.lab")
 
 
 @router.get("")
-def list_ores(lab: LabDep) -> dict[str, Any]:
-    """The user library: its name, file and ores."""
-    lib = lab.user_library.library()
+def list_ores(lab: LabDep, client: ClientDep) -> dict[str, Any]:
+    """The user library: its name and ores; ``mine`` marks the ores this client saved (the
+    ones it may delete). Server paths are not shown."""
+    ul = lab.user_library
+    lib = ul.library()
+    me = client_owner(client)
     return {
         "library": "user",
-        "file": str(lab.user_library.path),
-        "ores": [o.to_json() | {"area": o.area} for o in lib.ores] if lib else [],
+        "ores": [o.to_json() | {"area": o.area, "mine": ul.owner_of(o.id) == me} for o in lib.ores]
+        if lib
+        else [],
     }
 
 
 @router.post("", status_code=201)
-def save_ore(body: OreCreate, lab: LabDep) -> dict[str, Any]:
-    """Save a drawn or perceived ore into the user library (persisted). Empty borders are
-    trimmed; a name already taken is refused with 409."""
-    ore = lab.user_library.add(body.name, body.rows, kind=body.kind)
-    return {"library": "user", "ore": ore.to_json() | {"area": ore.area}}
+def save_ore(body: OreCreate, lab: LabDep, client: ClientDep) -> dict[str, Any]:
+    """Save a drawn or perceived ore into the user library (persisted), owned by this client.
+    Empty borders are trimmed; a name already taken is refused with 409."""
+    ore = lab.user_library.add(body.name, body.rows, kind=body.kind, owner=client_owner(client))
+    return {"library": "user", "ore": ore.to_json() | {"area": ore.area, "mine": True}}
 
 
 @router.delete("/{name}", status_code=204)
-def delete_ore(name: str, lab: LabDep) -> Response:
-    if not lab.user_library.remove(name):
+def delete_ore(name: str, lab: LabDep, client: ClientDep, request: Request) -> Response:
+    """Delete an ore this client saved (403 for another client's ore). With a token, a
+    script sending ``Authorization: Bearer TOKEN`` (the operator) may delete any ore."""
+    operator = bool(request.scope.get("state", {}).get("token_bearer"))
+    if not lab.user_library.remove(
+        name,
+        owner=client_owner(client),
+        operator=operator,
+        unowned_ok=access_of(lab).token is None,
+    ):
         raise NotFound(f"the user library has no ore {name!r}")
     return Response(status_code=204)
 
@@ -55,17 +68,20 @@ def perceive(
     marker_mm: Annotated[float | None, Form(gt=0, le=10_000)] = None,
     bin: Annotated[str | None, Form(max_length=16)] = None,
     threshold: Annotated[float | None, Form(ge=0, lt=1)] = None,
+    debug: Annotated[bool, Form(description="also return the debug image")] = False,
 ) -> dict[str, Any]:
-    """A photo -> ``{"rows", "shape", "area_cells", "ms"}``. The bytes are checked (size,
-    PNG/JPEG magic, pixel size from the header) before any decoder runs."""
+    """A photo -> ``{"rows", "shape", "area_cells", "ms", "kind", "scale"}``, plus
+    ``debug_png`` (a ``data:image/png`` URL of what was detected: marker, axes, outline, grid,
+    cells) when ``debug`` is true. ``scale`` holds the numbers used (``unit_mm``,
+    ``marker_mm``, ``px_per_mm``, ``marker_px``, ``unit_px``, ``threshold`` for an ore).
+    ``unit_mm`` and ``marker_mm`` default to the lab's settings (40 and 50 mm). The bytes are
+    checked (size, PNG/JPEG magic, pixel size from the header) before any decoder runs."""
     s = lab.settings
     data = file.file.read(s.max_upload_bytes + 1)
     check_image(data, s.max_upload_bytes, s.max_image_side)
-    if kind == "ore" and (unit_mm is None or marker_mm is None):
-        raise OrepackError(
-            "perceiving an ore needs 'unit_mm' (cell size) and 'marker_mm' "
-            "(side of the reference square)"
-        )
+    if kind == "ore":
+        unit_mm = s.perceive_unit_mm if unit_mm is None else unit_mm
+        marker_mm = s.perceive_marker_mm if marker_mm is None else marker_mm
     size = parse_bin(bin) if kind == "bin" and bin else None
     if kind == "bin" and size is None:
         raise OrepackError("perceiving a bin needs 'bin' (LxW)")
@@ -87,4 +103,35 @@ def perceive(
         raise OrepackError(f"could not read the image ({e.__class__.__name__})") from None
     out = res.to_json()
     out["kind"] = kind
+    out["scale"] = _scale(res.info)
+    if debug:
+        try:
+            out["debug_png"] = _debug_png(res.debug)
+        except Exception as e:  # the matrix is fine; only the drawing failed
+            log.warning("debug image failed: %r", e)
+            out["debug_png"] = None
     return out
+
+
+def _scale(info: dict[str, Any]) -> dict[str, float]:
+    keys = ("unit_mm", "marker_mm", "px_per_mm", "unit_px", "threshold", "cell_px")
+    out = {k: round(float(info[k]), 4) for k in keys if isinstance(info.get(k), int | float)}
+    if "px_per_mm" in out and "marker_mm" in out:
+        out["marker_px"] = round(out["px_per_mm"] * out["marker_mm"], 1)
+    return out
+
+
+def _debug_png(img: Any, max_side: int = 1024) -> str:
+    """The BGR debug image as a PNG data URL, at most ``max_side`` pixels a side."""
+    import base64
+
+    import cv2
+
+    h, w = img.shape[:2]
+    f = max_side / max(h, w)
+    if f < 1:
+        img = cv2.resize(img, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:
+        raise OrepackError("could not encode the debug image")
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
