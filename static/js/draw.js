@@ -10,7 +10,7 @@ let cs = 36;
 init();
 
 async function init() {
-  mountTopbar();
+  const topbar = mountTopbar();
   reset(8);
   const c = $("editor");
   c.addEventListener("mousedown", (ev) => {
@@ -18,20 +18,30 @@ async function init() {
     const cell = at(ev);
     if (!cell) return;
     painting = ev.button === 2 || ev.shiftKey ? 0 : (grid[cell[0]][cell[1]] && ev.button === 0 && !ev.shiftKey ? 0 : 1);
+    clearMessages();
     set(cell, painting);
   });
   c.addEventListener("mousemove", (ev) => { if (painting !== null) { const cell = at(ev); if (cell) set(cell, painting); } });
   window.addEventListener("mouseup", () => { painting = null; });
   c.addEventListener("contextmenu", (ev) => ev.preventDefault());
-  $("size").onchange = () => reset(parseInt($("size").value, 10), true);
-  $("clear").onclick = () => reset(N);
-  $("invert").onclick = () => { grid = grid.map((r) => r.map((v) => 1 - v)); draw(); };
-  $("rotate").onclick = () => { grid = grid[0].map((_, j) => grid.map((r) => r[N - 1 - j])); draw(); };
-  $("random").onclick = randomOre;
+  $("size").onchange = () => { clearMessages(); reset(parseInt($("size").value, 10), true); };
+  $("clear").onclick = () => { clearMessages(); reset(N); };
+  $("invert").onclick = () => { clearMessages(); grid = grid.map((r) => r.map((v) => 1 - v)); draw(); };
+  $("rotate").onclick = () => { clearMessages(); grid = grid[0].map((_, j) => grid.map((r) => r[N - 1 - j])); draw(); };
+  $("random").onclick = () => { clearMessages(); randomOre(); };
   $("save").onclick = save;
   $("name").addEventListener("keydown", (ev) => { if (ev.key === "Enter") save(); });
   $("photo-form").onsubmit = (ev) => { ev.preventDefault(); perceive(); };
   loadLibrary();
+  // one default for the photo settings: the lab's (GET /api/lab), which the API also applies
+  const info = await topbar;
+  const d = info && info.perception_defaults;
+  if (d) {
+    for (const [id, v] of [["unit", d.unit_mm], ["marker", d.marker_mm]]) {
+      if ($(id).value === "") $(id).value = String(v);
+      $(id).placeholder = String(v);
+    }
+  }
 }
 
 function reset(n, keep = false) {
@@ -138,9 +148,15 @@ function msg(id, text, kind) {
   $(id).innerHTML = `<div class="msg ${kind}">${text}</div>`;
 }
 
+/** A new action starts: the messages of the previous ones are stale. */
+function clearMessages() {
+  for (const id of ["save-msg", "photo-msg"]) $(id).innerHTML = "";
+}
+
 async function save() {
   const name = $("name").value.trim();
   const rs = rows();
+  clearMessages();
   if (!rs.length) return msg("save-msg", "Paint at least one cell first.", "err");
   if (!name) return msg("save-msg", "Give the ore a name.", "err");
   $("save").disabled = true;
@@ -159,42 +175,66 @@ async function save() {
 
 let lastPhoto = false;
 async function perceive() {
+  clearMessages();
+  $("photo-debug").classList.add("hidden");
   const f = $("file").files[0];
   if (!f) return msg("photo-msg", "Choose a PNG or JPEG first.", "err");
   const form = new FormData();
   form.append("file", f);
   form.append("kind", "ore");
-  form.append("unit_mm", $("unit").value);
-  form.append("marker_mm", $("marker").value);
+  if ($("unit").value !== "") form.append("unit_mm", $("unit").value);
+  if ($("marker").value !== "") form.append("marker_mm", $("marker").value);
   if ($("threshold").value !== "") form.append("threshold", $("threshold").value);
+  form.append("debug", "true");
   msg("photo-msg", "Reading the photo…", "info");
   try {
     const r = await api("POST", "/api/ores/perceive", undefined, { form });
     loadRows(r.rows);
     lastPhoto = true;
     msg("photo-msg", `Read a ${r.shape[0]} × ${r.shape[1]} ore of ${r.area_cells} cells in ${Math.round(r.ms)} ms. It is in the editor: touch it up, name it and save.`, "ok");
+    showDetected(r);
   } catch (e) {
     msg("photo-msg", escapeHtml(e.message), "err");
   }
+}
+
+/** What perception found (marker, axes, outline, grid, cells) and the scale it used, so a
+ * wrong marker or cell size shows at once (a grid that does not match the ore). */
+function showDetected(r) {
+  const sc = r.scale || {};
+  const parts = [];
+  if (sc.marker_mm != null) parts.push(`marker ${sc.marker_mm} mm = ${sc.marker_px} px`);
+  if (sc.px_per_mm != null) parts.push(`${sc.px_per_mm.toFixed(2)} px/mm`);
+  if (sc.unit_mm != null) parts.push(`cell ${sc.unit_mm} mm = ${sc.unit_px.toFixed(1)} px`);
+  if (sc.threshold != null) parts.push(`coverage threshold ${sc.threshold}`);
+  $("photo-scale").textContent = `Detected: the marker (green) with its axes (red: columns, blue: rows, one marker side long), the ore's outline (red), the grid of cells (orange) and the occupied cells (tinted). Scale used: ${parts.join(" · ")}.`;
+  if (r.debug_png) {
+    $("photo-debug-img").src = r.debug_png;
+    $("photo-debug-img").classList.remove("hidden");
+  } else {
+    $("photo-debug-img").classList.add("hidden");
+  }
+  $("photo-debug").classList.remove("hidden");
 }
 
 async function loadLibrary() {
   const box = $("thumbs");
   try {
     const lib = await api("GET", "/api/ores");
-    $("lib-file").innerHTML = `Saved in <code>${escapeHtml(lib.file)}</code> (an ordinary library file: <code>orepack evaluate --library ${escapeHtml(lib.file)}</code>).`;
+    $("lib-file").innerHTML = `Saved on the lab's machine as <code>user_library.json</code> in its data folder (the start-up lines of <code>orepack lab</code> say where), an ordinary library file for <code>orepack evaluate --library</code>. You can delete the ores you saved.`;
     box.innerHTML = lib.ores.length ? "" : `<p class="muted small" style="grid-column:1/-1">No ores yet. Draw one and save it.</p>`;
     $("play-mine").classList.toggle("hidden", !lib.ores.length);
     lib.ores.forEach((o, i) => {
       const d = document.createElement("div");
       d.className = "thumb";
       d.dataset.name = o.id;
-      d.innerHTML = `<button class="del" title="delete ${escapeHtml(o.id)}">×</button><canvas></canvas>
+      d.innerHTML = `${o.mine ? `<button class="del" title="delete ${escapeHtml(o.id)}">×</button>` : ""}<canvas></canvas>
         <div class="name" title="${escapeHtml(o.id)}">${escapeHtml(o.id)}</div>
         <div class="meta">${o.rows.length}×${o.rows[0].length} · ${o.area} cells · ${o.kind}</div>`;
       drawOre(d.querySelector("canvas"), o.rows, PALETTE[i % PALETTE.length], 80, 14);
       d.querySelector("canvas").onclick = () => { loadRows(o.rows); $("name").value = ""; };
-      d.querySelector(".del").onclick = async () => {
+      if (o.mine) d.querySelector(".del").onclick = async () => {
+        clearMessages();
         if (!confirm(`Delete ${o.id} from your library?`)) return;
         try { await api("DELETE", `/api/ores/${encodeURIComponent(o.id)}`); loadLibrary(); } catch (e) { msg("save-msg", escapeHtml(e.message), "err"); }
       };

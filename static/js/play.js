@@ -192,7 +192,7 @@ function render() {
   $("h-counts").textContent = `placed ${h.placed} · set aside ${h.misfits} · moves ${h.steps}`;
   $("a-counts").textContent = `placed ${a.placed} · set aside ${a.misfits} · moves ${a.steps}` +
     (a.decision_ms != null ? ` · ${a.decision_ms.toFixed(1)} ms per decision` : "");
-  if (h.ore) {
+  if (h.ore && !h.done && !game.done) {
     drawOre($("cur"), rotationRows(h, k), colorOf(h.ore.id, ids), 120);
     $("cur-name").textContent = `${h.ore.id} · ${h.ore.area} cells`;
   } else {
@@ -200,9 +200,13 @@ function render() {
     $("cur-name").textContent = "—";
   }
   $("rot").textContent = `k = ${k} · ${90 * k}°`;
-  if (h.next_ore) {
+  if (h.next_ore && !h.done && !game.done) {
     drawOre($("nxt"), h.next_ore.rows, colorOf(h.next_ore.id, ids), 80);
     $("nxt-name").textContent = h.next_ore.id;
+  } else {
+    // game over (or no next ore): the panels show nothing left to place
+    drawOre($("nxt"), ["0"], "#cbd5e1", 80);
+    $("nxt-name").textContent = "—";
   }
   $("drop").disabled = !pv || busy;
   $("a-status").textContent = a.done ? "Agent finished." : `Agent on its ${a.placed + a.misfits + 1}. ore`;
@@ -242,14 +246,18 @@ function updateChart() {
   const data = [xs, xs.map((i) => (i < hh.length ? hh[i] : null)), xs.map((i) => (i < aa.length ? aa[i] : null))];
   if (!chart) {
     const el = $("chart");
+    // Both lines stay readable where they coincide (same ores placed alike): yours is a wide
+    // band drawn first, the agent's a thin dashed line drawn over it; the legend names both.
     chart = new uPlot({
       width: el.clientWidth || 560, height: 220,
       scales: { x: { time: false }, y: { range: [0, 1] } },
+      legend: { show: true, live: true },
       axes: [{ label: "move" }, { label: "PD", values: (u, v) => v.map((t) => `${Math.round(t * 100)}%`) }],
       series: [{ label: "move" },
-        { label: "you", stroke: "#0d9488", width: 2, value: (u, v) => (v == null ? "—" : pct(v)) },
-        { label: "agent", stroke: "#6366f1", width: 2, value: (u, v) => (v == null ? "—" : pct(v)) }],
+        { label: "you (wide band)", stroke: "rgba(13,148,136,0.55)", width: 7, value: (u, v) => (v == null ? "—" : pct(v)) },
+        { label: "agent (dashed)", stroke: "#4338ca", width: 2, dash: [7, 5], value: (u, v) => (v == null ? "—" : pct(v)) }],
     }, data, el);
+    window.orepackChart = chart; // for the browser tests
     window.addEventListener("resize", () => chart.setSize({ width: el.clientWidth, height: 220 }));
   } else {
     chart.setData(data);
