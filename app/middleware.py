@@ -405,6 +405,15 @@ def viser_refusal(access: Access, headers: list[tuple[str, str]], path: str) -> 
     return None
 
 
+_DOCS_PATHS = frozenset({"/docs", "/redoc"})
+# The API docs load everything from the lab (the assets of fastapi-offline): the policy keeps
+# it so, e.g. ReDoc's attribution logo from its CDN is not fetched (nothing leaves the lab).
+_DOCS_CSP = (
+    b"default-src 'self'; img-src 'self' data:; style-src 'self' 'unsafe-inline'; "
+    b"script-src 'self' 'unsafe-inline'; worker-src 'self' blob:; connect-src 'self'"
+)
+
+
 class ClientIdMiddleware:
     """Give every client an id: the ``orepack_client`` cookie, else the ``X-Orepack-Client``
     header (for scripts), else a new random id sent back as a cookie. Sessions and games
@@ -434,10 +443,14 @@ class ClientIdMiddleware:
             cid, new = secrets.token_urlsafe(18), True
         scope.setdefault("state", {})["client_id"] = cid
 
+        csp = _DOCS_CSP if scope["path"] in _DOCS_PATHS else None
+
         async def send_with_cookie(message: Message) -> None:
             if message["type"] == "http.response.start":
                 headers = list(message.get("headers", []))
                 headers.append((b"x-content-type-options", b"nosniff"))
+                if csp is not None:
+                    headers.append((b"content-security-policy", csp))
                 if new:
                     headers.append(
                         (

@@ -182,6 +182,9 @@ def test_finished_game_survives_a_crash(tmp_path):
                     f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W}
                 ).json()
             assert g["done"]
+            for i in range(5):  # acknowledged ores survive too, with their owner
+                r = c.post("/api/ores", json={"name": f"crash-{i}", "rows": ["11", "01"]})
+                assert r.status_code == 201
     finally:
         proc.kill()  # no shutdown, no lifespan: a crash
         proc.wait(timeout=30)
@@ -191,3 +194,9 @@ def test_finished_game_survives_a_crash(tmp_path):
         .fetchall()
     )
     assert rows == [("crash", pytest.approx(g["human"]["pd"]))]
+    from app.middleware import client_owner
+    from app.store import UserLibrary
+
+    lib = UserLibrary(tmp_path / "user_library.json")
+    assert [o.id for o in lib.library().ores] == [f"crash-{i}" for i in range(5)]
+    assert {lib.owner_of(f"crash-{i}") for i in range(5)} == {client_owner("crash-test-01")}

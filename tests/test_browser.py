@@ -179,6 +179,10 @@ def test_play_a_human_game_to_the_end_and_see_it_on_the_leaderboard(lab, page):
     assert "agent" in over.inner_text()
     pd = page.evaluate("() => window.orepackGame.human.pd")
     assert pd > 0.5
+    # game over: nothing is left to place, so the "Your ore" panel shows no ore
+    assert page.locator("#cur-name").inner_text() == "—"
+    cur = _rgb(page.locator("#cur").screenshot())
+    assert len(np.unique(cur.reshape(-1, 3) // 16, axis=0)) <= 3  # blank, no ore cells
     page.goto(lab["base"] + "/leaderboard")
     page.locator("#table tbody tr td b", has_text="browser-player").wait_for(timeout=10_000)
     row = page.locator("#table tbody tr", has_text="browser-player").first.inner_text()
@@ -220,3 +224,185 @@ def test_viser_view_is_linked_and_embedded(lab, page):
     page.wait_for_function("() => document.getElementById('frame').src.includes(':')")
     assert lab["viser"].split(":")[-1] in frame.get_attribute("src")
     assert page.locator("#open").get_attribute("href").startswith("http://")
+
+
+# ---------------------------------------------------------------------------- offline docs
+def _offline_page(browser):
+    """A page that can reach only the lab: any other request is aborted and recorded."""
+    ctx = browser.new_context(viewport={"width": 1300, "height": 900})
+    outside: list[str] = []
+
+    def route(r):
+        host = r.request.url.split("/")[2] if "://" in r.request.url else ""
+        if host.startswith("127.0.0.1:") or r.request.url.startswith(("data:", "blob:")):
+            r.continue_()
+        else:
+            outside.append(r.request.url)
+            r.abort()
+
+    ctx.route("**/*", route)
+    return ctx, ctx.new_page(), outside
+
+
+def test_docs_work_offline_and_list_the_routes(lab, browser):
+    ctx, page, outside = _offline_page(browser)
+    page.set_default_timeout(60_000)
+    page.goto(lab["base"] + "/docs")
+    page.locator(".opblock-summary-path").first.wait_for()
+    paths = set(page.locator(".opblock-summary-path").all_inner_texts())
+    paths = {p.replace("\u200b", "").strip() for p in paths}
+    for p in ("/api/sessions", "/api/games/{game_id}/move", "/api/ores/perceive", "/api/lab"):
+        assert p in paths, (p, paths)
+    page.goto(lab["base"] + "/redoc")
+    page.get_by_text("/api/games/{game_id}/move").first.wait_for(state="attached")
+    assert page.get_by_text("Create Session").count() >= 1  # the operations' menu
+    assert not outside, outside  # nothing came from a CDN
+    ctx.close()
+
+
+# ---------------------------------------------------------------------------- /play
+def _rgb(png: bytes) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
+
+
+def test_play_chart_shows_both_lines_where_they_coincide(lab, page):
+    page.goto(lab["base"] + "/play?seed=5")
+    page.locator("#policy option").first.wait_for(state="attached")
+    page.select_option("#policy", "greedy-reward")
+    page.click("#start")
+    page.wait_for_function("() => window.orepackGame && window.orepackChart")
+    # the case that hid your line: both players at the same PD after every move
+    page.evaluate(
+        """() => { const xs = [...Array(12).keys()], ys = xs.map((i) => i / 20);
+                   window.orepackChart.setData([xs, ys, ys.slice()]); }"""
+    )
+
+    def shot(you: bool, agent: bool) -> np.ndarray:
+        page.evaluate(
+            f"""() => {{ const c = window.orepackChart;
+                c.setSeries(1, {{ show: {str(you).lower()} }});
+                c.setSeries(2, {{ show: {str(agent).lower()} }}); }}"""
+        )
+        page.wait_for_timeout(200)
+        return _rgb(page.locator("#chart canvas").first.screenshot())
+
+    none, you, agent, both = (
+        shot(False, False),
+        shot(True, False),
+        shot(False, True),
+        shot(True, True),
+    )
+    # where each line alone is drawn, how much of it still shows with both drawn
+    for alone in (you, agent):
+        line = np.abs(alone - none).sum(axis=2) > 60
+        kept = (np.abs(both - alone).sum(axis=2) < 40) & line
+        assert line.sum() > 100 and kept.sum() / line.sum() > 0.3, (line.sum(), kept.sum())
+    legend = page.locator("#chart .u-legend").inner_text()
+    assert "you" in legend and "agent" in legend
+    assert not page.errors
+
+
+# ---------------------------------------------------------------------------- /draw
+def test_draw_photo_default_marker_debug_image_and_stale_messages(lab, page, tmp_path):
+    import cv2
+
+    from orepack.perception import synth_ore_photo
+
+    truth = np.array([[1, 1, 0], [0, 1, 1], [0, 1, 0]], np.uint8)
+    img, expect = synth_ore_photo(truth, 40.0, 50.0, rng=3, size=(640, 400), outline="cells")
+    photo = tmp_path / "ore50.png"
+    cv2.imwrite(str(photo), img)
+    page.goto(lab["base"] + "/draw")
+    page.wait_for_function("() => document.getElementById('marker').value !== ''")
+    # one default everywhere: the lab's 50 mm marker and 40 mm cell (docs/perception.md)
+    assert page.input_value("#marker") == "50" and page.input_value("#unit") == "40"
+    # a stale error from the last action goes when the next one starts
+    page.click("#save")
+    page.locator("#save-msg .msg.err").wait_for()
+    page.set_input_files("#file", str(photo))
+    page.click("#perceive")
+    page.locator("#photo-msg .msg.ok").wait_for(timeout=30_000)
+    assert page.locator("#save-msg").inner_text() == ""
+    assert page.locator("#rows").text_content().split() == ["".join(map(str, r)) for r in expect]
+    # what was detected, and the scale used
+    page.wait_for_function(
+        "() => document.getElementById('photo-debug-img').naturalWidth > 100", timeout=10_000
+    )
+    assert page.locator("#photo-debug").is_visible()
+    scale = page.locator("#photo-scale").inner_text()
+    assert "marker 50 mm" in scale and "px/mm" in scale and "cell 40 mm" in scale
+    # a wrong marker size is visible in the scale line
+    page.fill("#marker", "40")
+    page.click("#perceive")
+    page.wait_for_function(
+        "() => document.getElementById('photo-scale').textContent.includes('marker 40 mm')",
+        timeout=30_000,
+    )
+    assert page.locator("#rows").text_content().split() != ["".join(map(str, r)) for r in expect]
+    # and the photo message goes when the editor is touched
+    page.set_input_files("#file", [])
+    page.click("#perceive")
+    page.locator("#photo-msg .msg.err").wait_for()
+    assert not page.locator("#photo-debug").is_visible()
+    box = page.locator("#editor").bounding_box()
+    page.mouse.click(box["x"] + 5, box["y"] + 5)
+    assert page.locator("#photo-msg").inner_text() == ""
+    assert not page.errors
+
+
+# ---------------------------------------------------------------------------- token
+@pytest.fixture(scope="module")
+def token_lab(tmp_path_factory):
+    """A lab started with --token (as it is off loopback), on free loopback ports."""
+    if not Path(CHROMIUM).exists():
+        pytest.skip("no Chromium at /usr/bin/chromium")
+    data = tmp_path_factory.mktemp("tlab")
+    port, vport = free_port(), free_port()
+    token = "browser-token-0123456789"
+    cmd = [sys.executable, "-m", "orepack.cli", "lab", "--port", str(port)]
+    cmd += ["--viser-port", str(vport), "--data-dir", str(data), "--token", token]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    base = f"http://127.0.0.1:{port}"
+    end = time.monotonic() + 120
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            if httpx.get(base + "/api/health").status_code == 200:
+                break
+        except httpx.HTTPError:
+            time.sleep(0.2)
+    yield {"base": base, "viser": f"http://127.0.0.1:{vport}", "token": token}
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def test_token_url_opens_the_pages_and_the_viser_view(token_lab, browser):
+    ctx = browser.new_context(viewport={"width": 900, "height": 620})
+    page = ctx.new_page()
+    page.set_default_timeout(120_000)
+    # without the token: the page asks for it, and the Viser websocket is refused
+    r = page.goto(token_lab["base"] + "/play")
+    assert r.status == 401 and page.locator("input[name=token]").count() == 1
+    page.goto(token_lab["viser"] + "/")
+    page.wait_for_timeout(4000)
+    assert page.get_by_text("New episode").count() == 0
+    # the printed address: the token goes into a cookie and out of the address bar
+    page.goto(token_lab["base"] + f"/play?token={token_lab['token']}")
+    assert page.url == token_lab["base"] + "/play"
+    page.locator("#policy option").first.wait_for(state="attached")
+    # the same cookie lets the Viser view (another port, same host) connect
+    page.goto(token_lab["base"] + "/viser")
+    frame = page.frame_locator("#frame")
+    frame.get_by_text("New episode").wait_for()
+    ctx.close()
