@@ -4,6 +4,7 @@ every request, and none reads more than it must."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import html
 import ipaddress
@@ -101,9 +102,7 @@ class Access:
         if settings.no_token:
             token = None
         names = {h.strip().lower().rstrip(".") for h in settings.allowed_hosts if h.strip()}
-        for n in (socket.gethostname(), _safe_fqdn(), settings.host):
-            if n:
-                names.add(_hostname(n))
+        names.add(_hostname(settings.host))
         ports = {p for p in (settings.port, settings.viser_port) if p}
         return cls(
             token=token,
@@ -121,7 +120,9 @@ class Access:
             return False
         if "*" in self.allowed_hosts or name in self.allowed_hosts:
             return True
-        return _is_ip(name) or "." not in name or name.endswith(".localhost")
+        if _is_ip(name) or "." not in name or name.endswith(".localhost"):
+            return True
+        return name in _machine_names()  # looked up only now: getfqdn may wait for DNS
 
     def origin_allowed(self, origin: str | None, host: str | None) -> bool:
         if origin is None:
@@ -176,11 +177,16 @@ class Access:
         return out
 
 
-def _safe_fqdn() -> str:
-    try:
-        return socket.getfqdn()
-    except OSError:
-        return ""
+@functools.cache
+def _machine_names() -> frozenset[str]:
+    """This machine's host name and fully qualified name, lower case."""
+    out = set()
+    for fn in (socket.gethostname, socket.getfqdn):
+        try:
+            out.add(_hostname(fn()))
+        except OSError:
+            pass
+    return frozenset(out)
 
 
 def access_of(lab: Any) -> Access:

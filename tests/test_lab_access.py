@@ -44,6 +44,23 @@ def test_dns_rebinding_host_is_refused(tmp_path):
         assert c.get("/api/lab", headers={"Host": "anything.example"}).status_code == 200
 
 
+def test_this_machines_full_name_is_served(tmp_path, monkeypatch):
+    import socket
+
+    import app.middleware as mw
+
+    monkeypatch.setattr(socket, "getfqdn", lambda: "lab-box.example.net")
+    mw._machine_names.cache_clear()
+    try:
+        with make(tmp_path) as c:
+            assert (
+                c.get("/api/lab", headers={"Host": "lab-box.example.net:8000"}).status_code == 200
+            )
+            assert c.get("/api/lab", headers={"Host": "box.example.net"}).status_code == 403
+    finally:
+        mw._machine_names.cache_clear()
+
+
 def test_other_sites_pages_cannot_post(tmp_path):
     ore = {"name": "o1", "rows": ["11"]}
     with make(tmp_path) as c:
