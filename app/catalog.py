@@ -194,7 +194,7 @@ class Catalog:
             root = self.checkpoints_dir.resolve()
             path = (root / name).resolve()
             if path.parent != root or not path.is_file():
-                raise NotFound(f"no checkpoint {name!r} in {self.checkpoints_dir}")
+                raise NotFound(f"no checkpoint {name!r} in the lab's checkpoints folder")
             return str(path)
         known = [p for p, i in self.policies.items() if i.available] + self.checkpoint_files()
         raise OrepackError(f"unknown policy {name!r}; available: {', '.join(known)}")
@@ -208,7 +208,12 @@ class Catalog:
         lib_name = library.name if library.name in self.samples else "library1"
         try:
             pol = make_policy(target, library=lib_name, mode=mode, bin=bin)
-        except OrepackError:
+        except OrepackError as e:
+            # the answer names the checkpoint by its file name, not by a server path
+            msg = str(e)
+            for d in {str(self.checkpoints_dir.resolve()), str(self.checkpoints_dir)}:
+                msg = msg.replace(d + "/", "checkpoints/").replace(d, "checkpoints")
+            e.args = (msg,)
             raise
         except Exception as e:
             log.warning("policy %s failed to load: %r", name, e)

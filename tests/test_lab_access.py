@@ -192,6 +192,25 @@ def test_an_ore_belongs_to_the_client_that_saved_it(tmp_path):
         assert c.delete("/api/ores/b1", headers=B).status_code == 204
 
 
+def test_no_server_paths_in_answers(tmp_path):
+    d = tmp_path / "checkpoints"
+    d.mkdir()
+    (d / "bad.json").write_text(json.dumps({"not": "a checkpoint"}))
+    with make(tmp_path) as c:
+        c.post("/api/ores", json={"name": "p1", "rows": ["1"]}, headers=A)
+        answers = [
+            c.get("/api/ores", headers=A),
+            c.get("/api/lab"),
+            c.get("/api/libraries"),
+            c.get("/api/policies"),
+            c.post("/api/sessions", json={"policy": "bad.json"}, headers=A),
+            c.post("/api/sessions", json={"policy": "nope.json"}, headers=A),
+        ]
+        for r in answers:
+            assert str(tmp_path) not in r.text, r.text
+        assert "checkpoints/bad.safetensors" in answers[4].json()["detail"]
+
+
 def test_operator_with_the_token_deletes_any_ore(tmp_path):
     with make(tmp_path, token="operator-token-1") as c:
         cookie = {"Cookie": "orepack_token_80=operator-token-1"}
