@@ -31,10 +31,14 @@ LabDep = Annotated[Lab, Depends(get_lab)]
 ClientDep = Annotated[str, Depends(get_client)]
 
 
-async def blocking(lab: Lab, fn: Callable[..., Any], *args: Any) -> Any:
+async def blocking(
+    lab: Lab, fn: Callable[..., Any], *args: Any, bin_size: tuple[int, int] | None = None
+) -> Any:
     """Run CPU-bound work (an env step, a policy decision) on a worker thread, at most
     ``settings.step_workers`` at a time, first come first served. With 2 cores and the GIL,
-    a few workers give the same throughput as FastAPI's 40 threads with a shorter tail."""
+    a few workers give the same throughput as FastAPI's 40 threads with a shorter tail.
+    Work on a large bin (``bin_size``) waits for its own limiter (:meth:`Lab.limiter_for`),
+    so it never takes the workers small sessions need."""
     t_in = time.perf_counter()
 
     def timed() -> Any:
@@ -48,7 +52,7 @@ async def blocking(lab: Lab, fn: Callable[..., Any], *args: Any) -> Any:
             )
         return out
 
-    return await anyio.to_thread.run_sync(timed, limiter=lab.limiter)
+    return await anyio.to_thread.run_sync(timed, limiter=lab.limiter_for(bin_size))
 
 
 def fast_json(content: Any, status_code: int = 200) -> Response:

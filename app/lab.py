@@ -1,5 +1,7 @@
-"""The lab's shared objects: catalog, sessions, leaderboard, Viser view and simulator, created
-in the FastAPI lifespan (:meth:`Lab.start`) and stopped there (:meth:`Lab.stop`)."""
+"""The lab's shared objects: catalog, sessions, leaderboard and the Viser view, created in the
+FastAPI lifespan (``app/main.py``: :meth:`Lab.start`, then the view) and stopped there
+(:meth:`Lab.stop`). Every session (REST, game board, Viser tab) is built by
+:meth:`Lab.build_session`."""
 
 from __future__ import annotations
 
@@ -7,17 +9,19 @@ import importlib.util
 import logging
 import secrets
 import time
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from orepack.errors import OrepackError
+from orepack.ores import Library, resolve_instance
 
 from .catalog import HUMAN, Catalog
 from .errors import LabStartupError, Unavailable
-from .sessions import Game, Session, SessionStore
+from .sessions import Game, Session, SessionStore, session_cost
 from .settings import LabSettings
 from .store import GameRecord, Leaderboard, UserLibrary
+
+if TYPE_CHECKING:
+    from .view import LabViser
 
 __all__ = ["Lab", "LabStartupError"]
 
@@ -36,38 +40,27 @@ class Lab:
         self.user_library = UserLibrary(settings.user_library_path)
         self.catalog = Catalog(self.user_library, settings.checkpoints_dir)
         self.sessions = SessionStore(
-            settings.max_sessions, settings.max_sessions_per_client, settings.session_idle_s
+            settings.max_sessions,
+            settings.max_sessions_per_client,
+            settings.session_idle_s,
+            budget_bytes=settings.memory_budget_bytes,
         )
         self.leaderboard: Leaderboard | None = None
-        self.viser: Any = None  # app.viser_view.LabViser when started
+        self.viser: LabViser | None = None  # set by the lifespan when the view starts
         self.viser_error: str | None = None
         self.started_at: float | None = None
         self.bound_port: int | None = None  # the FastAPI port (set by run_lab)
         self._limiter: Any = None
+        self._large_limiter: Any = None
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
-        """Open the database, probe the policies, start the Viser view.
-
-        Raises:
-            LabStartupError: the Viser port is taken.
-        """
+        """Open the database and probe the policies (the Viser view is started by the
+        lifespan in ``app/main.py`` and handed to :attr:`viser`)."""
         t = time.perf_counter()
-        # Many request threads step small tensors at once; intra-op threads only contend.
-        torch.set_num_threads(1)
         self.settings.data_dir.mkdir(parents=True, exist_ok=True)
         self.leaderboard = Leaderboard(self.settings.db_path)
         self.catalog.probe_policies()
-        if self.settings.viser:
-            from .viser_view import LabViser
-
-            self.viser = LabViser(self)
-            try:
-                self.viser.start(self.settings.host, self.settings.viser_port)
-            except BaseException:
-                self.viser = None
-                self.leaderboard.close()
-                raise
         self.started_at = time.time()
         log.info("lab ready in %.2f s", time.perf_counter() - t)
 
@@ -89,6 +82,15 @@ class Lab:
 
             self._limiter = anyio.CapacityLimiter(self.settings.step_workers)
         return self._limiter
+
+    @property
+    def large_limiter(self) -> Any:
+        """The limiter of work on large bins (``settings.large_step_workers`` threads)."""
+        if self._large_limiter is None:
+            import anyio
+
+            self._large_limiter = anyio.CapacityLimiter(self.settings.large_step_workers)
+        return self._large_limiter
 
     # ------------------------------------------------------------------ info
     @staticmethod
@@ -135,6 +137,48 @@ class Lab:
         }
 
     # ------------------------------------------------------------------ sessions and games
+    def resolve(
+        self, library: Any, instance: Any, bin: Any
+    ) -> tuple[Library, str | None, tuple[int, int]]:
+        """``(library, instance id, (L, W))`` of a setup, by :func:`orepack.ores.resolve_instance`
+        (the one place the rules live: the instance belongs to the library, the bin holds its
+        ores). Cheap: nothing is built.
+
+        Raises:
+            OrepackError: unknown library or instance, a malformed or too small bin.
+        """
+        lib = self.catalog.library(library)
+        if instance is not None and not isinstance(instance, str):
+            raise OrepackError("'instance' must be a string or null")
+        if bin is not None and not isinstance(bin, str):
+            raise OrepackError("'bin' must be a string LxW or null")
+        inst = self.catalog.instances.get(instance, instance) if instance else None
+        lib, _pool, size, iid = resolve_instance(lib, inst, bin or None)
+        return lib, iid, size
+
+    def build_session(
+        self,
+        owner: str,
+        library: Any,
+        instance: Any,
+        bin: Any,
+        mode: str,
+        policy: str | None,
+        seed: int | None,
+    ) -> Session:
+        """A new session (env + policy) for a setup, not held in the store: the REST sessions
+        (:meth:`new_session`), the games and the Viser tabs are all built here.
+
+        Args:
+            owner: client id the session belongs to.
+            library, instance, bin: what is packed (see :meth:`resolve`).
+            mode: ``op1s`` or ``op2s``.
+            policy: a policy name, a checkpoint file, ``human``, or None for the default.
+            seed: seed of the ore stream (random when None).
+        """
+        lib, iid, size = self.resolve(library, instance, bin)
+        return self._build(owner, lib, iid, size, mode, policy, seed)
+
     def new_session(
         self,
         owner: str,
@@ -145,16 +189,19 @@ class Lab:
         policy: str | None,
         seed: int | None,
     ) -> Session:
-        lib = self.catalog.library(library)
-        inst = self.catalog.instance(library, instance)
-        seed = secrets.randbelow(2**31) if seed is None else int(seed)
-        name = policy or self.default_policy(mode)
-        pol = None
-        if name != HUMAN:
-            L, W = _bin_of(lib, inst, bin)
-            pol = self.catalog.make(name, lib, mode, (L, W))
-        s = Session(lib, inst.id if inst else None, mode, pol, name, seed, owner, bin=_parsed(bin))
-        self.sessions.add(s)
+        """Build a session and hold it for ``owner``. Its room (a slot and its memory cost)
+        is reserved before anything is built, so a refusal costs nothing.
+
+        Raises:
+            LabFull: every slot or the memory budget is taken by sessions in use (429).
+            TooLarge: one session of this bin would not fit the memory budget (413).
+        """
+        lib, iid, size = self.resolve(library, instance, bin)
+        with self.sessions.reserve(
+            owner, session_cost(*size), f"a {size[0]}x{size[1]} session"
+        ) as r:
+            s = self._build(owner, lib, iid, size, mode, policy, seed)
+            r.hold(s)
         return s
 
     def new_game(
@@ -167,21 +214,46 @@ class Lab:
         policy: str | None,
         seed: int | None,
     ) -> Game:
-        lib = self.catalog.library(library)
-        inst = self.catalog.instance(library, instance)
-        seed = secrets.randbelow(2**31) if seed is None else int(seed)
-        name = policy or self.default_policy(mode)
-        if name == HUMAN:
+        """Build a game (a human and an agent board on the same ore stream) and hold it.
+
+        Raises:
+            LabFull, TooLarge: as :meth:`new_session`.
+        """
+        if (policy or self.default_policy(mode)) == HUMAN:
             raise OrepackError("the agent of a game needs a policy, not 'human'")
-        L, W = _bin_of(lib, inst, None)
-        pol = self.catalog.make(name, lib, mode, (L, W))
-        iid = inst.id if inst else None
-        human = Session(lib, iid, mode, None, HUMAN, seed, owner)
-        agent = Session(lib, iid, mode, pol, name, seed, owner)
-        g = Game(human, agent, player, owner, max_agent_steps=self.settings.max_player_steps)
-        self.sessions.add(g)
+        lib, iid, size = self.resolve(library, instance, None)
+        seed = secrets.randbelow(2**31) if seed is None else int(seed)
+        cost = 2 * session_cost(*size)
+        with self.sessions.reserve(owner, cost, f"a {size[0]}x{size[1]} game") as r:
+            human = self._build(owner, lib, iid, size, mode, HUMAN, seed)
+            agent = self._build(owner, lib, iid, size, mode, policy, seed)
+            g = Game(human, agent, player, owner, max_agent_steps=self.settings.max_player_steps)
+            r.hold(g)
         self.record_if_finished(g)
         return g
+
+    def _build(
+        self,
+        owner: str,
+        lib: Library,
+        iid: str | None,
+        size: tuple[int, int],
+        mode: str,
+        policy: str | None,
+        seed: int | None,
+    ) -> Session:
+        seed = secrets.randbelow(2**31) if seed is None else int(seed)
+        name = policy or self.default_policy(mode)
+        pol = None if name == HUMAN else self.catalog.make(name, lib, mode, size)
+        return Session(lib, iid, mode, pol, name, seed, owner, bin=size)
+
+    def limiter_for(self, bin_size: tuple[int, int] | None) -> Any:
+        """The worker limiter for work on a bin of this size: bins of at least
+        ``settings.large_bin_cells`` cells step on their own limiter, so they never hold
+        every worker while small sessions wait behind them."""
+        if bin_size is not None and bin_size[0] * bin_size[1] >= self.settings.large_bin_cells:
+            return self.large_limiter
+        return self.limiter
 
     def record_if_finished(self, g: Game) -> None:
         """Write a finished game to the leaderboard once."""
@@ -210,20 +282,3 @@ class Lab:
             )
         )
         g.recorded = True
-
-
-def _parsed(bin: str | None) -> tuple[int, int] | None:
-    if bin is None or bin == "":
-        return None
-    from orepack.ores import parse_bin
-
-    return parse_bin(bin)
-
-
-def _bin_of(lib, inst, bin: str | None) -> tuple[int, int]:
-    b = _parsed(bin)
-    if b is not None:
-        return b
-    if inst is not None:
-        return inst.bin
-    return lib.default_bin

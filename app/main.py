@@ -28,7 +28,7 @@ if TYPE_CHECKING:
 # its ports first, so a taken port is reported in a fraction of a second, not after the
 # imports (several seconds on a busy machine).
 
-__all__ = ["create_app", "run_lab", "bind_socket", "check_port_free"]
+__all__ = ["create_app", "run_lab", "start_view", "bind_socket", "check_port_free"]
 
 log = logging.getLogger("orepack.lab")
 
@@ -63,8 +63,11 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
         t = time.perf_counter()
         try:
             await run_in_threadpool(lab.start)
+            if settings.viser:
+                await run_in_threadpool(start_view, lab)
         except LabStartupError as e:
             app.state.startup_error = str(e)
+            await run_in_threadpool(lab.stop)
             raise
         sweeper = asyncio.create_task(_sweep(lab))
         if announce:
@@ -101,6 +104,20 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
         per_path={"/api/ores/perceive": settings.max_upload_bytes + 64 * 1024},
     )
     return app
+
+
+def start_view(lab: Lab) -> None:
+    """Start the Viser view of a started lab on ``settings.host:settings.viser_port`` and hand
+    it to ``lab.viser`` (the lab stops it in :meth:`Lab.stop`).
+
+    Raises:
+        LabStartupError: the Viser port is taken.
+    """
+    from .view import LabViser
+
+    view = LabViser(lab)
+    view.start(lab.settings.host, lab.settings.viser_port)
+    lab.viser = view
 
 
 async def _sweep(lab: Lab) -> None:

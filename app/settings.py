@@ -51,6 +51,16 @@ class LabSettings(BaseSettings):
     max_player_steps: int = Field(2000, ge=1)
     """Upper bound on the agent's moves in one game call (the env also truncates)."""
 
+    # -- memory and scheduling (bin-size costs: app/sessions.session_cost, docs/lab.md) --
+    memory_budget_bytes: int = Field(2 * 1024**3, ge=0)
+    """Memory the sessions and games may take together, each accounted by its bin size
+    before it is built; a create that cannot fit (after evicting unused ones) is refused."""
+    large_bin_cells: int = Field(100 * 100, ge=1)
+    """Bins of at least this many cells step on their own worker limiter."""
+    large_step_workers: int = Field(1, ge=1, le=64)
+    """Worker threads stepping large-bin sessions at once (apart from ``step_workers``), so
+    big bins never hold every worker while small sessions wait."""
+
     @property
     def checkpoints_dir(self) -> Path:
         """User checkpoints (``NAME.json`` + ``NAME.safetensors``) offered by file name."""

@@ -153,9 +153,12 @@ def unique_rotations(m: np.ndarray) -> np.ndarray:
 def parse_bin(text: str | Sequence[int]) -> tuple[int, int]:
     """Parse a bin size 'LxW' (or a pair) into ``(L, W)``; both in 1..512."""
     if isinstance(text, str):
-        parts = text.lower().replace("×", "x").split("x")
-        if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        parts = [p.strip() for p in text.lower().replace("×", "x").split("x")]
+        # ASCII digits only: str.isdigit() accepts '²', '١٢' and '２０' too
+        if len(parts) != 2 or not all(p.isascii() and p.isdigit() for p in parts):
             raise LibraryError(f"bin size {text!r} is not of the form LxW (for example 20x20)")
+        if max(len(p) for p in parts) > 6:  # int() of 4,300+ digits raises ValueError
+            raise LibraryError(f"bin size {text!r} out of range (1..512 each)")
         L, W = int(parts[0]), int(parts[1])
     else:
         if len(text) != 2:

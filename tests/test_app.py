@@ -240,17 +240,26 @@ def test_caps_and_idle_eviction(tmp_path):
         s3 = new_session(c)["id"]  # A is at its cap: its least recently used goes
         assert c.get(f"/api/sessions/{s1}", headers=A).status_code == 404
         assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 200
-        new_session(c, headers=B)
-        r = c.post(
-            "/api/sessions",
-            json={"policy": "bottom-left"},
-            headers={"X-Orepack-Client": "client-cccccccc"},
-        )
-        assert r.status_code == 429 and "sessions" in r.json()["detail"]
+        sb = new_session(c, headers=B)["id"]
+        # the lab is full (3): a newcomer is not refused, the least recently used goes (s3)
+        assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 200
+        C = {"X-Orepack-Client": "client-cccccccc"}
+        sc = new_session(c, headers=C)["id"]
+        assert c.get(f"/api/sessions/{s3}", headers=A).status_code == 404
         lab = c.app.state.lab
+        # only when every session held is in use is a create refused
+        held = [lab.sessions.get(i, o["X-Orepack-Client"]) for i, o in ((s2, A), (sb, B), (sc, C))]
+        for h in held:
+            h.lock.acquire()
+        try:
+            r = c.post("/api/sessions", json={"policy": "bottom-left"}, headers=A)
+            assert r.status_code == 429 and "in use" in r.json()["detail"]
+        finally:
+            for h in held:
+                h.lock.release()
         lab.sessions.idle_s = 0.0  # everything is idle now
         assert lab.sessions.evict_idle() == 3
-        assert c.get(f"/api/sessions/{s3}", headers=A).status_code == 404
+        assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 404
         assert c.post("/api/sessions", json={}, headers=A).status_code == 201
 
 

@@ -16,7 +16,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.lab import Lab, LabStartupError
-from app.main import create_app
+from app.main import create_app, start_view
 from app.settings import LabSettings
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -129,11 +129,13 @@ def test_viser_moving_to_another_port_is_caught(tmp_path):
     blocker.bind(("127.0.0.1", port))
     blocker.listen(1)
     lab = Lab(LabSettings(data_dir=tmp_path, viser_port=port))
+    lab.start()
     try:
         with pytest.raises(LabStartupError, match=f"{port}.*--viser-port") as e:
-            lab.start()
+            start_view(lab)
     finally:
         blocker.close()
+        lab.stop()
     assert lab.viser is None
     moved = int(str(e.value).split("moved to ")[1].split(")")[0])
     assert moved != port

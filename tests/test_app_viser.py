@@ -13,8 +13,9 @@ import pytest
 
 from app.images import FIT_RGB, action_strip, nfm_montage
 from app.lab import Lab
+from app.main import start_view
 from app.settings import LabSettings
-from app.viser_view import ClientView, extrude_cells, outline_segments
+from app.view import ClientView, extrude_cells, outline_segments
 
 
 def _normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:
@@ -83,6 +84,7 @@ class FakeClient:
 def view(tmp_path):
     lab = Lab(LabSettings(data_dir=tmp_path, viser_port=0, simulator=False))
     lab.start()
+    start_view(lab)
     client = FakeClient(lab.viser.server)
     v = ClientView(lab, client)
     yield v

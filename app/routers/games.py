@@ -25,7 +25,8 @@ async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Respo
         with g.lock:
             return fast_json(g.state(), 201)
 
-    return await blocking(lab, work)
+    size = lab.resolve(body.library, body.instance, None)[2]
+    return await blocking(lab, work, bin_size=size)
 
 
 @router.get("/games/{game_id}", response_model=None, responses={200: {"model": GameOut}})
@@ -36,7 +37,7 @@ async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
         with g.lock:
             return fast_json(g.state())
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=g.human.bin)
 
 
 @router.post("/games/{game_id}/move", response_model=None, responses={200: {"model": GameOut}})
@@ -51,7 +52,7 @@ async def move(game_id: str, body: MoveRequest, lab: LabDep, client: ClientDep) 
             lab.record_if_finished(g)
             return fast_json(g.state())
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=g.human.bin)
 
 
 @router.get("/leaderboard")

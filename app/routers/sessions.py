@@ -28,7 +28,8 @@ async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) ->
         with s.lock:
             return _out(s, status_code=201)
 
-    return await blocking(lab, work)
+    size = lab.resolve(body.library, body.instance, body.bin)[2]
+    return await blocking(lab, work, bin_size=size)
 
 
 @router.get("/{session_id}", response_model=None, responses={200: {"model": SessionOut}})
@@ -41,7 +42,7 @@ async def get_session(
         with s.lock:
             return _out(s, nfm)
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=s.bin)
 
 
 @router.post("/{session_id}/step", response_model=None, responses={200: {"model": SessionOut}})
@@ -57,7 +58,7 @@ async def step_session(
             s.step(body.action)
             return _out(s, nfm)
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=s.bin)
 
 
 @router.post("/{session_id}/reset", response_model=None, responses={200: {"model": SessionOut}})
@@ -74,7 +75,7 @@ async def reset_session(
             s.reset(seed)
             return _out(s)
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=s.bin)
 
 
 @router.delete("/{session_id}", status_code=204)

@@ -1,13 +1,9 @@
-"""The Viser view: a live 3D bin, the policy's decision per step (NFM per rotation, mask,
-probabilities, value, heuristic scores), a PD chart, controls, a cell inspector and the arm
-panel. Each browser tab gets its own session (its own env and policy), so tabs do not fight.
+"""The *Pack* tab of one Viser browser tab: a live 3D bin, the policy's decision per step (NFM
+per rotation, mask, probabilities, value, heuristic scores), a PD chart, controls and a cell
+inspector. Scene coordinates are those of :mod:`app.view.meshes`.
 
-Scene coordinates: cell ``(x, y)`` of the bin matrix (x = row, 0 at the top, L-1 the bottom
-wall) is the square ``[y, y+1] x [L-1-x, L-x]`` times the cell size on the floor (z = 0): the
-bin reads like its matrix printed on paper, bottom wall nearest the default camera.
-
-Callbacks are thin: read the widget, call one :class:`~app.sessions.Session` method (which
-calls the library), redraw.
+Callbacks are thin: read the widget, call one :class:`~app.lab.Lab` or
+:class:`~app.sessions.Session` method (which calls the library), redraw.
 """
 
 from __future__ import annotations
@@ -15,181 +11,27 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from orepack.errors import OrepackError
 from orepack.nfm import landing_np
-from orepack.ores import parse_bin, unique_rotations
+from orepack.ores import unique_rotations
 
-from .images import action_strip, nfm_montage
-from .lab import Lab, LabStartupError
-from .sessions import Session
+from ..images import action_strip, nfm_montage
+from .arm import ArmPanel
+from .meshes import HEIGHT, PALETTE, brighten, extrude_cells, outline_segments
 
-__all__ = ["LabViser", "ClientView", "extrude_cells"]
+if TYPE_CHECKING:
+    from ..lab import Lab
+    from ..sessions import Session
+
+__all__ = ["ClientView", "ALL_ORES"]
 
 log = logging.getLogger("orepack.lab")
 
-# Ore colours by pool index; no yellows: yellow is kept for the chosen and the last placement.
-PALETTE = [
-    (66, 133, 244),
-    (234, 67, 53),
-    (52, 168, 83),
-    (171, 71, 188),
-    (0, 172, 193),
-    (255, 112, 67),
-    (92, 107, 192),
-    (240, 98, 146),
-    (38, 166, 154),
-    (141, 110, 99),
-    (120, 144, 156),
-    (124, 179, 66),
-    (41, 182, 246),
-    (236, 64, 122),
-    (126, 87, 194),
-    (0, 137, 123),
-    (198, 40, 40),
-    (21, 101, 192),
-    (46, 125, 50),
-    (106, 27, 154),
-]
 ALL_ORES = "(all ores)"
-HEIGHT = 0.6  # ore height in cells
-
-
-def extrude_cells(
-    cells: np.ndarray,
-    L: int,
-    c: float,
-    h: float,
-    z0: float = 0.0,
-    origin: tuple[float, float] = (0.0, 0.0),
-) -> tuple[np.ndarray, np.ndarray]:
-    """A closed-looking mesh of cells ``(n, 2)`` (x, y) raised by ``h``: a top face per cell
-    and a side face wherever the neighbour is not in the set (so an ore reads as one piece).
-
-    Returns:
-        ``(vertices (V, 3) float32, faces (F, 3) uint32)``.
-    """
-    cells = np.asarray(cells, int).reshape(-1, 2)
-    S = {(int(x), int(y)) for x, y in cells}
-    ox, oy = origin
-    quads = []
-    z1 = z0 + h
-    for x, y in S:
-        X0, X1 = ox + y * c, ox + (y + 1) * c
-        Y0, Y1 = oy + (L - 1 - x) * c, oy + (L - x) * c
-        quads.append(((X0, Y0, z1), (X1, Y0, z1), (X1, Y1, z1), (X0, Y1, z1)))
-        if (x + 1, y) not in S:
-            quads.append(((X0, Y0, z0), (X1, Y0, z0), (X1, Y0, z1), (X0, Y0, z1)))
-        if (x - 1, y) not in S:
-            quads.append(((X1, Y1, z0), (X0, Y1, z0), (X0, Y1, z1), (X1, Y1, z1)))
-        if (x, y - 1) not in S:
-            quads.append(((X0, Y1, z0), (X0, Y0, z0), (X0, Y0, z1), (X0, Y1, z1)))
-        if (x, y + 1) not in S:
-            quads.append(((X1, Y0, z0), (X1, Y1, z0), (X1, Y1, z1), (X1, Y0, z1)))
-    V = np.asarray(quads, np.float32).reshape(-1, 3)
-    q = np.arange(len(quads), dtype=np.uint32)[:, None] * 4
-    F = np.concatenate([q + np.array([0, 1, 2], np.uint32), q + np.array([0, 2, 3], np.uint32)])
-    return V, F
-
-
-def outline_segments(cells: np.ndarray, L: int, c: float, z: float) -> np.ndarray:
-    """The outline of a set of cells at height ``z``: ``(N, 2, 3)`` segments along every cell
-    side whose neighbour is not in the set (the shape's border, holes included)."""
-    S = {(int(x), int(y)) for x, y in np.asarray(cells, int).reshape(-1, 2)}
-    segs = []
-    for x, y in S:
-        X0, X1 = y * c, (y + 1) * c
-        Y0, Y1 = (L - 1 - x) * c, (L - x) * c
-        if (x + 1, y) not in S:
-            segs.append(((X0, Y0, z), (X1, Y0, z)))
-        if (x - 1, y) not in S:
-            segs.append(((X0, Y1, z), (X1, Y1, z)))
-        if (x, y - 1) not in S:
-            segs.append(((X0, Y0, z), (X0, Y1, z)))
-        if (x, y + 1) not in S:
-            segs.append(((X1, Y0, z), (X1, Y1, z)))
-    return np.asarray(segs, np.float32).reshape(-1, 2, 3)
-
-
-class LabViser:
-    """The Viser server of the lab and one :class:`ClientView` per connected tab.
-
-    Args:
-        lab: the running lab (catalog, settings).
-    """
-
-    def __init__(self, lab: Lab):
-        self.lab = lab
-        self.server: Any = None
-        self.port: int | None = None
-        self.views: dict[int, ClientView] = {}
-        self._lock = threading.Lock()
-
-    def start(self, host: str, port: int) -> None:
-        """Start Viser on ``host:port``.
-
-        Raises:
-            LabStartupError: the port is taken (Viser would have moved to another one).
-        """
-        import viser
-
-        server = viser.ViserServer(host=host, port=port, label="orepack lab", verbose=False)
-        got = server.get_port()
-        if port != 0 and got != port:
-            server.stop()
-            raise LabStartupError(
-                f"Viser port {port} on {host} is already in use (Viser moved to {got}); "
-                f"choose another with --viser-port"
-            )
-        self.server, self.port = server, got
-        server.gui.configure_theme(
-            control_width="large", show_share_button=False, brand_color=(13, 148, 136)
-        )
-        # docked, not floating: the 3D canvas then ends where the panel begins
-        server.gui.main_panel.dock_right()
-        server.scene.set_up_direction("+z")
-        # a library1 bin (20 x 40 mm) seen from its bottom wall; each tab re-aims on its bin
-        server.initial_camera.position = (0.4, -0.36, 0.76)
-        server.initial_camera.look_at = (0.4, 0.38, 0.0)
-        server.on_client_connect(self._connect)
-        server.on_client_disconnect(self._disconnect)
-
-    def stop(self) -> None:
-        with self._lock:
-            views = list(self.views.values())
-            self.views.clear()
-        for v in views:
-            v.close()
-        if self.server is not None:
-            self.server.stop()
-            self.server = None
-
-    def _connect(self, client: Any) -> None:
-        with self._lock:
-            full = len(self.views) >= self.lab.settings.viser_max_clients
-        if full:
-            client.gui.add_markdown(
-                f"**The lab view is full** ({self.lab.settings.viser_max_clients} tabs have "
-                "their own session). Close another tab and reload this one."
-            )
-            return
-        try:
-            view = ClientView(self.lab, client)
-        except Exception:
-            log.exception("viser view failed to build")
-            client.gui.add_markdown("**The lab view failed to start**; see the server log.")
-            return
-        with self._lock:
-            self.views[client.client_id] = view
-
-    def _disconnect(self, client: Any) -> None:
-        with self._lock:
-            view = self.views.pop(client.client_id, None)
-        if view is not None:
-            view.close()
 
 
 class ClientView:
@@ -214,11 +56,11 @@ class ClientView:
             if not self._camera_reported:
                 self._camera_reported = True
                 if self._aim is not None:
-                    self._aim_camera(*self._aim)
+                    self.aim_camera(*self._aim)
 
         client.camera.on_update(first_report)
         self._build_gui()
-        self.arm = ArmPanel(self)
+        self.arm = ArmPanel(lab, client, self.arm_tab, self)
         self.new_session()
 
     # ------------------------------------------------------------------ panel
@@ -343,7 +185,7 @@ class ClientView:
             self.g_policy.value = self.lab.default_policy(mode)
         self.new_session()
 
-    def _notify(self, title: str, body: str) -> None:
+    def notify(self, title: str, body: str) -> None:
         self.client.add_notification(title, body, color="red", auto_close_seconds=8.0)
 
     # ------------------------------------------------------------------ actions
@@ -352,29 +194,17 @@ class ClientView:
         self.pause()
         inst = self.g_instance.value
         try:
-            bin_text = self.g_bin.value.strip()
-            if bin_text:
-                parse_bin(bin_text)
-            lib = self.lab.catalog.library(self.g_library.value)
-            instance = self.lab.catalog.instance(
-                self.g_library.value, None if inst == ALL_ORES else inst
-            )
-            L, W = (
-                parse_bin(bin_text) if bin_text else instance.bin if instance else lib.default_bin
-            )
-            pol = self.lab.catalog.make(self.g_policy.value, lib, self.g_mode.value, (L, W))
-            s = Session(
-                lib,
-                instance.id if instance else None,
+            s = self.lab.build_session(
+                f"viser:{self.client.client_id}",
+                self.g_library.value,
+                None if inst == ALL_ORES else inst,
+                self.g_bin.value.strip() or None,
                 self.g_mode.value,
-                pol,
                 self.g_policy.value,
                 int(self.g_seed.value),
-                f"viser:{self.client.client_id}",
-                bin=(L, W) if bin_text else None,
             )
         except OrepackError as e:
-            self._notify("Cannot start this setup", str(e))
+            self.notify("Cannot start this setup", str(e))
             return
         with self.lock:
             self.session = s
@@ -400,7 +230,7 @@ class ClientView:
             try:
                 s.step()
             except OrepackError as e:
-                self._notify("Step refused", str(e))
+                self.notify("Step refused", str(e))
                 return False
             self._redraw(full=False)
             return not s.done
@@ -506,11 +336,11 @@ class ClientView:
         )
         sc.add_label("/bin/label_top", "x = 0", position=(W * c / 2, L * c + 1.2 * c, 0.0))
         side = max(L, W) * c
-        self._aim_camera((W * c * 0.5, -0.45 * side, 0.95 * side), (W * c * 0.5, L * c * 0.47, 0.0))
+        self.aim_camera((W * c * 0.5, -0.45 * side, 0.95 * side), (W * c * 0.5, L * c * 0.47, 0.0))
         self._ore_nodes = []
         self._frame_key = (L, W, c)
 
-    def _aim_camera(
+    def aim_camera(
         self, position: tuple[float, float, float], look_at: tuple[float, float, float]
     ) -> None:
         self._aim = (position, look_at)
@@ -573,7 +403,7 @@ class ClientView:
                         f"/bin/ores/{len(self._ore_nodes)}",
                         V,
                         F,
-                        color=_brighten(color) if last else color,
+                        color=brighten(color) if last else color,
                         flat_shading=True,
                     )
                 )
@@ -743,10 +573,6 @@ class ClientView:
         )
 
 
-def _brighten(rgb: tuple[int, int, int], f: float = 0.35) -> tuple[int, int, int]:
-    return tuple(int(v + (255 - v) * f) for v in rgb)  # type: ignore[return-value]
-
-
 _HELP = """**orepack lab — Viser view**
 
 - *Setup*: pick a library, an instance (or all ores), a bin size, OP-1s/OP-2s, a policy (the
@@ -761,252 +587,3 @@ _HELP = """**orepack lab — Viser view**
 - Click a cell of the bin floor to read its NFM values.
 - The last placed ore is outlined in yellow. Each tab has its own session.
 """
-
-
-ARM_OFFSET = (0.0, 2.6, 0.0)  # the simulated cell sits behind the bin view in the scene
-
-
-class ArmPanel:
-    """The PyBullet cell (:class:`orepack.sim.SimSession`) mirrored in the scene from
-    ``link_poses()``, with the hand-eye camera images beside it. It plays the *Pack* tab's
-    setup (library, instance, mode, policy, seed). Shows why when the simulator is unavailable.
-    """
-
-    def __init__(self, view: ClientView):
-        self.view = view
-        self.sim: Any = None
-        self.lock = threading.Lock()
-        self.playing = threading.Event()
-        self.reason = (
-            view.lab.simulator_status()
-            if view.lab.settings.simulator
-            else "the simulator is switched off (OREPACK_LAB_SIMULATOR=false)"
-        )
-        gui = view.client.gui
-        self._nodes: dict[str, Any] = {}
-        with view.arm_tab:
-            if self.reason is not None:
-                self.g_status = gui.add_markdown(
-                    f"**Simulator unavailable.** {self.reason}.\n\nThe packing view (tab "
-                    "*Pack*) works without it."
-                )
-                return
-            self.g_status = gui.add_markdown(
-                "The Panda arm packs the *Pack* tab's setup in PyBullet: it looks at the ore "
-                "with its hand-eye camera, perceives the ore and the bin, lets the policy "
-                "decide and places the ore. The cell is mirrored behind the bin in the scene."
-            )
-            self.g_start = gui.add_button("Start arm episode", icon="robot", color="teal")
-            self.g_step = gui.add_button(
-                "Arm step (one ore)", icon="player-track-next", disabled=True
-            )
-            self.g_play = gui.add_button("Run arm", icon="player-play", disabled=True)
-            self.g_view = gui.add_button("Look at the arm", icon="eye", disabled=True)
-            self.g_info = gui.add_markdown("")
-            self.g_ore = gui.add_image(
-                np.full((8, 8, 3), 255, np.uint8),
-                label="hand-eye camera: ore on the pad",
-                format="jpeg",
-                visible=False,
-            )
-            self.g_bin = gui.add_image(
-                np.full((8, 8, 3), 255, np.uint8),
-                label="hand-eye camera: bin after placing",
-                format="jpeg",
-                visible=False,
-            )
-        self.g_start.on_click(lambda _: self.start())
-        self.g_step.on_click(lambda _: self.step())
-        self.g_play.on_click(lambda _: self.toggle_play())
-        self.g_view.on_click(lambda _: self.look())
-
-    @property
-    def available(self) -> bool:
-        return self.reason is None
-
-    def on_session(self) -> None:
-        """The Pack setup changed: the arm episode no longer matches it."""
-        if self.available and self.sim is not None:
-            self.close()
-            self.g_step.disabled = self.g_play.disabled = True
-            self.g_info.content = "Setup changed: start a new arm episode."
-
-    def look(self) -> None:
-        ox, oy, oz = ARM_OFFSET
-        self.view._aim_camera((ox - 0.35, oy - 0.95, oz + 0.95), (ox + 0.4, oy, oz + 0.1))
-
-    def start(self) -> None:
-        from orepack import sim
-
-        v = self.view
-        s = v.session
-        if s is None:
-            return
-        self.pause()
-        self.close()
-        self.g_start.disabled = True
-        self.g_info.content = "Building the cell…"
-        try:
-            with self.lock:
-                pol = v.lab.catalog.make(v.g_policy.value, s.library, s.mode, s.env.bin_size)
-                self.sim = sim.SimSession()
-                self.sim.reset(s.library, s.instance, pol, s.seed, bin=s.env.bin_size, mode=s.mode)
-                self._mirror()
-        except OrepackError as e:
-            v._notify("The arm cannot start", str(e))
-            self.close()
-            self.g_info.content = f"Could not start: {e}"
-            return
-        finally:
-            self.g_start.disabled = False
-        self.g_step.disabled = self.g_play.disabled = self.g_view.disabled = False
-        self.g_info.content = (
-            f"Episode ready: {s.library.name}"
-            f"{', ' + s.instance if s.instance else ''}, {s.mode}, "
-            f"policy {v.g_policy.value}, seed {s.seed}."
-        )
-        self.look()
-
-    def step(self) -> bool:
-        """One pick-perceive-decide-place; False when the arm episode is over."""
-        with self.lock:
-            if self.sim is None or self.sim.done:
-                return False
-            self.g_step.disabled = True
-            try:
-                st = self.sim.step()
-            except OrepackError as e:
-                self.view._notify("Arm step failed", str(e))
-                return False
-            finally:
-                self.g_step.disabled = False
-            self._mirror()
-            self._show(st)
-            return not self.sim.done
-
-    def _show(self, st: Any) -> None:
-        imgs = st.images
-        if "ore" in imgs:
-            self.g_ore.image = np.ascontiguousarray(np.asarray(imgs["ore"])[..., :3], np.uint8)
-            self.g_ore.visible = True
-        if "bin" in imgs:
-            self.g_bin.image = np.ascontiguousarray(np.asarray(imgs["bin"])[..., :3], np.uint8)
-            self.g_bin.visible = True
-        ph = st.phase_s
-        fail = f"**{st.failure}**" if st.failure else "none"
-        self.g_info.content = (
-            f"| | |\n|---|---|\n| step | {st.index + 1} ({st.ore_id}) |\n"
-            f"| action | k={st.rotation}, y={st.column}, x={st.row} |\n"
-            f"| placement error | {st.placement_error_cells:.2f} cells |\n| failure | {fail} |\n"
-            f"| perceived bin accuracy | {100 * st.bin_accuracy:.1f} % |\n"
-            f"| PD (referee) | {100 * st.pd:.1f} % |\n"
-            f"| time | {st.step_s:.2f} s (perceive {ph['perceive']:.2f}, decide "
-            f"{ph['decide']:.3f}, move {ph['move']:.2f}) |\n"
-            f"| status | {'episode over' if st.done else 'running'} |"
-        )
-
-    def toggle_play(self) -> None:
-        if self.playing.is_set():
-            self.pause()
-            return
-        self.playing.set()
-        self.g_play.label, self.g_play.icon = "Pause arm", "player-pause"
-
-        def run() -> None:
-            while self.playing.is_set() and not self.view.closed.is_set():
-                if not self.step():
-                    break
-            self.playing.clear()
-            if not self.view.closed.is_set():
-                self.g_play.label, self.g_play.icon = "Run arm", "player-play"
-
-        threading.Thread(target=run, daemon=True, name="orepack-viser-arm").start()
-
-    def pause(self) -> None:
-        self.playing.clear()
-
-    def _mirror(self) -> None:
-        """Create, move or remove the mirrored parts (under ``/arm``)."""
-        sc = self.view.client.scene
-        if "/arm" not in self._nodes:
-            self._nodes["/arm"] = sc.add_frame("/arm", position=ARM_OFFSET, show_axes=False)
-            # the cell's own 3 m floor would hide the bin view; a light grid stands in for it
-            self._nodes["/arm/grid"] = sc.add_grid(
-                "/arm/grid",
-                width=1.6,
-                height=1.6,
-                cell_size=0.1,
-                section_size=0.5,
-                position=(0.3, 0.0, 0.0),
-            )
-        seen = {"/arm", "/arm/grid"}
-        for part in self.sim.link_poses(geometry=True):
-            if part["name"] == "floor":
-                continue
-            name = "/arm/" + "".join(
-                ch if ch.isalnum() or ch in "_-/" else "_" for ch in str(part["name"])
-            )
-            seen.add(name)
-            pos = tuple(float(v) for v in part["position"])
-            wxyz = tuple(float(v) for v in part["quaternion_wxyz"])
-            node = self._nodes.get(name)
-            if node is not None:
-                node.position, node.wxyz = pos, wxyz
-                continue
-            self._nodes[name] = self._add_part(sc, name, part, pos, wxyz)
-        for name in [n for n in self._nodes if n not in seen]:
-            self._nodes.pop(name).remove()
-
-    @staticmethod
-    def _add_part(sc: Any, name: str, part: dict, pos, wxyz) -> Any:
-        rgba = part.get("rgba") or (0.7, 0.7, 0.7, 1.0)
-        color = tuple(int(255 * float(v)) for v in rgba[:3])
-        opacity = float(rgba[3]) if len(rgba) > 3 and float(rgba[3]) < 1.0 else None
-        kind = part.get("kind")
-        dims = [float(v) for v in part.get("dimensions", (0.02, 0.02, 0.02))]
-        if kind == "mesh" and "vertices" in part:
-            V = np.asarray(part["vertices"], np.float32) * np.asarray(
-                part.get("scale", (1, 1, 1)), np.float32
-            )
-            return sc.add_mesh_simple(
-                name,
-                V,
-                np.asarray(part["faces"], np.uint32),
-                color=color,
-                opacity=opacity,
-                position=pos,
-                wxyz=wxyz,
-                flat_shading=False,
-            )
-        if kind == "marker":
-            return sc.add_box(
-                name,
-                color=(30, 30, 30),
-                dimensions=(dims[0], dims[0], 0.001),
-                position=pos,
-                wxyz=wxyz,
-            )
-        if kind == "sphere":
-            return sc.add_icosphere(name, radius=dims[0], color=color, position=pos, wxyz=wxyz)
-        if kind in ("cylinder", "capsule"):
-            return sc.add_cylinder(
-                name, radius=dims[1], height=dims[0], color=color, position=pos, wxyz=wxyz
-            )
-        box = dims if len(dims) == 3 else (dims[0],) * 3
-        return sc.add_box(
-            name, color=color, dimensions=tuple(box), opacity=opacity, position=pos, wxyz=wxyz
-        )
-
-    def close(self) -> None:
-        self.pause()
-        with self.lock:
-            if self.sim is not None:
-                try:
-                    self.sim.close()
-                except Exception:
-                    log.exception("closing the simulator failed")
-                self.sim = None
-            top = self._nodes.get("/arm")
-            if top is not None and not self.view.closed.is_set():
-                top.remove()  # removes the mirrored parts with it
-            self._nodes.clear()

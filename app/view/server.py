@@ -1,0 +1,97 @@
+"""The lab's Viser server: one :class:`~app.view.pack.ClientView` per connected browser tab
+(each with its own session, so tabs do not fight). Built and stopped in the FastAPI lifespan
+(``app/main.py``)."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import TYPE_CHECKING, Any
+
+from ..errors import LabStartupError
+from .pack import ClientView
+
+if TYPE_CHECKING:
+    from ..lab import Lab
+
+__all__ = ["LabViser"]
+
+log = logging.getLogger("orepack.lab")
+
+
+class LabViser:
+    """The Viser server of the lab and one :class:`ClientView` per connected tab.
+
+    Args:
+        lab: the running lab (catalog, settings).
+    """
+
+    def __init__(self, lab: Lab):
+        self.lab = lab
+        self.server: Any = None
+        self.port: int | None = None
+        self.views: dict[int, ClientView] = {}
+        self._lock = threading.Lock()
+
+    def start(self, host: str, port: int) -> None:
+        """Start Viser on ``host:port``.
+
+        Raises:
+            LabStartupError: the port is taken (Viser would have moved to another one).
+        """
+        import viser
+
+        server = viser.ViserServer(host=host, port=port, label="orepack lab", verbose=False)
+        got = server.get_port()
+        if port != 0 and got != port:
+            server.stop()
+            raise LabStartupError(
+                f"Viser port {port} on {host} is already in use (Viser moved to {got}); "
+                f"choose another with --viser-port"
+            )
+        self.server, self.port = server, got
+        server.gui.configure_theme(
+            control_width="large", show_share_button=False, brand_color=(13, 148, 136)
+        )
+        # docked, not floating: the 3D canvas then ends where the panel begins
+        server.gui.main_panel.dock_right()
+        server.scene.set_up_direction("+z")
+        # a library1 bin (20 x 40 mm) seen from its bottom wall; each tab re-aims on its bin
+        server.initial_camera.position = (0.4, -0.36, 0.76)
+        server.initial_camera.look_at = (0.4, 0.38, 0.0)
+        server.on_client_connect(self._connect)
+        server.on_client_disconnect(self._disconnect)
+
+    def stop(self) -> None:
+        with self._lock:
+            views = list(self.views.values())
+            self.views.clear()
+        for v in views:
+            v.close()
+        if self.server is not None:
+            self.server.stop()
+            self.server = None
+
+    def _connect(self, client: Any) -> None:
+        with self._lock:
+            full = len(self.views) >= self.lab.settings.viser_max_clients
+        if full:
+            client.gui.add_markdown(
+                f"**The lab view is full** ({self.lab.settings.viser_max_clients} tabs have "
+                "their own session). Close another tab and reload this one."
+            )
+            return
+        try:
+            view = ClientView(self.lab, client)
+        except Exception:
+            log.exception("viser view failed to build")
+            client.gui.add_markdown("**The lab view failed to start**; see the server log.")
+            return
+        with self._lock:
+            self.views[client.client_id] = view
+
+    def _disconnect(self, client: Any) -> None:
+        with self._lock:
+            view = self.views.pop(client.client_id, None)
+        if view is not None:
+            view.close()
