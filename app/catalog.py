@@ -96,21 +96,6 @@ class Catalog:
     def instances_of(self, library: str) -> list[Instance]:
         return [i for i in self.instances.values() if i.library == library]
 
-    def instance(self, library: str, instance: Any) -> Instance | None:
-        """The instance (None for 'every ore of the library'), checked to belong to it."""
-        if instance is None or instance == "":
-            return None
-        if not isinstance(instance, str):
-            raise OrepackError("'instance' must be a string or null")
-        inst = self.instances.get(instance)
-        if inst is None:
-            raise OrepackError(f"unknown instance {instance!r}")
-        if inst.library != library:
-            raise OrepackError(
-                f"instance {instance!r} belongs to library {inst.library!r}, not {library!r}"
-            )
-        return inst
-
     def libraries_json(self) -> list[dict[str, Any]]:
         out = []
         for name in self.library_names():

@@ -1,7 +1,16 @@
-"""Errors the API answers with a 4xx. Every :class:`orepack.errors.OrepackError` (bad input
-found by the library) becomes 422 with its message; these subclasses pick another status."""
+"""Errors the API answers with a 4xx, and the one shape of every error body.
+
+Every :class:`orepack.errors.OrepackError` (bad input found by the library) becomes 422 with
+its message; the subclasses here pick another status. Every error the lab answers (these,
+request validation, unknown routes, the middleware's 400/413) has the body
+``{"detail": "<one line>"}``, with ``"errors": [{"loc": [...], "msg": "..."}]`` added when a
+request failed validation (see :func:`error_response`, docs/lab.md).
+"""
 
 from __future__ import annotations
+
+import json
+from typing import Any
 
 from orepack.errors import OrepackError
 
@@ -15,6 +24,9 @@ __all__ = [
     "Unavailable",
     "LabStartupError",
     "status_of",
+    "error_response",
+    "validation_detail",
+    "clean_text",
 ]
 
 
@@ -61,3 +73,46 @@ class LabStartupError(OrepackError):
 
 def status_of(e: OrepackError) -> int:
     return int(getattr(e, "status", 422))
+
+
+def clean_text(text: Any, limit: int = 300) -> str:
+    """``text`` as a string that always encodes: lone surrogates and other unencodable
+    characters escaped (``\\ud800``), cut to ``limit`` characters."""
+    s = text if isinstance(text, str) else str(text)
+    s = s.encode("utf-8", "backslashreplace").decode("utf-8")
+    return s if len(s) <= limit else s[: limit - 1] + "…"
+
+
+def _loc(loc: Any) -> list[str | int]:
+    return [p if isinstance(p, int) and not isinstance(p, bool) else clean_text(p, 80) for p in loc]
+
+
+def validation_detail(errors: list[dict[str, Any]]) -> tuple[str, list[dict[str, Any]]]:
+    """A one-line message and the ``errors`` list of a failed request validation. The
+    offending input is never echoed (it may be NaN or hold lone surrogates, which JSON
+    cannot carry)."""
+    out = []
+    for e in errors[:20]:
+        loc = _loc(e.get("loc", ()))
+        out.append({"loc": loc, "msg": clean_text(e.get("msg", "invalid"), 200)})
+    parts = []
+    for e in out[:3]:
+        where = ".".join(str(p) for p in e["loc"] if p != "body") or "body"
+        parts.append(f"{where}: {e['msg']}")
+    more = f" (and {len(out) - 3} more)" if len(out) > 3 else ""
+    return "invalid request: " + "; ".join(parts) + more, out
+
+
+def error_response(status: int, detail: Any, errors: list[dict[str, Any]] | None = None) -> Any:
+    """The JSON response of an error: ``{"detail"}`` (+ ``"errors"``), ASCII-encoded, so no
+    input can make the error itself fail to encode."""
+    from starlette.responses import Response
+
+    body: dict[str, Any] = {"detail": clean_text(detail, 2000)}
+    if errors is not None:
+        body["errors"] = errors
+    return Response(
+        json.dumps(body, ensure_ascii=True, allow_nan=False),
+        status_code=status,
+        media_type="application/json",
+    )

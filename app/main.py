@@ -12,11 +12,11 @@ import sys
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from orepack.errors import OrepackError
 
-from .errors import LabStartupError, status_of
+from .errors import LabStartupError, error_response, status_of, validation_detail
 from .settings import LabSettings
 
 if TYPE_CHECKING:
@@ -45,10 +45,11 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
     Raises:
         OrepackError: a data file in ``settings.data_dir`` is malformed.
     """
-    from fastapi import FastAPI, Request
-    from fastapi.responses import JSONResponse
+    from fastapi import FastAPI, Request, Response
+    from fastapi.exceptions import RequestValidationError
     from fastapi.staticfiles import StaticFiles
     from starlette.concurrency import run_in_threadpool
+    from starlette.exceptions import HTTPException as StarletteHTTPException
 
     from .lab import Lab
     from .middleware import BodyLimitMiddleware, ClientIdMiddleware
@@ -89,9 +90,25 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
     app.state.lab = lab
     app.state.startup_error = None
 
+    # One error shape for everything (app/errors.py): the library's errors, validation
+    # errors (never echoing the input) and Starlette's own 404/405.
     @app.exception_handler(OrepackError)
-    async def _bad_input(request: Request, exc: OrepackError) -> JSONResponse:
-        return JSONResponse({"detail": str(exc)}, status_code=status_of(exc))
+    async def _bad_input(request: Request, exc: OrepackError) -> Response:
+        return error_response(status_of(exc), str(exc))
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> Response:
+        detail, errors = validation_detail(list(exc.errors()))
+        return error_response(422, detail, errors)
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(request: Request, exc: StarletteHTTPException) -> Response:
+        r = error_response(exc.status_code, exc.detail)
+        for k, v in (exc.headers or {}).items():
+            r.headers[k] = v
+        if exc.status_code == 405:
+            r.headers["Allow"] = _allowed_methods(request)
+        return r
 
     for r in (meta.router, sessions.router, games.router, ores.router, pages.router):
         app.include_router(r)
@@ -104,6 +121,23 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
         per_path={"/api/ores/perceive": settings.max_upload_bytes + 64 * 1024},
     )
     return app
+
+
+def _allowed_methods(request: Any) -> str:
+    """The ``Allow`` header of a 405: the documented methods of the most specific path
+    template of the OpenAPI schema that matches the path (``/api/ores/perceive`` is POST,
+    though ``/api/ores/{name}`` matches it too); Starlette lists only the first route's."""
+    import re
+
+    found: list[tuple[int, list[str]]] = []
+    for template, ops in request.app.openapi().get("paths", {}).items():
+        pattern = "^" + re.sub(r"\\\{[^}]+\\\}", "[^/]+", re.escape(template)) + "$"
+        if re.match(pattern, request.url.path):
+            found.append((template.count("{"), [m.upper() for m in ops]))
+    if not found:
+        return ""
+    fewest = min(n for n, _ in found)
+    return ", ".join(sorted({m for n, ms in found if n == fewest for m in ms}))
 
 
 def start_view(lab: Lab) -> None:

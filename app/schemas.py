@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
 __all__ = [
+    "ErrorBody",
+    "error_responses",
     "SessionCreate",
     "StepRequest",
     "GameCreate",
@@ -41,9 +43,14 @@ class SessionCreate(_Body):
     seed: Seed | None = Field(None, description="seed of the ore stream; random when null")
 
 
+MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
+
+
 class StepRequest(_Body):
-    action: StrictInt | None = Field(
-        None, description="a = rotation*W + column; omit to let the policy decide"
+    action: Annotated[StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1)] | None = Field(
+        None,
+        description="a = rotation*W + column (0..4W-1; 409 when masked); omit to let the "
+        "policy decide",
     )
 
 
@@ -65,14 +72,61 @@ class GameCreate(_Body):
 
 
 class MoveRequest(_Body):
-    rotation: StrictInt = Field(..., description="0..3 (counter-clockwise quarter turns)")
-    column: StrictInt = Field(..., description="0..W-1, the column of the ore's left edge")
+    rotation: StrictInt = Field(
+        ..., ge=0, le=3, description="0..3 (counter-clockwise quarter turns)"
+    )
+    column: StrictInt = Field(
+        ..., ge=0, le=MAX_SIDE - 1, description="0..W-1, the column of the ore's left edge"
+    )
 
 
 class OreCreate(_Body):
     name: str = Field(..., max_length=40)
-    rows: list[Annotated[str, Field(max_length=64)]] = Field(..., max_length=64)
+    rows: list[Annotated[str, Field(max_length=64)]] = Field(
+        ..., max_length=64, description="rows of '0'/'1'; the 1s must be one 4-connected piece"
+    )
     kind: Literal["drawn", "photo"] = "drawn"
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        # '.' and '..' are path segments: a browser normalises DELETE /api/ores/.. away,
+        # so such an ore could never be deleted
+        if v.strip() and set(v.strip()) == {"."}:
+            raise ValueError("an ore name cannot be only dots ('.', '..')")
+        return v
+
+
+# ---------------------------------------------------------------------------- errors
+
+
+class FieldError(BaseModel):
+    loc: list[str | int] = Field(description="where: 'body', then the field (and index)")
+    msg: str
+
+
+class ErrorBody(BaseModel):
+    """The body of every error the lab answers (4xx and 503)."""
+
+    detail: str = Field(description="one line saying what is wrong")
+    errors: list[FieldError] | None = Field(
+        None, description="each failed field, when the request did not validate (422)"
+    )
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for these error statuses, all with :class:`ErrorBody`."""
+    what = {
+        400: "malformed request (a bad Content-Length)",
+        404: "no such session, game, ore or checkpoint (or another client's)",
+        409: "refused by the current state: a masked move, a finished episode, a taken name",
+        413: "request body or upload too large, or a bin over the memory budget",
+        415: "not a PNG or JPEG",
+        422: "invalid input (the message says which field and why)",
+        429: "the lab is full: every session it can hold is in use",
+        503: "a part of the lab that is not installed",
+    }
+    return {c: {"model": ErrorBody, "description": what[c]} for c in codes}
 
 
 # ---------------------------------------------------------------------------- responses

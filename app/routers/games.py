@@ -8,13 +8,19 @@ from typing import Any
 from fastapi import APIRouter, Query, Response
 
 from ..deps import ClientDep, LabDep, blocking, fast_json
-from ..schemas import GameCreate, GameOut, MoveRequest
+from ..errors import Unavailable
+from ..schemas import GameCreate, GameOut, MoveRequest, error_responses
 from ..sessions import Game
 
 router = APIRouter(prefix="/api", tags=["games"])
 
 
-@router.post("/games", status_code=201, response_model=None, responses={201: {"model": GameOut}})
+@router.post(
+    "/games",
+    status_code=201,
+    response_model=None,
+    responses={201: {"model": GameOut}} | error_responses(400, 404, 413, 422, 429),
+)
 async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Response:
     """Both boards start on the same ore stream (same seed): ``{"id", "human", "agent"}``."""
 
@@ -29,7 +35,11 @@ async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Respo
     return await blocking(lab, work, bin_size=size)
 
 
-@router.get("/games/{game_id}", response_model=None, responses={200: {"model": GameOut}})
+@router.get(
+    "/games/{game_id}",
+    response_model=None,
+    responses={200: {"model": GameOut}} | error_responses(404),
+)
 async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
     g: Game = lab.sessions.get(game_id, client, Game)
 
@@ -40,7 +50,11 @@ async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
     return await blocking(lab, work, bin_size=g.human.bin)
 
 
-@router.post("/games/{game_id}/move", response_model=None, responses={200: {"model": GameOut}})
+@router.post(
+    "/games/{game_id}/move",
+    response_model=None,
+    responses={200: {"model": GameOut}} | error_responses(400, 404, 409, 413, 422),
+)
 async def move(game_id: str, body: MoveRequest, lab: LabDep, client: ClientDep) -> Response:
     """The human's move (409 with the board unchanged when the mask forbids it), then the
     agent's; a finished game goes to the leaderboard."""
@@ -55,7 +69,7 @@ async def move(game_id: str, body: MoveRequest, lab: LabDep, client: ClientDep) 
     return await blocking(lab, work, bin_size=g.human.bin)
 
 
-@router.get("/leaderboard")
+@router.get("/leaderboard", responses=error_responses(422, 503))
 def leaderboard(
     lab: LabDep,
     limit: int = Query(50, ge=1, le=500),
@@ -64,5 +78,6 @@ def leaderboard(
 ) -> list[dict[str, Any]]:
     """Finished games, best human PD first: ``player``, ``human_pd``, ``agent_pd`` and the
     setting they played."""
-    assert lab.leaderboard is not None
+    if lab.leaderboard is None:
+        raise Unavailable("the leaderboard is not open")
     return [asdict(r) for r in lab.leaderboard.top(limit, library, instance)]

@@ -9,11 +9,11 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, File, Form, Response, UploadFile
 
 from orepack.errors import OrepackError
-from orepack.ores import parse_bin
+from orepack.ores import Ore, parse_bin
 
 from ..deps import LabDep
 from ..errors import NotFound, Unavailable
-from ..schemas import OreCreate
+from ..schemas import OreCreate, error_responses
 from ..uploads import check_image
 
 router = APIRouter(prefix="/api/ores", tags=["ores"])
@@ -31,22 +31,23 @@ def list_ores(lab: LabDep) -> dict[str, Any]:
     }
 
 
-@router.post("", status_code=201)
+@router.post("", status_code=201, responses=error_responses(400, 409, 413, 422))
 def save_ore(body: OreCreate, lab: LabDep) -> dict[str, Any]:
     """Save a drawn or perceived ore into the user library (persisted). Empty borders are
     trimmed; a name already taken is refused with 409."""
+    check_one_piece(Ore.from_rows("ore", body.rows).matrix)
     ore = lab.user_library.add(body.name, body.rows, kind=body.kind)
     return {"library": "user", "ore": ore.to_json() | {"area": ore.area}}
 
 
-@router.delete("/{name}", status_code=204)
+@router.delete("/{name}", status_code=204, responses=error_responses(400, 404, 413))
 def delete_ore(name: str, lab: LabDep) -> Response:
     if not lab.user_library.remove(name):
         raise NotFound(f"the user library has no ore {name!r}")
     return Response(status_code=204)
 
 
-@router.post("/perceive")
+@router.post("/perceive", responses=error_responses(400, 413, 415, 422, 503))
 def perceive(
     lab: LabDep,
     file: Annotated[UploadFile, File(description="PNG or JPEG, at most 10 MB, 4096 px a side")],
@@ -88,3 +89,30 @@ def perceive(
     out = res.to_json()
     out["kind"] = kind
     return out
+
+
+def check_one_piece(m: Any) -> None:
+    """Refuse an ore whose cells are not one 4-connected piece (an ore is one stone).
+
+    Raises:
+        OrepackError: the cells fall apart into several pieces (422).
+    """
+    import numpy as np
+
+    m = np.asarray(m, bool)
+    cells = list(zip(*np.nonzero(m), strict=True))
+    if not cells:
+        return
+    seen = {cells[0]}
+    todo = [cells[0]]
+    while todo:
+        x, y = todo.pop()
+        for n in ((x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)):
+            if 0 <= n[0] < m.shape[0] and 0 <= n[1] < m.shape[1] and m[n] and n not in seen:
+                seen.add(n)
+                todo.append(n)
+    if len(seen) != len(cells):
+        raise OrepackError(
+            f"the ore's cells are not one piece: {len(cells) - len(seen)} of its {len(cells)} "
+            "cells do not touch the rest side by side (an ore is one 4-connected piece)"
+        )

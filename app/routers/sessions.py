@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Response
 
 from ..deps import ClientDep, LabDep, blocking, fast_json
-from ..schemas import SessionCreate, SessionOut, StepRequest
+from ..schemas import SessionCreate, SessionOut, StepRequest, error_responses
 from ..sessions import Session
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -17,7 +17,12 @@ def _out(s: Session, nfm: bool = True, status_code: int = 200) -> Response:
     return fast_json({"id": s.id, "state": s.state(nfm=nfm)}, status_code)
 
 
-@router.post("", status_code=201, response_model=None, responses={201: {"model": SessionOut}})
+@router.post(
+    "",
+    status_code=201,
+    response_model=None,
+    responses={201: {"model": SessionOut}} | error_responses(400, 404, 413, 422, 429),
+)
 async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) -> Response:
     """Start a session: ``{"id", "state"}``."""
 
@@ -32,7 +37,11 @@ async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) ->
     return await blocking(lab, work, bin_size=size)
 
 
-@router.get("/{session_id}", response_model=None, responses={200: {"model": SessionOut}})
+@router.get(
+    "/{session_id}",
+    response_model=None,
+    responses={200: {"model": SessionOut}} | error_responses(404, 422),
+)
 async def get_session(
     session_id: str, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
 ) -> Response:
@@ -45,7 +54,11 @@ async def get_session(
     return await blocking(lab, work, bin_size=s.bin)
 
 
-@router.post("/{session_id}/step", response_model=None, responses={200: {"model": SessionOut}})
+@router.post(
+    "/{session_id}/step",
+    response_model=None,
+    responses={200: {"model": SessionOut}} | error_responses(400, 404, 409, 413, 422),
+)
 async def step_session(
     session_id: str, body: StepRequest, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
 ) -> Response:
@@ -61,7 +74,11 @@ async def step_session(
     return await blocking(lab, work, bin_size=s.bin)
 
 
-@router.post("/{session_id}/reset", response_model=None, responses={200: {"model": SessionOut}})
+@router.post(
+    "/{session_id}/reset",
+    response_model=None,
+    responses={200: {"model": SessionOut}} | error_responses(400, 404, 413, 422),
+)
 async def reset_session(
     session_id: str,
     lab: LabDep,
@@ -78,7 +95,7 @@ async def reset_session(
     return await blocking(lab, work, bin_size=s.bin)
 
 
-@router.delete("/{session_id}", status_code=204)
+@router.delete("/{session_id}", status_code=204, responses=error_responses(400, 404, 413))
 def delete_session(session_id: str, lab: LabDep, client: ClientDep) -> Response:
     lab.sessions.get(session_id, client, Session)
     lab.sessions.remove(session_id, client)
