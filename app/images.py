@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["nfm_montage", "action_strip", "cell_factor", "FIT_RGB"]
+__all__ = ["nfm_montage", "nfm_labels", "action_strip", "cell_factor", "FIT_RGB"]
 
 FIT_RGB = np.array([20, 184, 166], np.uint8)  # teal: NFM = 0, the ore fits with this corner
 _OVER = np.array(
@@ -46,46 +46,70 @@ def _box(img: np.ndarray, r0: int, c0: int, r1: int, c1: int, rgb, t: int = 2) -
     img[r0:r1, c1 - t : c1] = rgb
 
 
-def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.4) -> None:
+_FONT_SCALE = 0.4
+_LINE = 13  # pixels per label line at that scale
+
+
+def _text_width(text: str, scale: float = _FONT_SCALE) -> int:
+    import cv2
+
+    return int(cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)[0][0])
+
+
+def _label(img: np.ndarray, text: str, org: tuple[int, int], scale: float = _FONT_SCALE) -> None:
     import cv2
 
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (55, 65, 81), 1, cv2.LINE_AA)
 
 
+def nfm_labels(k: int, canonical: int | None) -> list[str]:
+    """The label lines over rotation ``k``'s panel (a duplicate says which rotation it
+    repeats, on a line of its own so it never runs into the next panel)."""
+    lines = [f"k={k}  {90 * k} deg"]
+    if canonical is not None and canonical != k:
+        lines.append(f"= k={canonical} (masked)")
+    return lines
+
+
 def nfm_montage(
     nfm: np.ndarray,
-    unique: np.ndarray | None = None,
+    canonical: np.ndarray | None = None,
     chosen: tuple[int, int, int] | None = None,
     ore_shapes: list[tuple[int, int]] | None = None,
     target: int = 150,
 ) -> np.ndarray:
     """The four no-fit matrices in a 2x2 montage, RGB uint8.
 
+    Each panel is at least as wide as its labels, so labels never overlap (a tall, narrow
+    bin gets white margins instead).
+
     Args:
         nfm: ``(4, L, W)`` values in [0, 1].
-        unique: ``(4,)`` bool; a duplicate rotation is drawn greyed out.
+        canonical: ``(4,)`` int, :func:`orepack.nfm.canonical_rotations` of the ore; a
+            duplicate rotation is drawn greyed out and labelled with the rotation it repeats.
         chosen: ``(k, x, y)`` of the chosen placement, outlined with the rotated ore's box.
         ore_shapes: ``(h, w)`` of each rotation (for the outline).
         target: pixels of the larger side of one matrix.
     """
     _, L, W = nfm.shape
     f = cell_factor(L, W, target)
-    head, gap = 16, 8
+    labels = [nfm_labels(k, None if canonical is None else int(canonical[k])) for k in range(4)]
+    gap = 8
+    head = 4 + _LINE * max(len(t) for t in labels)
     ph, pw = L * f, W * f
-    img = np.empty((2 * (ph + head) + gap, 2 * pw + gap, 3), np.uint8)
+    sw = max(pw, max(_text_width(line) for t in labels for line in t) + 4)  # slot width
+    img = np.empty((2 * (ph + head) + gap, 2 * sw + gap, 3), np.uint8)
     img[:] = 255
     for k in range(4):
         r, c = divmod(k, 2)
-        top, left = r * (ph + head + gap), c * (pw + gap)
+        top, left = r * (ph + head + gap), c * (sw + gap)
         v = nfm[k]
         rgb = np.where((v <= 1e-6)[..., None], FIT_RGB, _overlap_rgb(v))
-        if unique is not None and not unique[k]:
+        if canonical is not None and int(canonical[k]) != k:
             rgb = (0.35 * rgb + 0.65 * 235).astype(np.uint8)
         img[top + head : top + head + ph, left : left + pw] = _enlarge(rgb, f)
-        tag = f"k={k}  {90 * k} deg"
-        if unique is not None and not unique[k]:
-            tag += "  (same as earlier)"
-        _label(img, tag, (left + 2, top + 12))
+        for i, line in enumerate(labels[k]):
+            _label(img, line, (left + 2, top + 11 + _LINE * i))
         if chosen is not None and chosen[0] == k and ore_shapes is not None:
             _, x, y = chosen
             h, w = ore_shapes[k]

@@ -138,11 +138,30 @@ class OreOut(BaseModel):
     rows: list[str]
     area: int
     rotations: list[list[str]] = Field(description="numpy.rot90(m, k) for k = 0..3")
+    canonical: list[int] = Field(
+        description="for each rotation k the smallest j with the same rotated matrix: the "
+        "move in rotation k is action canonical[k]*W + column (duplicates are masked)"
+    )
 
 
 class Placement(BaseModel):
     ore: str
     action: int
+    rotation: int
+    column: int
+    row: int = Field(description="landing row x of the rotated ore's upper-left cell")
+    cells: list[list[int]]
+
+
+class PendingPlacement(BaseModel):
+    """The pending decision decoded (orepack.types.Placement)."""
+
+    action: int
+    rotation: int
+    column: int
+    row: int = Field(description="landing row, -1 when the ore fits nowhere in that column")
+    canonical: int
+    allowed: bool
     cells: list[list[int]]
 
 
@@ -166,6 +185,10 @@ class SessionState(BaseModel):
         description="per-action heuristic scores (null where masked)"
     )
     action: int | None = Field(description="the action the policy will play on step {}")
+    placement: PendingPlacement | None = Field(description="that action decoded")
+    landing: list[list[int]] | None = Field(
+        description="4 x W: landing row of each (rotation, column), -1 where it fits nowhere"
+    )
     pending_cells: list[list[int]] | None = Field(description="cells that action fills")
     decision_ms: float | None
     last_action: int | None

@@ -21,9 +21,10 @@ import numpy as np
 
 from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
-from orepack.nfm import landing_np
+from orepack.nfm import canonical_rotations, landing_np
 from orepack.ores import Library
 from orepack.policies import Decision, Policy
+from orepack.types import decode_action
 
 from .errors import Conflict, LabFull, NotFound, TooLarge
 
@@ -64,8 +65,10 @@ def _ore_json(ore_id: str | None, m: np.ndarray | None) -> dict[str, Any] | None
         "id": ore_id,
         "rows": _rows(m),
         "area": int(np.asarray(m).sum()),
-        # numpy.rot90 is the convention (DESIGN.md); sent so pages need not re-implement it.
+        # numpy.rot90 is the convention (docs/lab.md); sent so pages need not re-implement it.
         "rotations": [_rows(np.rot90(m, k)) for k in range(4)],
+        # rotation k is played as canonical[k] (the duplicate-rotation rule of the mask)
+        "canonical": canonical_rotations(m).tolist(),
     }
 
 
@@ -128,14 +131,10 @@ class Session:
 
     def pending_cells(self) -> list[list[int]] | None:
         """Cells the pending decision would fill (for the highlight), or None."""
-        d, m = self.pending, self.info["ore_matrix"]
-        if d is None or m is None:
+        p = self.pending.placement if self.pending is not None else None
+        if p is None or not p.feasible:
             return None
-        k, y = divmod(int(d.action), self.W)
-        x = int(landing_np(self.obs["nfm"][k])[y])  # the NFM of the state shown
-        if x < 0:
-            return None
-        return (np.argwhere(np.rot90(m, k) > 0) + np.array([x, y])).tolist()
+        return [list(c) for c in p.cells]
 
     @property
     def W(self) -> int:
@@ -160,7 +159,7 @@ class Session:
         if self.done:
             raise Conflict("the episode is over; reset the session or start a new one")
         if not bool(self.info["action_mask"][a]):
-            k, y = divmod(a, self.W)
+            k, y = decode_action(a, self.W)
             raise Conflict(
                 f"forbidden move: ore {self.info['ore']!r} in rotation {k} does not fit in "
                 f"column {y} (masked); the board is unchanged"
@@ -185,15 +184,25 @@ class Session:
                 raise OrepackError(f"policy {self.policy_name!r} chose action {a}, out of range")
         else:
             a = self.check_action(action)
-        before, ore_id = self.obs["bin"], self.info["ore"]
+        ore_id = self.info["ore"]
         self.obs, _, term, trunc, self.info = self.env.step(a)
         self.steps += 1
         self.last_action = a
         self.last_valid = bool(self.info.get("valid", True))
-        # The cells that changed are where the ore went (no placement logic repeated here).
-        self.last_cells = np.argwhere((self.obs["bin"] > 0.5) & (before < 0.5)).tolist()
-        if self.last_cells:
-            self.placements.append({"ore": ore_id, "action": a, "cells": self.last_cells})
+        # the env reports the move it played (orepack.types.Placement): no rule repeated here
+        p = self.info.get("placement")
+        self.last_cells = [list(c) for c in p.cells] if p is not None else []
+        if p is not None:
+            self.placements.append(
+                {
+                    "ore": ore_id,
+                    "action": a,
+                    "rotation": p.rotation,
+                    "column": p.column,
+                    "row": p.row,
+                    "cells": self.last_cells,
+                }
+            )
         self.done = bool(term or trunc)
         self.pd_history.append(float(self.info["pd"]))
         self._decide()
@@ -220,7 +229,11 @@ class Session:
             "value": float(d.value) if d is not None and d.value is not None else None,
             "scores": _finite_or_none(d.scores) if d is not None else None,
             "action": int(d.action) if d is not None else None,
+            "placement": d.placement.to_json() if d is not None and d.placement else None,
             "pending_cells": self.pending_cells(),
+            # (4, W) landing row of every (rotation, column), -1 where the ore fits nowhere:
+            # with the ore's canonical rotations, pages preview any move without packing rules
+            "landing": landing_np(obs["nfm"]).tolist() if info["ore"] is not None else None,
             "decision_ms": round(self.decision_ms, 3)
             if d is not None and self.decision_ms
             else None,

@@ -11,7 +11,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from app.images import FIT_RGB, action_strip, nfm_montage
+from app.images import FIT_RGB, _text_width, action_strip, nfm_labels, nfm_montage
 from app.lab import Lab
 from app.main import start_view
 from app.settings import LabSettings
@@ -50,17 +50,33 @@ def test_nfm_montage_and_action_strip_are_crisp():
     nfm = np.ones((4, L, W), np.float32)
     nfm[0, 5, 3] = 0.0
     img = nfm_montage(
-        nfm, unique=np.array([True, True, False, False]), chosen=(0, 5, 3), ore_shapes=[(2, 2)] * 4
+        nfm, canonical=np.array([0, 1, 0, 1]), chosen=(0, 5, 3), ore_shapes=[(2, 2)] * 4
     )
     assert img.dtype == np.uint8 and img.ndim == 3
     f = 150 // 12
+    head = 4 + 13 * 2  # two label lines: the duplicates say which rotation they repeat
     # the fitting cell is teal, a solid block of f x f pixels (no smoothing)
-    y0, x0 = 16 + 5 * f + 3, 3 * f + 3
+    y0, x0 = head + 5 * f + 3, 3 * f + 3
     assert (img[y0, x0] == FIT_RGB).all()
     strip = action_strip(np.arange(4 * W) % 3 == 0, np.linspace(0, 1, 4 * W), 0, W)
     fs = strip.shape[1] // W
     assert strip.shape == (4 * fs, W * fs, 3)
     assert tuple(strip[1, 1]) == (255, 196, 0)  # the chosen action is outlined
+
+
+@pytest.mark.parametrize("shape", [(20, 20), (40, 20), (20, 40), (512, 8), (1, 1)])
+def test_nfm_montage_labels_never_overlap(shape):
+    """'k=2 180 deg (same as earlier)' used to run into the k=3 panel: every label now stays
+    inside its own slot, so the gap between the two columns of panels stays white."""
+    L, W = shape
+    img = nfm_montage(np.ones((4, L, W), np.float32), canonical=np.array([0, 1, 0, 1]))
+    width = img.shape[1]
+    slot = (width - 8) // 2
+    gap = img[:, slot : slot + 8]
+    assert (gap == 255).all(), "a label or panel runs into the gap between the panels"
+    for k in range(4):
+        for line in nfm_labels(k, [0, 1, 0, 1][k]):
+            assert _text_width(line) + 2 <= slot
 
 
 class FakeClient:
@@ -137,3 +153,27 @@ def test_client_view_setup_changes_and_refusals(view):
     view.lab.user_library.add("mine", ["11", "10"])
     view._rescan()
     assert "user" in view.g_library.options
+
+
+def test_pause_clears_the_playing_status(view):
+    """After Pause the status said 'playing' until the next step."""
+    view.g_speed.value = 2
+    view.toggle_play()
+    deadline = time.monotonic() + 20
+    while "playing" not in view.g_stats.content and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert "playing" in view.g_stats.content
+    view.pause()
+    assert "playing" not in view.g_stats.content and "ready" in view.g_stats.content
+
+
+@pytest.mark.parametrize("text", ["²x5", "20x²", "١٢x١٢", "２０x２０", "20", "axb"])
+def test_a_bad_bin_in_the_bin_field_is_notified(view, text):
+    """'²x5' used to raise a ValueError in the callback: a traceback in the log and nothing
+    in the tab."""
+    before = view.session
+    view.g_bin.value = text
+    view.new_session()
+    assert view.session is before
+    title, body = view.client.notes[-1]
+    assert title == "Cannot start this setup" and "bin size" in body

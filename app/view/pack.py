@@ -16,8 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from orepack.errors import OrepackError
-from orepack.nfm import landing_np
-from orepack.ores import unique_rotations
+from orepack.nfm import canonical_rotations
 
 from ..images import action_strip, nfm_montage
 from .arm import ArmPanel
@@ -256,6 +255,9 @@ class ClientView:
         if not self.closed.is_set():
             self.g_play.label = "Play"
             self.g_play.icon = "player-play"
+            with self.lock:
+                if self.session is not None:
+                    self._redraw_panel()  # the status no longer says "playing"
 
     def _play(self) -> None:
         while self.playing.is_set() and not self.closed.is_set():
@@ -480,9 +482,9 @@ class ClientView:
         shapes = None
         if ore is not None:
             shapes = [np.rot90(ore, k).shape for k in range(4)]
-        if d is not None and ore is not None:
-            k, y = divmod(int(d.action), W)
-            x = int(landing_np(s.obs["nfm"][k])[y])
+        p = d.placement if d is not None else None
+        if d is not None and p is not None:
+            k, y, x = p.rotation, p.column, p.row
             chosen = (k, x, y)
             lines = [
                 f"**{s.policy_name}** places **{info['ore']}** in rotation **k={k}** "
@@ -501,8 +503,8 @@ class ClientView:
             self.g_decision.content = (
                 "The episode is over." if s.done else "No decision (no ore to place)."
             )
-        uniq = unique_rotations(ore) if ore is not None else None
-        self.g_nfm.image = nfm_montage(s.obs["nfm"], uniq, chosen, shapes)
+        canon = canonical_rotations(ore) if ore is not None else None
+        self.g_nfm.image = nfm_montage(s.obs["nfm"], canon, chosen, shapes)
         weights = None
         if d is not None:
             weights = d.probabilities if d.probabilities is not None else d.scores

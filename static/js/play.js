@@ -139,13 +139,6 @@ async function start() {
 // ---------------------------------------------------------------- preview from NFM + mask
 function rotationRows(state, kk) { return state.ore.rotations[kk]; }
 
-/** The first rotation with the same shape as kk (the server masks duplicates). */
-function canonical(state, kk) {
-  const r = JSON.stringify(rotationRows(state, kk));
-  for (let j = 0; j < kk; j++) if (JSON.stringify(rotationRows(state, j)) === r) return j;
-  return kk;
-}
-
 function preview() {
   const s = game.human;
   if (!s.ore || s.done) return null;
@@ -153,15 +146,11 @@ function preview() {
   const rows = rotationRows(s, k);
   const h = rows.length, w = rows[0].length;
   y = Math.max(0, Math.min(W - w, y));
-  const kk = canonical(s, k);
-  const a = kk * W + y;
-  const ok = s.mask[a];
-  let x = 0;
-  if (ok) {
-    // landing row: the largest x with NFM = 0 in this column (closest to the bottom wall)
-    const col = s.nfm[kk];
-    for (let xi = col.length - 1; xi >= 0; xi--) if (col[xi][y] === 0) { x = xi; break; }
-  }
+  // the server sends the rotation a move is played as and every landing row: no packing
+  // rule is re-derived here
+  const kk = s.ore.canonical[k];
+  const ok = s.mask[kk * W + y];
+  const x = ok ? s.landing[kk][y] : 0;
   const cells = [];
   for (let i = 0; i < h; i++) for (let j = 0; j < w; j++) if (rows[i][j] === "1") cells.push([x + i, y + j]);
   return { cells, ok, rotation: kk, column: y, x };
@@ -213,7 +202,7 @@ function render() {
 function drawHints(canvas, s, cs) {
   if (!s.ore || s.done) return;
   const W = s.bin_size[1];
-  const kk = canonical(s, k);
+  const kk = s.ore.canonical[k];
   const g = canvas.getContext("2d");
   for (let c = 0; c < W; c++) {
     g.fillStyle = s.mask[kk * W + c] ? "#14b8a6" : "#e2e8f0";
