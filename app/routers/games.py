@@ -38,7 +38,7 @@ async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Respo
 @router.get(
     "/games/{game_id}",
     response_model=None,
-    responses={200: {"model": GameOut}} | error_responses(404),
+    responses={200: {"model": GameOut}} | error_responses(404, 422),
 )
 async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
     g: Game = lab.sessions.get(game_id, client, Game)

@@ -40,7 +40,7 @@ def save_ore(body: OreCreate, lab: LabDep) -> dict[str, Any]:
     return {"library": "user", "ore": ore.to_json() | {"area": ore.area}}
 
 
-@router.delete("/{name}", status_code=204, responses=error_responses(400, 404, 413))
+@router.delete("/{name}", status_code=204, responses=error_responses(400, 404, 413, 422))
 def delete_ore(name: str, lab: LabDep) -> Response:
     if not lab.user_library.remove(name):
         raise NotFound(f"the user library has no ore {name!r}")

@@ -95,7 +95,7 @@ async def reset_session(
     return await blocking(lab, work, bin_size=s.bin)
 
 
-@router.delete("/{session_id}", status_code=204, responses=error_responses(400, 404, 413))
+@router.delete("/{session_id}", status_code=204, responses=error_responses(400, 404, 413, 422))
 def delete_session(session_id: str, lab: LabDep, client: ClientDep) -> Response:
     lab.sessions.get(session_id, client, Session)
     lab.sessions.remove(session_id, client)
