@@ -213,6 +213,7 @@ FIELDS = {
 }
 
 
+@pytest.mark.slow
 @settings(
     max_examples=150,
     derandomize=True,
@@ -227,7 +228,6 @@ FIELDS = {
         max_size=4,
     ),
 )
-@pytest.mark.slow
 def test_fuzz_every_body_field_with_arbitrary_json(client, route, body):
     """Arbitrary JSON values (NaN, huge integers, surrogates, nesting) in every field of every
     JSON body: never a 5xx, always the error shape."""
