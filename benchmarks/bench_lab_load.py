@@ -7,6 +7,14 @@ Runs against a lab it starts on free loopback ports (default) or against ``--url
     .venv/bin/python benchmarks/bench_lab_load.py                      # 20 clients, 40 steps each
     .venv/bin/python benchmarks/bench_lab_load.py --policy mwrl --clients 20 --steps 40
     .venv/bin/python benchmarks/bench_lab_load.py --url http://127.0.0.1:8000 --json
+    .venv/bin/python benchmarks/bench_lab_load.py --mixed             # + 2 clients on 512x512
+    .venv/bin/python benchmarks/bench_lab_load.py --mixed --no-large-limiter   # as before
+
+``--mixed`` runs the small clients twice on the same lab: alone, then while ``--big-clients``
+clients step ``--big-bin`` sessions as fast as they can; it reports the small clients'
+latency both times and their ratio (head-of-line blocking shows as a ratio well over 1).
+``--no-large-limiter`` starts the lab with big bins on the shared workers (the old
+scheduling), for the comparison.
 
 Every loop is bounded (``--steps`` per client, a request timeout); nothing here asserts.
 """
@@ -37,7 +45,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def start_lab(data: str) -> tuple[subprocess.Popen, str, dict[str, float]]:
+def start_lab(
+    data: str, env: dict[str, str] | None = None
+) -> tuple[subprocess.Popen, str, dict[str, float]]:
     """Start ``orepack lab`` and time it until the API and the Viser port answer."""
     port, vport = free_port(), free_port()
     t0 = time.perf_counter()
@@ -57,7 +67,7 @@ def start_lab(data: str) -> tuple[subprocess.Popen, str, dict[str, float]]:
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
+        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"} | (env or {}),
     )
     base = f"http://127.0.0.1:{port}"
     marks: dict[str, float] = {}
@@ -119,6 +129,59 @@ def client_loop(base: str, idx: int, policy: str, steps: int, out: dict, barrier
             if code == 200 and r.json()["state"]["done"]:
                 c.post(f"/api/sessions/{sid}/reset")  # keep stepping a fresh episode
     out[idx] = {"lat": lat, "codes": codes, "work": work, "queue": queue}
+
+
+def big_loop(base: str, idx: int, bin: str, policy: str, stop: threading.Event, out: dict) -> None:
+    """Step one big-bin session until ``stop`` (bounded by a request timeout each)."""
+    headers = {"X-Orepack-Client": f"bench-big-{idx:04d}"}
+    n, codes = 0, {}
+    with httpx.Client(base_url=base, headers=headers, timeout=120) as c:
+        r = c.post(
+            "/api/sessions",
+            json={"library": "library1", "instance": None, "bin": bin, "policy": policy},
+        )
+        if r.status_code != 201:
+            out[idx] = {"steps": 0, "error": r.text[:200]}
+            return
+        sid = r.json()["id"]
+        while not stop.is_set():
+            try:
+                r = c.post(f"/api/sessions/{sid}/step?nfm=false", json={})
+                code = r.status_code
+            except httpx.HTTPError:
+                code = -1
+            codes[code] = codes.get(code, 0) + 1
+            n += 1
+            if code != 200 or r.json()["state"]["done"]:
+                c.post(f"/api/sessions/{sid}/reset")
+    out[idx] = {"steps": n, "codes": codes}
+
+
+def run_mixed(base: str, a: argparse.Namespace, pid: int | None) -> dict:
+    """The small clients alone, then beside ``a.big_clients`` big-bin steppers."""
+    alone = run(base, a.clients, a.steps, a.policy, pid)
+    stop, out = threading.Event(), {}
+    big = [
+        threading.Thread(target=big_loop, args=(base, i, a.big_bin, a.big_policy, stop, out))
+        for i in range(a.big_clients)
+    ]
+    for t in big:
+        t.start()
+    time.sleep(a.big_warmup)  # the big sessions are built and stepping
+    mixed = run(base, a.clients, a.steps, a.policy, pid)
+    stop.set()
+    for t in big:
+        t.join(timeout=600)
+    keys = ("step_ms_p50", "step_ms_p95", "step_ms_p99", "http_5xx", "steps_per_s")
+    return {
+        "small_alone": {k: alone[k] for k in keys},
+        "small_with_big": {k: mixed[k] for k in keys},
+        "p50_ratio": round(mixed["step_ms_p50"] / alone["step_ms_p50"], 2),
+        "p99_ratio": round(mixed["step_ms_p99"] / alone["step_ms_p99"], 2),
+        "big": {"clients": a.big_clients, "bin": a.big_bin, "policy": a.big_policy}
+        | {"steps": sum(o.get("steps", 0) for o in out.values())}
+        | {"errors": [o["error"] for o in out.values() if "error" in o][:2]},
+    }
 
 
 def cpu_seconds(pid: int | None) -> float | None:
@@ -199,6 +262,16 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=40, help="steps per client")
     ap.add_argument("--policy", default="greedy-reward")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--mixed", action="store_true", help="add the big-bin scenario")
+    ap.add_argument("--big-clients", type=int, default=2)
+    ap.add_argument("--big-bin", default="512x512")
+    ap.add_argument("--big-policy", default="bottom-left")
+    ap.add_argument("--big-warmup", type=float, default=5.0, help="seconds before measuring")
+    ap.add_argument(
+        "--no-large-limiter",
+        action="store_true",
+        help="start the lab with big bins on the shared workers (the old scheduling)",
+    )
     a = ap.parse_args()
     proc = None
     startup: dict[str, float] = {}
@@ -206,9 +279,14 @@ def main() -> int:
         if a.url:
             base = a.url.rstrip("/")
         else:
-            proc, base, startup = start_lab(data)
+            env = {"OREPACK_LAB_LARGE_BIN_CELLS": str(10**9)} if a.no_large_limiter else {}
+            proc, base, startup = start_lab(data, env)
         try:
-            res = run(base, a.clients, a.steps, a.policy, proc.pid if proc else None)
+            pid = proc.pid if proc else None
+            res = (
+                run_mixed(base, a, pid) if a.mixed else run(base, a.clients, a.steps, a.policy, pid)
+            )
+            res["large_limiter"] = not a.no_large_limiter
         finally:
             if proc is not None:
                 proc.send_signal(signal.SIGINT)
