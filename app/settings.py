@@ -101,6 +101,16 @@ class LabSettings(BaseSettings):
     perceive_marker_mm: float = Field(PERCEIVE_MARKER_MM, gt=0)
     """Marker side used for an ore photo when the request gives none (and the /draw default)."""
 
+    # -- memory and scheduling (bin-size costs: app/sessions.session_cost, docs/lab.md) --
+    memory_budget_bytes: int = Field(2 * 1024**3, ge=0)
+    """Memory the sessions and games may take together, each accounted by its bin size
+    before it is built; a create that cannot fit (after evicting unused ones) is refused."""
+    large_bin_cells: int = Field(100 * 100, ge=1)
+    """Bins of at least this many cells step on their own worker limiter."""
+    large_step_workers: int = Field(1, ge=1, le=64)
+    """Worker threads stepping large-bin sessions at once (apart from ``step_workers``), so
+    big bins never hold every worker while small sessions wait."""
+
     @property
     def checkpoints_dir(self) -> Path:
         """User checkpoints (``NAME.json`` + ``NAME.safetensors``) offered by file name."""

@@ -120,7 +120,7 @@ def test_draw_an_ore_and_save_it(lab, page):
     assert [o["rows"] for o in ores if o["id"] == "browser-ore"] == [["110", "010", "011"]]
     assert (lab["data"] / "user_library.json").exists()
     # a name already taken is refused on the page, not with a crash
-    page.mouse.click(box["x"] + 0.5 * cell, box["y"] + 0.5 * cell)
+    page.mouse.click(box["x"] + 2.5 * cell, box["y"] + 1.5 * cell)  # (1, 2): still one piece
     page.fill("#name", "browser-ore")
     page.click("#save")
     page.locator("#save-msg .msg.err").wait_for(timeout=10_000)

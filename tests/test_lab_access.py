@@ -321,8 +321,11 @@ def viser_lab(tmp_path, request):
     from app.lab import Lab
 
     kw = getattr(request, "param", {})
+    from app.main import start_view
+
     lab = Lab(LabSettings(data_dir=tmp_path, viser_port=0, simulator=False, **kw))
     lab.start()
+    start_view(lab)
     yield lab
     lab.stop()
 

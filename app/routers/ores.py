@@ -9,12 +9,12 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, File, Form, Request, Response, UploadFile
 
 from orepack.errors import OrepackError
-from orepack.ores import parse_bin
+from orepack.ores import Ore, parse_bin
 
 from ..deps import ClientDep, LabDep
 from ..errors import NotFound, Unavailable
 from ..middleware import access_of, client_owner
-from ..schemas import OreCreate
+from ..schemas import OreCreate, error_responses
 from ..uploads import check_image
 
 router = APIRouter(prefix="/api/ores", tags=["ores"])
@@ -36,15 +36,16 @@ def list_ores(lab: LabDep, client: ClientDep) -> dict[str, Any]:
     }
 
 
-@router.post("", status_code=201)
+@router.post("", status_code=201, responses=error_responses(400, 409, 413, 422))
 def save_ore(body: OreCreate, lab: LabDep, client: ClientDep) -> dict[str, Any]:
     """Save a drawn or perceived ore into the user library (persisted), owned by this client.
     Empty borders are trimmed; a name already taken is refused with 409."""
+    check_one_piece(Ore.from_rows("ore", body.rows).matrix)
     ore = lab.user_library.add(body.name, body.rows, kind=body.kind, owner=client_owner(client))
     return {"library": "user", "ore": ore.to_json() | {"area": ore.area, "mine": True}}
 
 
-@router.delete("/{name}", status_code=204)
+@router.delete("/{name}", status_code=204, responses=error_responses(400, 403, 404, 413, 422))
 def delete_ore(name: str, lab: LabDep, client: ClientDep, request: Request) -> Response:
     """Delete an ore this client saved (403 for another client's ore). With a token, a
     script sending ``Authorization: Bearer TOKEN`` (the operator) may delete any ore."""
@@ -59,7 +60,7 @@ def delete_ore(name: str, lab: LabDep, client: ClientDep, request: Request) -> R
     return Response(status_code=204)
 
 
-@router.post("/perceive")
+@router.post("/perceive", responses=error_responses(400, 413, 415, 422, 503))
 def perceive(
     lab: LabDep,
     file: Annotated[UploadFile, File(description="PNG or JPEG, at most 10 MB, 4096 px a side")],
@@ -135,3 +136,30 @@ def _debug_png(img: Any, max_side: int = 1024) -> str:
     if not ok:
         raise OrepackError("could not encode the debug image")
     return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode()
+
+
+def check_one_piece(m: Any) -> None:
+    """Refuse an ore whose cells are not one 4-connected piece (an ore is one stone).
+
+    Raises:
+        OrepackError: the cells fall apart into several pieces (422).
+    """
+    import numpy as np
+
+    m = np.asarray(m, bool)
+    cells = list(zip(*np.nonzero(m), strict=True))
+    if not cells:
+        return
+    seen = {cells[0]}
+    todo = [cells[0]]
+    while todo:
+        x, y = todo.pop()
+        for n in ((x + 1, y), (x - 1, y), (x, y + 1), (x, y - 1)):
+            if 0 <= n[0] < m.shape[0] and 0 <= n[1] < m.shape[1] and m[n] and n not in seen:
+                seen.add(n)
+                todo.append(n)
+    if len(seen) != len(cells):
+        raise OrepackError(
+            f"the ore's cells are not one piece: {len(cells) - len(seen)} of its {len(cells)} "
+            "cells do not touch the rest side by side (an ore is one 4-connected piece)"
+        )
