@@ -387,6 +387,7 @@ def token_lab(tmp_path_factory):
         proc.wait()
 
 
+@pytest.mark.slow  # a second lab with Viser: about 30 s on two busy cores
 def test_token_url_opens_the_pages_and_the_viser_view(token_lab, browser):
     ctx = browser.new_context(viewport={"width": 900, "height": 620})
     page = ctx.new_page()

@@ -93,6 +93,10 @@ def test_origin_rules():
 
 # ---------------------------------------------------------------------------- token
 def test_loopback_needs_no_token_other_hosts_do(tmp_path):
+    assert LabSettings(data_dir=tmp_path).host == "127.0.0.1"  # loopback unless told
+    from orepack.cli import build_parser
+
+    assert build_parser().parse_args(["lab"]).host == "127.0.0.1"
     assert not LabSettings(data_dir=tmp_path).token_required
     assert LabSettings(data_dir=tmp_path, host="0.0.0.0").token_required
     assert LabSettings(data_dir=tmp_path, token="abcdefgh12").token_required  # set: always
