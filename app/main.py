@@ -7,6 +7,7 @@ import asyncio
 import contextlib
 import errno
 import logging
+import re
 import socket
 import sys
 import time
@@ -14,10 +15,12 @@ from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from pydantic import ValidationError
+
 from orepack.errors import OrepackError
 
 from .errors import LabStartupError, error_response, status_of, validation_detail
-from .settings import LabSettings
+from .settings import TOKEN_PATTERN, LabSettings
 
 if TYPE_CHECKING:
     from fastapi import FastAPI
@@ -290,10 +293,10 @@ def run_lab(
         raise OrepackError(f"--port and --viser-port are both {port}; they must differ")
     if token is not None and no_token:
         raise OrepackError("--token and --no-token exclude each other")
-    if token is not None and not (
-        8 <= len(token) <= 256 and token.isprintable() and " " not in token
-    ):
-        raise OrepackError("--token must be 8 to 256 printable characters without spaces")
+    if token is not None and not re.match(TOKEN_PATTERN, token):
+        raise OrepackError(
+            "--token must be 8 to 256 characters, each a letter, a digit or one of . _ ~ -"
+        )
     kw: dict = {"data_dir": Path(data_dir)} if data_dir else {}
     if token is not None:
         kw["token"] = token
@@ -301,7 +304,12 @@ def run_lab(
         kw["no_token"] = True
     if allowed_hosts:
         kw["allowed_hosts"] = list(allowed_hosts)
-    settings = LabSettings(host=host, port=port, viser_port=viser_port, **kw)
+    try:
+        settings = LabSettings(host=host, port=port, viser_port=viser_port, **kw)
+    except ValidationError as e:  # an OREPACK_LAB_* variable (or an option) out of range
+        err = e.errors()[0]
+        field = ".".join(str(p) for p in err["loc"])
+        raise OrepackError(f"setting {field} (OREPACK_LAB_{field.upper()}): {err['msg']}") from None
     sock = bind_socket(host, port)
     try:
         check_port_free(host, viser_port)

@@ -265,7 +265,8 @@ class AccessMiddleware:
             ).encode()
             if scope["type"] == "http" and method in ("GET", "HEAD") and _wants_html(scope):
                 # a page: set the cookie and drop the token from the address bar
-                rest = [(k, v) for k, v in parse_qsl(scope.get("query_string", b"").decode())]
+                qs = scope.get("query_string", b"").decode("utf-8", "replace")
+                rest = parse_qsl(qs, keep_blank_values=True)
                 rest = [(k, v) for k, v in rest if k != TOKEN_QUERY]
                 loc = scope["path"] + ("?" + urlencode(rest) if rest else "")
                 await send(
@@ -314,7 +315,6 @@ _LOGIN = """<!doctype html><html lang="en"><head><meta charset="utf-8">
 input{{font:inherit;padding:.4rem;width:22rem}}button{{font:inherit;padding:.4rem .8rem}}
 code{{background:#f1f5f9;padding:0 .2rem}}</style></head><body>
 <h1>This lab needs its token</h1>
-<p>{detail}</p>
 <p>Open the address <code>orepack lab</code> printed when it started (it ends in
 <code>?token=...</code>), or paste the token here:</p>
 <form method="get" action="{path}"><input name="token" aria-label="token" autocomplete="off" autofocus>
@@ -332,7 +332,7 @@ async def _deny(scope: Scope, send: Send, status: int, detail: str) -> None:
             await send({"type": "websocket.close", "code": 1008, "reason": detail[:120]})
         return
     if status == 401 and scope.get("method") in ("GET", "HEAD") and _wants_html(scope):
-        body = _LOGIN.format(detail="", path=html.escape(scope["path"], quote=True)).encode()
+        body = _LOGIN.format(path=html.escape(scope["path"], quote=True)).encode()
         await send(
             {
                 "type": "http.response.start",

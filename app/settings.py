@@ -16,6 +16,9 @@ __all__ = [
     "PERCEIVE_MARKER_MM",
 ]
 
+TOKEN_PATTERN = r"^[A-Za-z0-9._~-]{8,256}$"
+"""What a token may be: it travels in a cookie, a header and an address unescaped."""
+
 PERCEIVE_UNIT_MM = 40.0
 """Default cell size of a photographed ore (the sample libraries' unit)."""
 PERCEIVE_MARKER_MM = 50.0
@@ -60,7 +63,7 @@ class LabSettings(BaseSettings):
     """User library (``user_library.json``), leaderboard (``lab.sqlite3``), checkpoints folder.
     Default: :func:`default_data_dir`."""
 
-    token: str | None = Field(None, min_length=8, max_length=256)
+    token: str | None = Field(None, pattern=TOKEN_PATTERN)
     """Access token. None: a random one is made at start when ``host`` is not loopback (and
     none is needed on loopback). Set: always required, on loopback too."""
     no_token: bool = False

@@ -161,7 +161,7 @@ def test_cli_refuses_bad_token_options(tmp_path):
 
     with pytest.raises(OrepackError, match="exclude"):
         run_lab(port=0, viser_port=0, data_dir=tmp_path, token="abcdefgh12", no_token=True)
-    with pytest.raises(OrepackError, match="8 to 256"):
+    with pytest.raises(OrepackError, match="8 to 256 characters"):
         run_lab(port=0, viser_port=0, data_dir=tmp_path, token="short")
     r = subprocess.run(
         [sys.executable, "-m", "orepack.cli", "lab", "--token", "a b", "--data-dir", str(tmp_path)],
@@ -171,6 +171,12 @@ def test_cli_refuses_bad_token_options(tmp_path):
         timeout=120,
     )
     assert r.returncode == 2 and "--token" in r.stderr and "Traceback" not in r.stderr
+    with pytest.raises(OrepackError, match="OREPACK_LAB_TOKEN"):
+        os.environ["OREPACK_LAB_TOKEN"] = "a;b"  # goes into a cookie: refused in one line
+        try:
+            run_lab(port=0, viser_port=0, data_dir=tmp_path)
+        finally:
+            del os.environ["OREPACK_LAB_TOKEN"]
 
 
 # ---------------------------------------------------------------------------- ore owners
