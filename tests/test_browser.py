@@ -402,6 +402,9 @@ def test_token_url_opens_the_pages_and_the_viser_view(token_lab, browser):
     page.goto(token_lab["base"] + f"/play?token={token_lab['token']}")
     assert page.url == token_lab["base"] + "/play"
     page.locator("#policy option").first.wait_for(state="attached")
+    page.goto(token_lab["base"] + "/")  # the script example says how to send the token
+    page.locator("#token-line").wait_for(state="visible")
+    assert "Authorization: Bearer" in page.locator("#token-line").inner_text()
     # the same cookie lets the Viser view (another port, same host) connect
     page.goto(token_lab["base"] + "/viser")
     frame = page.frame_locator("#frame")
