@@ -45,7 +45,6 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
     Raises:
         OrepackError: a data file in ``settings.data_dir`` is malformed.
     """
-    import torch
     from fastapi import FastAPI, Request, Response
     from fastapi.exceptions import RequestValidationError
     from fastapi.staticfiles import StaticFiles
@@ -56,10 +55,6 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
     from .middleware import BodyLimitMiddleware, ClientIdMiddleware
     from .routers import games, meta, ores, pages, sessions
     from .routers.pages import STATIC_DIR
-
-    # Decisions are small tensor ops; one intra-op thread per stepping thread is fastest on a
-    # small machine (set once, where the lab's process builds its app, before any worker).
-    torch.set_num_threads(1)
 
     settings = settings or LabSettings()
     lab = Lab(settings)
