@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import time
 from collections.abc import Callable
@@ -37,13 +38,21 @@ async def blocking(
     """Run CPU-bound work (an env step, a policy decision) on a worker thread, at most
     ``settings.step_workers`` at a time, first come first served. With 2 cores and the GIL,
     a few workers give the same throughput as FastAPI's 40 threads with a shorter tail.
-    Work on a large bin (``bin_size``) waits for its own limiter (:meth:`Lab.limiter_for`),
-    so it never takes the workers small sessions need."""
+
+    Work on a large bin (``bin_size`` of at least ``settings.large_bin_cells`` cells) is
+    scheduled by its cost instead: it waits for its own limiter (never taking the workers
+    small sessions need), and after it ran its limiter stays held for a cool-down, so big
+    bins take at most ``settings.large_bin_duty`` of one core (measured as the worker's CPU
+    time) and small sessions keep their latency beside them."""
     t_in = time.perf_counter()
+    cpu: list[float] = []
 
     def timed() -> Any:
-        t = time.perf_counter()
-        out = fn(*args)
+        t, c = time.perf_counter(), time.thread_time()
+        try:
+            out = fn(*args)
+        finally:
+            cpu.append(time.thread_time() - c)
         if isinstance(out, Response):
             # how long the work itself took and how long it waited for a worker
             out.headers["Server-Timing"] = (
@@ -52,7 +61,17 @@ async def blocking(
             )
         return out
 
-    return await anyio.to_thread.run_sync(timed, limiter=lab.limiter_for(bin_size))
+    limiter = lab.limiter_for(bin_size)
+    if limiter is lab.limiter:
+        return await anyio.to_thread.run_sync(timed, limiter=limiter)
+    token = object()
+    await limiter.acquire_on_behalf_of(token)
+    try:
+        return await anyio.to_thread.run_sync(timed)
+    finally:
+        duty = lab.settings.large_bin_duty
+        pause = (cpu[0] if cpu else 0.0) * (1.0 / duty - 1.0)
+        asyncio.get_running_loop().call_later(pause, limiter.release_on_behalf_of, token)
 
 
 def fast_json(content: Any, status_code: int = 200) -> Response:

@@ -16,7 +16,8 @@ from orepack.ores import Library, resolve_instance
 
 from .catalog import HUMAN, Catalog
 from .errors import LabStartupError, Unavailable
-from .sessions import Game, Session, SessionStore, session_cost
+from .session_store import SessionStore, session_cost
+from .sessions import Game, Session
 from .settings import LabSettings
 from .store import GameRecord, Leaderboard, UserLibrary
 

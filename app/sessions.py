@@ -1,5 +1,5 @@
 """Sessions (one env + one policy) and games (a human board and an agent board on the same
-ore stream), held per client, capped and evicted when idle.
+ore stream); :mod:`app.session_store` holds them per client, capped and evicted.
 
 A session's state shows the *pending* decision: after every change the policy decides for the
 current ore, and a step without an action applies exactly that decision. So the
@@ -12,8 +12,6 @@ from __future__ import annotations
 import secrets
 import threading
 import time
-from collections import OrderedDict
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -26,9 +24,9 @@ from orepack.ores import Library
 from orepack.policies import Decision, Policy
 from orepack.types import decode_action
 
-from .errors import Conflict, LabFull, NotFound, TooLarge
+from .errors import Conflict
 
-__all__ = ["Session", "Game", "SessionStore", "Reservation", "session_cost", "new_id"]
+__all__ = ["Session", "Game", "new_id"]
 
 
 def new_id() -> str:
@@ -312,208 +310,3 @@ class Game:
             "human": self.human.state(),
             "agent": self.agent.state(),
         }
-
-
-SESSION_BASE_BYTES = 2 * 1024**2
-"""Memory of one session apart from its bin: the policy (a learned model's weights, about
-1.9 MB measured) and the env's small arrays."""
-SESSION_CELL_BYTES = 512
-"""Memory per bin cell of one session: the NFM, masks and the policy's activations (a
-512x512 session holds about 128 MB measured, 490 bytes a cell; docs/lab.md)."""
-
-
-def session_cost(L: int, W: int) -> int:
-    """Bytes one session of an ``L x W`` bin is accounted for in the memory budget."""
-    return SESSION_BASE_BYTES + SESSION_CELL_BYTES * int(L) * int(W)
-
-
-def _busy(item: Session | Game) -> bool:
-    """A request is working on it right now (its lock is held)."""
-    return item.lock.locked()
-
-
-class Reservation:
-    """Room held for one session or game while it is built (see
-    :meth:`SessionStore.reserve`)."""
-
-    def __init__(self, store: SessionStore, owner: str, cost: int):
-        self.store, self.owner, self.cost = store, owner, cost
-        self.item: Session | Game | None = None
-
-    def hold(self, item: Session | Game) -> None:
-        """The built object takes the reserved room."""
-        self.item = item
-
-    def __enter__(self) -> Reservation:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.store._settle(self)
-
-
-class SessionStore:
-    """Sessions and games by id, isolated per client, capped in number and memory.
-
-    Room is reserved before anything is built (:meth:`reserve`), so a refusal costs
-    nothing. When a client is at its cap its own least recently used object goes; when the
-    lab is at its cap or memory budget, the least recently used object of anyone that no
-    request is using goes (a newcomer is never locked out by idle sessions). Only when every
-    object held is in use is a create refused (429).
-
-    Args:
-        max_total: most objects held at once.
-        max_per_client: most objects one client holds.
-        idle_s: an object not used for this long is evicted.
-        budget_bytes: memory the objects may take together (:func:`session_cost` each);
-            None for no budget.
-        on_evict: called with each evicted object (outside the lock).
-    """
-
-    def __init__(
-        self,
-        max_total: int,
-        max_per_client: int,
-        idle_s: float,
-        on_evict: Callable[[Any], None] | None = None,
-        budget_bytes: int | None = None,
-    ):
-        self.max_total = max_total
-        self.max_per_client = max_per_client
-        self.idle_s = idle_s
-        self.budget_bytes = budget_bytes
-        self.on_evict = on_evict
-        # insertion order = least recently used first (moved to the end on every use)
-        self._items: OrderedDict[str, Session | Game] = OrderedDict()
-        self._cost: dict[str, int] = {}
-        self._pending: dict[int, Reservation] = {}
-        self._lock = threading.Lock()
-        self.evicted = 0
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    @property
-    def used_bytes(self) -> int:
-        """Memory accounted to the objects held and being built."""
-        with self._lock:
-            return self._used_locked()
-
-    def _used_locked(self) -> int:
-        return sum(self._cost.values()) + sum(r.cost for r in self._pending.values())
-
-    def reserve(self, owner: str, cost: int, what: str = "a session") -> Reservation:
-        """Room for one new object of ``owner`` costing ``cost`` bytes, made by evicting what
-        must go. Use as ``with store.reserve(...) as r: r.hold(build())``; the room is
-        released if the build fails.
-
-        Raises:
-            TooLarge: ``cost`` alone is over the memory budget (413).
-            LabFull: no room can be made: the client's or the lab's objects are all in use
-                (429).
-        """
-        gone: list[Session | Game] = []
-        try:
-            with self._lock:
-                gone += self._evict_idle_locked()
-                budget = self.budget_bytes
-                if budget is not None and cost > budget:
-                    raise TooLarge(
-                        f"{what} needs about {cost / 2**20:.0f} MiB, over the lab's memory "
-                        f"budget of {budget / 2**20:.0f} MiB (OREPACK_LAB_MEMORY_BUDGET_BYTES); "
-                        "use a smaller bin"
-                    )
-                pending_mine = sum(r.owner == owner for r in self._pending.values())
-                mine = [k for k, v in self._items.items() if v.owner == owner]
-                while len(mine) + pending_mine >= self.max_per_client:
-                    k = next((k for k in mine if not _busy(self._items[k])), None)
-                    if k is None:
-                        raise LabFull(
-                            f"you hold {len(mine) + pending_mine} sessions and games, all in "
-                            f"use (at most {self.max_per_client} a client); finish or delete one"
-                        )
-                    mine.remove(k)
-                    gone.append(self._pop_locked(k))
-
-                def over() -> bool:
-                    n = len(self._items) + len(self._pending)
-                    mem = budget is not None and self._used_locked() + cost > budget
-                    return n >= self.max_total or mem
-
-                while over():
-                    k = next((k for k, v in self._items.items() if not _busy(v)), None)
-                    if k is None:
-                        raise LabFull(
-                            f"the lab is full: {len(self._items)} sessions and games in use, "
-                            f"{self._used_locked() / 2**20:.0f} MiB of its "
-                            f"{(budget or 0) / 2**20:.0f} MiB memory budget; try again shortly"
-                            if budget is not None and self._used_locked() + cost > budget
-                            else f"the lab is full: {len(self._items)} sessions and games in "
-                            "use; try again shortly"
-                        )
-                    gone.append(self._pop_locked(k))
-                r = Reservation(self, owner, cost)
-                self._pending[id(r)] = r
-                return r
-        finally:
-            self._notify(gone)
-
-    def _settle(self, r: Reservation) -> None:
-        with self._lock:
-            self._pending.pop(id(r), None)
-            if r.item is not None:
-                self._items[r.item.id] = r.item
-                self._cost[r.item.id] = r.cost
-
-    def get(self, id: str, owner: str, kind: type | None = None) -> Any:
-        """The object of this client with this id (404 for any other client's id: ids do not
-        leak between clients)."""
-        with self._lock:
-            item = self._items.get(id)
-            if (
-                item is None
-                or item.owner != owner
-                or (kind is not None and not isinstance(item, kind))
-            ):
-                what = "game" if kind is Game else "session"
-                raise NotFound(f"no {what} {id!r} (it may have expired after being idle)")
-            item.last_used = time.monotonic()
-            self._items.move_to_end(id)
-            return item
-
-    def remove(self, id: str, owner: str) -> None:
-        with self._lock:
-            item = self._items.get(id)
-            if item is None or item.owner != owner:
-                raise NotFound(f"no session {id!r}")
-            self._pop_locked(id)
-        if self.on_evict:
-            self.on_evict(item)
-
-    def evict_idle(self) -> int:
-        """Drop everything idle for longer than ``idle_s``; returns how many."""
-        with self._lock:
-            gone = self._evict_idle_locked()
-        self._notify(gone)
-        return len(gone)
-
-    def clear(self) -> None:
-        with self._lock:
-            gone = list(self._items.values())
-            self._items.clear()
-            self._cost.clear()
-        self._notify(gone)
-
-    def _pop_locked(self, k: str) -> Session | Game:
-        self._cost.pop(k, None)
-        return self._items.pop(k)
-
-    def _evict_idle_locked(self) -> list[Session | Game]:
-        now = time.monotonic()
-        old = [k for k, v in self._items.items() if now - v.last_used > self.idle_s]
-        return [self._pop_locked(k) for k in old]
-
-    def _notify(self, gone: list[Session | Game]) -> None:
-        self.evicted += len(gone)
-        if self.on_evict:
-            for g in gone:
-                self.on_evict(g)

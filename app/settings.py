@@ -51,7 +51,7 @@ class LabSettings(BaseSettings):
     max_player_steps: int = Field(2000, ge=1)
     """Upper bound on the agent's moves in one game call (the env also truncates)."""
 
-    # -- memory and scheduling (bin-size costs: app/sessions.session_cost, docs/lab.md) --
+    # -- memory and scheduling (bin-size costs: app/session_store.session_cost, docs/lab.md) --
     memory_budget_bytes: int = Field(2 * 1024**3, ge=0)
     """Memory the sessions and games may take together, each accounted by its bin size
     before it is built; a create that cannot fit (after evicting unused ones) is refused."""
@@ -60,6 +60,9 @@ class LabSettings(BaseSettings):
     large_step_workers: int = Field(1, ge=1, le=64)
     """Worker threads stepping large-bin sessions at once (apart from ``step_workers``), so
     big bins never hold every worker while small sessions wait."""
+    large_bin_duty: float = Field(0.25, gt=0, le=1)
+    """Share of one core large-bin work may take: after a step that took ``t`` s of CPU its
+    limiter stays held ``t * (1/duty - 1)`` s more (cost-based scheduling)."""
 
     @property
     def checkpoints_dir(self) -> Path:

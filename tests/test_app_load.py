@@ -14,7 +14,8 @@ from fastapi.testclient import TestClient
 
 from app.lab import Lab
 from app.main import create_app
-from app.sessions import Session, SessionStore, new_id, session_cost
+from app.session_store import SessionStore, session_cost
+from app.sessions import Session, new_id
 from app.settings import LabSettings
 
 
@@ -186,3 +187,22 @@ def test_big_bins_do_not_block_small_sessions(tmp_path, monkeypatch):
             release.set()
             tb.join(timeout=60)
         assert out["big"] == 200
+
+
+def test_big_bin_work_is_followed_by_a_cool_down(tmp_path):
+    """Cost-based scheduling: after a big-bin step its limiter stays held for a while
+    (CPU time x (1/duty - 1)), so big bins cannot take more than their share of a core; the
+    step's own answer is not delayed."""
+    with make_client(tmp_path, large_bin_duty=0.01) as c:
+        lab = c.app.state.lab
+        big = c.post("/api/sessions", json={"bin": "128x128", "policy": "bottom-left"}).json()
+        r = c.post(f"/api/sessions/{big['id']}/step?nfm=false", json={})
+        assert r.status_code == 200
+        assert lab.large_limiter.borrowed_tokens == 1  # cooling down after the answer
+        deadline = time.monotonic() + 120
+        while lab.large_limiter.borrowed_tokens and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert lab.large_limiter.borrowed_tokens == 0  # and released again
+        small = c.post("/api/sessions", json={"policy": "bottom-left"}).json()
+        assert c.post(f"/api/sessions/{small['id']}/step", json={}).status_code == 200
+        assert lab.limiter.borrowed_tokens == 0

@@ -115,7 +115,7 @@ def test_client_view_steps_plays_and_inspects(view):
     assert view.step()
     assert s.last_action == pending and len(s.placements) == 1
     assert "PD" in view.g_stats.content and "places" in view.g_decision.content
-    assert len(view._ore_nodes) == 1
+    assert len(view.scene.ore_nodes) == 1
     # click the floor straight down on cell (x=L-1, y=0)
     L, W = s.env.bin_size
     c = view.cell
@@ -130,11 +130,11 @@ def test_client_view_steps_plays_and_inspects(view):
     time.sleep(0.6)
     view.pause()
     assert not view.playing.is_set()
-    assert s.steps > 1 and len(view._ore_nodes) == len(s.placements)
+    assert s.steps > 1 and len(view.scene.ore_nodes) == len(s.placements)
     names = [t.name for t in threading.enumerate()]
     assert "orepack-viser-play" not in names
     view.reset()
-    assert s.steps == 0 and view._ore_nodes == []
+    assert s.steps == 0 and view.scene.ore_nodes == []
 
 
 def test_client_view_setup_changes_and_refusals(view):

@@ -1,6 +1,6 @@
 """The *Pack* tab of one Viser browser tab: a live 3D bin, the policy's decision per step (NFM
 per rotation, mask, probabilities, value, heuristic scores), a PD chart, controls and a cell
-inspector. Scene coordinates are those of :mod:`app.view.meshes`.
+inspector; the 3D bin is drawn by :class:`app.view.scene.BinScene`.
 
 Callbacks are thin: read the widget, call one :class:`~app.lab.Lab` or
 :class:`~app.sessions.Session` method (which calls the library), redraw.
@@ -20,7 +20,7 @@ from orepack.nfm import canonical_rotations
 
 from ..images import action_strip, nfm_montage
 from .arm import ArmPanel
-from .meshes import HEIGHT, PALETTE, brighten, extrude_cells, outline_segments
+from .scene import BinScene, cell_size
 
 if TYPE_CHECKING:
     from ..lab import Lab
@@ -44,20 +44,8 @@ class ClientView:
         self.closed = threading.Event()
         self.session: Session | None = None
         self.selected: tuple[int, int] | None = None
-        self._ore_nodes: list[Any] = []
         self._play_thread: threading.Thread | None = None
-        # A new tab applies the server's initial camera and reports it, which would undo an
-        # aim sent before that first report: so the first report triggers the aim.
-        self._camera_reported = False
-        self._aim: tuple | None = None
-
-        def first_report(_cam: Any) -> None:
-            if not self._camera_reported:
-                self._camera_reported = True
-                if self._aim is not None:
-                    self.aim_camera(*self._aim)
-
-        client.camera.on_update(first_report)
+        self.scene = BinScene(client)
         self._build_gui()
         self.arm = ArmPanel(lab, client, self.arm_tab, self)
         self.new_session()
@@ -282,185 +270,22 @@ class ClientView:
     def cell(self) -> float:
         """Cell size in scene units (metres: the library's unit length)."""
         assert self.session is not None
-        return self.session.library.unit_length_mm / 1000.0
-
-    def _color(self, ore_id: str | None) -> tuple[int, int, int]:
-        assert self.session is not None
-        ids = [o.id for o in self.session.env.pool]
-        return PALETTE[ids.index(ore_id) % len(PALETTE)] if ore_id in ids else (150, 150, 150)
-
-    def _draw_bin_frame(self) -> None:
-        """Floor, grid, walls, labels and camera for the session's bin size."""
-        s = self.session
-        assert s is not None
-        sc = self.client.scene
-        L, W = s.env.bin_size
-        c = self.cell
-        sc.reset()
-        sc.set_up_direction("+z")
-        # softer light than the default: ore tops keep their colour instead of washing out
-        sc.configure_environment_map("warehouse", environment_intensity=0.15)
-        sc.configure_default_lights(enabled=True, cast_shadow=True)
-        floor_cells = np.argwhere(np.ones((L, W), bool))
-        V, F = extrude_cells(floor_cells, L, c, 0.02 * c, z0=-0.02 * c)
-        floor = sc.add_mesh_simple(
-            "/bin/floor", V, F, color=(236, 239, 243), flat_shading=True, cast_shadow=False
-        )
-        floor.on_click(self._on_floor_click)
-        sc.add_grid(
-            "/bin/grid",
-            width=W * c,
-            height=L * c,
-            cell_size=c,
-            section_size=5 * c,
-            position=(W * c / 2, L * c / 2, 0.001),
-            cell_color=(205, 210, 218),
-            section_color=(160, 168, 180),
-            shadow_opacity=0.2,
-        )
-        t, hgt = 0.25 * c, 1.2 * c
-        for name, dims, pos in (
-            ("bottom", (W * c + 2 * t, t, hgt), (W * c / 2, -t / 2, hgt / 2 - 0.02 * c)),
-            ("top", (W * c + 2 * t, t, hgt), (W * c / 2, L * c + t / 2, hgt / 2 - 0.02 * c)),
-            ("left", (t, L * c, hgt), (-t / 2, L * c / 2, hgt / 2 - 0.02 * c)),
-            ("right", (t, L * c, hgt), (W * c + t / 2, L * c / 2, hgt / 2 - 0.02 * c)),
-        ):
-            sc.add_box(
-                f"/bin/wall_{name}",
-                color=(120, 130, 145),
-                dimensions=dims,
-                position=pos,
-                opacity=0.35 if name == "bottom" else 0.55,
-                cast_shadow=False,
-            )
-        sc.add_label(
-            "/bin/label_bottom", f"bottom wall (x = {L - 1})", position=(W * c / 2, -1.2 * c, 0.0)
-        )
-        sc.add_label("/bin/label_top", "x = 0", position=(W * c / 2, L * c + 1.2 * c, 0.0))
-        side = max(L, W) * c
-        self.aim_camera((W * c * 0.5, -0.45 * side, 0.95 * side), (W * c * 0.5, L * c * 0.47, 0.0))
-        self._ore_nodes = []
-        self._frame_key = (L, W, c)
+        return cell_size(self.session)
 
     def aim_camera(
         self, position: tuple[float, float, float], look_at: tuple[float, float, float]
     ) -> None:
-        self._aim = (position, look_at)
-        cam = self.client.camera
-        if not self._camera_reported:
-            return  # aimed on the tab's first camera report (see _build_gui)
-        # position first: setting it shifts look_at along (viser keeps the orientation)
-        cam.position = position
-        cam.look_at = look_at
+        self.scene.aim_camera(position, look_at)
 
-    def _draw_ore(
-        self, name: str, m: np.ndarray | None, origin: tuple[float, float], color, label: str
-    ) -> None:
-        sc = self.client.scene
-        if m is None:
-            sc.remove_by_name(name)
-            sc.remove_by_name(name + "_label")
-            return
-        cells = np.argwhere(np.asarray(m) > 0)
-        h = m.shape[0]
-        V, F = extrude_cells(cells, h, self.cell, HEIGHT * self.cell, origin=origin)
-        sc.add_mesh_simple(name, V, F, color=color, flat_shading=True)
-        sc.add_label(
-            name + "_label",
-            label,
-            position=(
-                origin[0] + m.shape[1] * self.cell / 2,
-                origin[1] + h * self.cell + 0.6 * self.cell,
-                0.0,
-            ),
-        )
+    def _draw_bin_frame(self) -> None:
+        assert self.session is not None
+        self.scene.draw_frame(self.session, self._on_floor_click)
 
     def _redraw(self, full: bool) -> None:
         """Redraw scene and panel from the session (``full``: also every placed ore)."""
-        s = self.session
-        assert s is not None
-        sc = self.client.scene
-        L, W = s.env.bin_size
-        c = self.cell
-        info = s.info
+        assert self.session is not None
         with self.client.atomic():
-            if full:
-                for n in self._ore_nodes:
-                    n.remove()
-                self._ore_nodes = []
-                todo = s.placements
-            else:
-                todo = s.placements[len(self._ore_nodes) :]
-            if todo and self._ore_nodes:
-                # the previous "last" ore goes back to its own colour
-                self._ore_nodes[-1].color = self._color(
-                    s.placements[len(self._ore_nodes) - 1]["ore"]
-                )
-            for i, p in enumerate(todo):
-                V, F = extrude_cells(np.array(p["cells"]), L, c, HEIGHT * c)
-                last = i == len(todo) - 1
-                color = self._color(p["ore"])
-                self._ore_nodes.append(
-                    sc.add_mesh_simple(
-                        f"/bin/ores/{len(self._ore_nodes)}",
-                        V,
-                        F,
-                        color=brighten(color) if last else color,
-                        flat_shading=True,
-                    )
-                )
-            if s.placements:
-                seg = outline_segments(
-                    np.array(s.placements[-1]["cells"]), L, c, HEIGHT * c + 0.002
-                )
-                sc.add_line_segments("/bin/last", seg, (255, 196, 0), thickness=0.12 * c)
-            else:
-                sc.remove_by_name("/bin/last")
-            # the pending decision, as a ghost where the ore will land
-            ghost = s.pending_cells()
-            if ghost is not None and len(ghost):
-                V, F = extrude_cells(ghost, L, c, HEIGHT * c, z0=0.002)
-                sc.add_mesh_simple(
-                    "/bin/ghost",
-                    V,
-                    F,
-                    color=(255, 214, 0),
-                    opacity=0.45,
-                    flat_shading=True,
-                    cast_shadow=False,
-                    side="double",
-                )
-                sc.add_line_segments(
-                    "/bin/ghost_outline",
-                    outline_segments(np.asarray(ghost), L, c, HEIGHT * c + 0.004),
-                    (234, 88, 12),
-                    thickness=0.08 * c,
-                )
-            else:
-                sc.remove_by_name("/bin/ghost")
-                sc.remove_by_name("/bin/ghost_outline")
-            # current and next ore beside the bin
-            # left of the bin: the panel covers the right side of the canvas
-            m = info["ore_matrix"]
-            wide = max(
-                (mm.shape[1] for mm in (m, info["next_ore_matrix"]) if mm is not None), default=1
-            )
-            left = -(wide + 2.5) * c
-            self._draw_ore(
-                "/side/current",
-                m,
-                (left, L * c * 0.6),
-                self._color(info["ore"]),
-                f"current: {info['ore']}",
-            )
-            nxt = info["next_ore_matrix"] if s.mode == "op2s" else None
-            self._draw_ore(
-                "/side/next",
-                nxt,
-                (left, L * c * 0.2),
-                self._color(info["next_ore"]),
-                f"next: {info['next_ore']}",
-            )
+            self.scene.redraw(self.session, full)
             self._redraw_panel()
 
     def _redraw_panel(self) -> None:
@@ -553,8 +378,6 @@ class ClientView:
     def _show_cell(self, x: int, y: int) -> None:
         s = self.session
         assert s is not None
-        L, W = s.env.bin_size
-        c = self.cell
         nfm = s.obs["nfm"][:, x, y]
         occ = bool(s.obs["bin"][x, y] > 0.5)
         rows = "\n".join(
@@ -566,13 +389,7 @@ class ClientView:
             f"({s.info['ore']}) with its reference corner here:\n\n| rotation | NFM | |\n"
             f"|---|---|---|\n{rows}"
         )
-        z = (HEIGHT * c if occ else 0.0) + 0.003
-        self.client.scene.add_line_segments(
-            "/bin/selected",
-            outline_segments(np.array([[x, y]]), L, c, z),
-            (37, 99, 235),
-            thickness=0.1 * c,
-        )
+        self.scene.mark_cell(s, x, y, occ)
 
 
 _HELP = """**orepack lab — Viser view**
