@@ -16,7 +16,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from app.lab import Lab, LabStartupError
-from app.main import create_app
+from app.main import create_app, start_view
 from app.settings import LabSettings
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -129,11 +129,13 @@ def test_viser_moving_to_another_port_is_caught(tmp_path):
     blocker.bind(("127.0.0.1", port))
     blocker.listen(1)
     lab = Lab(LabSettings(data_dir=tmp_path, viser_port=port))
+    lab.start()
     try:
         with pytest.raises(LabStartupError, match=f"{port}.*--viser-port") as e:
-            lab.start()
+            start_view(lab)
     finally:
         blocker.close()
+        lab.stop()
     assert lab.viser is None
     moved = int(str(e.value).split("moved to ")[1].split(")")[0])
     assert moved != port
@@ -182,6 +184,9 @@ def test_finished_game_survives_a_crash(tmp_path):
                     f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W}
                 ).json()
             assert g["done"]
+            for i in range(5):  # acknowledged ores survive too, with their owner
+                r = c.post("/api/ores", json={"name": f"crash-{i}", "rows": ["11", "01"]})
+                assert r.status_code == 201
     finally:
         proc.kill()  # no shutdown, no lifespan: a crash
         proc.wait(timeout=30)
@@ -191,3 +196,9 @@ def test_finished_game_survives_a_crash(tmp_path):
         .fetchall()
     )
     assert rows == [("crash", pytest.approx(g["human"]["pd"]))]
+    from app.middleware import client_owner
+    from app.store import UserLibrary
+
+    lib = UserLibrary(tmp_path / "user_library.json")
+    assert [o.id for o in lib.library().ores] == [f"crash-{i}" for i in range(5)]
+    assert {lib.owner_of(f"crash-{i}") for i in range(5)} == {client_owner("crash-test-01")}
