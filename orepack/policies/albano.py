@@ -41,7 +41,7 @@ from ..errors import OrepackError
 from ..nfm import KernelBank, landing_from_counts, overlap_counts, place_batched
 from ..ores import Library, Ore, resolve_instance
 from .base import Decision, decision
-from .plans import Plan, PlannedPlacement
+from .plans import Plan, PlannedPlacement, current_ore_index
 
 __all__ = ["AlbanoSearch", "solve_albano", "AlbanoPolicy", "POLICIES"]
 
@@ -284,20 +284,11 @@ class AlbanoPolicy:
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
         mask = np.asarray(obs["action_mask"]).astype(bool)
         board = np.asarray(obs["bin"], np.float32)
-        L, W = board.shape
-        if (L, W) != tuple(self.bin):
-            raise OrepackError(
-                f"policy 'albano' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
-            )
-        ids = [o.id for o in self.pool]
-        if info.get("ore") not in ids:
-            raise OrepackError(
-                f"ore {info.get('ore')!r} is not in the pool the policy was built for"
-            )
+        W = board.shape[1]
+        t = current_ore_index("albano", self.bin, self.pool, board, info.get("ore"))
         acts = np.flatnonzero(mask)
         if len(acts) == 0:
             return decision(obs, info, 0)
-        t = ids.index(info["ore"])
         hist, waste = self.best_history(board, t, acts)
         first = hist[0]
         a = first[1] * W + first[3]

@@ -47,7 +47,7 @@ from ..errors import OrepackError
 from ..nfm import landing_rows
 from ..ores import Library, Ore, resolve_instance, unique_rotations
 from .base import Decision, decision
-from .plans import Plan, PlannedPlacement
+from .plans import Plan, PlannedPlacement, current_ore_index
 
 __all__ = [
     "solve_toledo",
@@ -284,16 +284,8 @@ class ToledoPolicy:
         mask = np.asarray(obs["action_mask"]).astype(bool)
         board = np.asarray(obs["bin"]).astype(np.uint8)
         L, W = board.shape
-        if (L, W) != tuple(self.bin):
-            raise OrepackError(
-                f"policy 'toledo' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
-            )
+        t = current_ore_index("toledo", self.bin, self.pool, board, info.get("ore"))
         ids = [o.id for o in self.pool]
-        if info.get("ore") not in ids:
-            raise OrepackError(
-                f"ore {info.get('ore')!r} is not in the pool the policy was built for"
-            )
-        t = ids.index(info["ore"])
         land = landing_rows(board, self.pool[t].matrix)
         acts = np.flatnonzero(mask)
         if len(acts) == 0:

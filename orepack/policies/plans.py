@@ -10,9 +10,10 @@ from typing import Any
 
 import numpy as np
 
+from ..errors import OrepackError
 from ..ores import Ore
 
-__all__ = ["PlannedPlacement", "Plan", "board_of"]
+__all__ = ["PlannedPlacement", "Plan", "board_of", "current_ore_index"]
 
 
 @dataclass(frozen=True)
@@ -75,3 +76,20 @@ def board_of(plan: Plan, pool: Sequence[Ore]) -> np.ndarray:
             raise ValueError(f"placement {i} ({p}) overlaps an earlier placement")
         win[r > 0] = i + 1
     return board
+
+
+def current_ore_index(
+    name: str, bin: tuple[int, int], pool: Sequence[Ore], board: np.ndarray, ore: str | None
+) -> int:
+    """The pool index of the current ore, for a planner built for one bin size and pool.
+
+    Raises:
+        OrepackError: the board has another size, or the ore is not in the pool.
+    """
+    L, W = board.shape
+    if (L, W) != tuple(bin):
+        raise OrepackError(f"policy {name!r} was built for a {bin[0]}x{bin[1]} bin, not {L}x{W}")
+    ids = [o.id for o in pool]
+    if ore not in ids:
+        raise OrepackError(f"ore {ore!r} is not in the pool the policy was built for")
+    return ids.index(ore)

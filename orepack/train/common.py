@@ -1,4 +1,4 @@
-"""What the trainers share: devices and seeds, GAE, episode statistics, the run log (rich
+"""What the trainers share: the base config and the setup of a run, devices and seeds, GAE, episode statistics, the run log (rich
 progress bar + CSV + learning-curve PNG) and the periodic greedy evaluation (the network input
 and the rollout are in :mod:`orepack.rollout`)."""
 
@@ -8,16 +8,22 @@ import csv
 import math
 import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..errors import OrepackError
+from ..nn import NetConfig
+from ..reward import RewardConfig
 from ..rollout import greedy_actor, greedy_eval
+from ..vector import PackEngine
 
 __all__ = [
+    "TrainConfig",
+    "ActorCriticConfig",
+    "setup",
     "init_from",
     "PeriodicEval",
     "resolve_device",
@@ -28,6 +34,83 @@ __all__ = [
     "RunLog",
     "plot_curve",
 ]
+
+
+@dataclass
+class TrainConfig:
+    """The fields every trainer's config shares (each algorithm's dataclass adds its own
+    hyperparameters and may change a default)."""
+
+    library: str = "library1"
+    """library name or file"""
+    instance: str | None = None
+    """instance id (its pool and bin), or None for the library's whole pool incl. train_only ores"""
+    bin: tuple[int, int] | None = None
+    """bin size; default: the instance's or the library's"""
+    mode: str = "op1s"
+    """op1s or op2s"""
+    total_steps: int = 100_000
+    """environment steps (decisions) in all"""
+    seed: int = 0
+    """seeds torch, numpy and the ore streams"""
+    num_envs: int = 16
+    """parallel bins in the engine"""
+    eval_episodes: int = 20
+    """greedy evaluation episodes per instance at the end"""
+    eval_every: int = 0
+    """env steps between greedy evaluations during training (0: none; the eval_pd column)"""
+    eval_instance: str | None = None
+    """instance of those evaluations (default: the training instance, else the library's first)"""
+    net: NetConfig = field(default_factory=NetConfig)
+    """network config (next_ore is set from mode at runtime)"""
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    """Eq. 7 weights"""
+    init: str | None = None
+    """checkpoint whose weights the network starts from (fine-tuning), or None"""
+    device: str = "cpu"
+    """torch device (computed at runtime from --device)"""
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["net"] = self.net.to_json()
+        d["reward"] = self.reward.to_json()
+        return d
+
+
+@dataclass
+class ActorCriticConfig(TrainConfig):
+    """The fields of the clipped actor-critic update that PPO and MWRL share."""
+
+    lr: float = 1e-3
+    """Adam learning rate (annealed linearly to 10%)"""
+    clip: float = 0.2
+    """clip range epsilon of the probability ratio (PPO: pi/pi_old; MWRL: pi/pi_behaviour)"""
+    ent_coef: float = 0.01
+    """entropy bonus"""
+    vf_coef: float = 0.5
+    """value loss weight"""
+    max_grad_norm: float = 0.5
+    """gradient clipping"""
+    norm_adv: bool = True
+    """normalise advantages per minibatch"""
+
+
+def setup(cfg: TrainConfig) -> tuple[torch.device, torch.Generator, NetConfig, PackEngine]:
+    """Seed everything and build the run's engine (its envs reset on the training streams).
+
+    Returns:
+        ``(device, generator for sampling, network config with next_ore set from the mode,
+        engine)``.
+    """
+    seed_everything(cfg.seed)
+    dev = torch.device(cfg.device)
+    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
+    net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
+    engine = PackEngine(
+        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
+    )
+    engine.reset(training_stream_seeds(cfg.seed, cfg.num_envs))
+    return dev, gen, net_cfg, engine
 
 
 def resolve_device(name: str | None) -> torch.device:

@@ -16,7 +16,7 @@ encoder is the same; nothing prevents them from choosing such a column.)
 from __future__ import annotations
 
 import copy
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -24,15 +24,14 @@ import torch
 from ..nn import NetConfig, QNetwork
 from ..reward import RewardConfig
 from ..rollout import engine_obs
-from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import (
     EpisodeStats,
     PeriodicEval,
     RunLog,
+    TrainConfig,
     init_from,
-    seed_everything,
-    training_stream_seeds,
+    setup,
 )
 from .report import eval_instances, finish_run
 
@@ -42,25 +41,14 @@ VARIANTS = ("qlearning", "double", "dueling")
 
 
 @dataclass
-class DQNConfig:
-    """Hyperparameters of the DQN family."""
+class DQNConfig(TrainConfig):
+    """Hyperparameters of the DQN family; the shared fields (library, mode, steps, seed,
+    num_envs, evaluation, net, reward, ...) are in :class:`.common.TrainConfig`."""
 
     variant: str = "double"
     """qlearning (no target network), double, or dueling"""
-    library: str = "library1"
-    """library name or file"""
-    instance: str | None = None
-    """instance id, or None for the library's whole pool"""
-    bin: tuple[int, int] | None = None
-    """bin size; default: the instance's or the library's"""
-    mode: str = "op1s"
-    """op1s or op2s"""
     total_steps: int = 50_000
     """environment steps in all"""
-    seed: int = 0
-    """seeds torch, numpy and the ore streams"""
-    num_envs: int = 16
-    """parallel bins"""
     buffer_size: int = 10_000
     """replay buffer capacity (transitions)"""
     batch_size: int = 128
@@ -85,24 +73,10 @@ class DQNConfig:
     """gradient clipping"""
     eval_episodes: int = 20
     """greedy (unmasked) evaluation episodes per instance at the end"""
-    eval_every: int = 0
-    """env steps between greedy evaluations during training (0: none; the eval_pd column)"""
-    eval_instance: str | None = None
-    """instance of those evaluations (default: the training instance, else the library's first)"""
     net: NetConfig = field(default_factory=NetConfig)
     """encoder config (next_ore is set from mode at runtime)"""
     reward: RewardConfig = field(default_factory=RewardConfig)
     """Eq. 7 weights (dangerous_penalty is what an unmasked learner pays)"""
-    init: str | None = None
-    """checkpoint whose weights the network starts from (fine-tuning), or None"""
-    device: str = "cpu"
-    """torch device (computed at runtime from --device)"""
-
-    def to_json(self) -> dict:
-        d = asdict(self)
-        d["net"] = self.net.to_json()
-        d["reward"] = self.reward.to_json()
-        return d
 
 
 def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True) -> dict:
@@ -114,14 +88,7 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
     if cfg.variant not in VARIANTS:
         raise ValueError(f"variant must be one of {VARIANTS}, not {cfg.variant!r}")
     # ---------------------------------------------------------------- seeding and setup
-    seed_everything(cfg.seed)
-    dev = torch.device(cfg.device)
-    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
-    net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
-    engine = PackEngine(
-        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
-    )
-    engine.reset(training_stream_seeds(cfg.seed, cfg.num_envs))
+    dev, gen, net_cfg, engine = setup(cfg)
     q = QNetwork(net_cfg, dueling=cfg.variant == "dueling")
     init_from(q, cfg.init)
     q = q.to(dev)

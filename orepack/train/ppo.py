@@ -9,23 +9,21 @@ the stored mask, never from a fresh one).
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass
 
 import torch
 
-from ..nn import ActorCritic, NetConfig, masked_entropy
-from ..reward import RewardConfig
+from ..nn import ActorCritic, masked_entropy
 from ..rollout import engine_obs
-from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import (
+    ActorCriticConfig,
     EpisodeStats,
     PeriodicEval,
     RunLog,
     gae,
     init_from,
-    seed_everything,
-    training_stream_seeds,
+    setup,
 )
 from .report import eval_instances, finish_run
 
@@ -33,23 +31,12 @@ __all__ = ["PPOConfig", "train_ppo"]
 
 
 @dataclass
-class PPOConfig:
-    """Hyperparameters of PPO (Algorithm 1)."""
+class PPOConfig(ActorCriticConfig):
+    """Hyperparameters of PPO (Algorithm 1); the shared fields (library, mode, steps, seed,
+    num_envs, evaluation, net, reward, lr, clip, ...) are in :mod:`.common`."""
 
-    library: str = "library1"
-    """library name or file"""
-    instance: str | None = None
-    """instance id, or None for the library's whole pool incl. train_only ores"""
-    bin: tuple[int, int] | None = None
-    """bin size; default: the instance's or the library's"""
     mode: str = "op2s"
     """op2s (the paper's PPO setting) or op1s"""
-    total_steps: int = 100_000
-    """environment steps (decisions) in all"""
-    seed: int = 0
-    """seeds torch, numpy and the ore streams"""
-    num_envs: int = 16
-    """parallel bins"""
     num_steps: int = 32
     """rollout length T per env"""
     gamma: float = 0.99
@@ -60,38 +47,6 @@ class PPOConfig:
     """K epochs over each rollout"""
     num_minibatches: int = 4
     """minibatches per epoch"""
-    lr: float = 1e-3
-    """Adam learning rate (annealed linearly to 10%)"""
-    clip: float = 0.2
-    """clip range epsilon"""
-    ent_coef: float = 0.01
-    """entropy bonus"""
-    vf_coef: float = 0.5
-    """value loss weight"""
-    max_grad_norm: float = 0.5
-    """gradient clipping"""
-    norm_adv: bool = True
-    """normalise advantages per minibatch"""
-    eval_episodes: int = 20
-    """greedy evaluation episodes per instance at the end"""
-    eval_every: int = 0
-    """env steps between greedy evaluations during training (0: none; the eval_pd column)"""
-    eval_instance: str | None = None
-    """instance of those evaluations (default: the training instance, else the library's first)"""
-    net: NetConfig = field(default_factory=NetConfig)
-    """network config (next_ore is set from mode at runtime)"""
-    reward: RewardConfig = field(default_factory=RewardConfig)
-    """Eq. 7 weights"""
-    init: str | None = None
-    """checkpoint whose weights the network starts from (fine-tuning), or None"""
-    device: str = "cpu"
-    """torch device (computed at runtime from --device)"""
-
-    def to_json(self) -> dict:
-        d = asdict(self)
-        d["net"] = self.net.to_json()
-        d["reward"] = self.reward.to_json()
-        return d
 
 
 def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True) -> dict:
@@ -101,14 +56,7 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
         ``{"net", "meta", "paths"}``.
     """
     # ---------------------------------------------------------------- seeding and setup
-    seed_everything(cfg.seed)
-    dev = torch.device(cfg.device)
-    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
-    net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
-    engine = PackEngine(
-        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
-    )
-    engine.reset(training_stream_seeds(cfg.seed, cfg.num_envs))
+    dev, gen, net_cfg, engine = setup(cfg)
     net = ActorCritic(net_cfg)
     init_from(net, cfg.init)
     net = net.to(dev)
