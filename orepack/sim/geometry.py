@@ -1,6 +1,6 @@
 """Pure geometry of the simulated scene: ore shapes from matrices, and the grid <-> world maps.
 
-Conventions (shared with DESIGN.md): a matrix row index grows *down* the page and a column
+Conventions (shared with docs/architecture.md): a matrix row index grows *down* the page and a column
 index grows to the *right*. Seen from above (world +Z towards the viewer), the scene maps the
 page onto the world as right = +X and down = -Y, so ``numpy.rot90(m, k)`` (counter-clockwise on
 the page) is a rotation of ``k * 90`` degrees about +Z. An ore's own frame (the "ore frame")
@@ -135,7 +135,7 @@ def quat_to_yaw(q) -> float:
 class BinGrid:
     """Where the bin's cells are in the world.
 
-    Cell ``(x, y)`` of the bin matrix (row x, column y; DESIGN.md) is the square whose
+    Cell ``(x, y)`` of the bin matrix (row x, column y; docs/architecture.md) is the square whose
     upper-left corner (as seen from above, +Y up) is ``origin + (y c, -x c)``.
     """
 
