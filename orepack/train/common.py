@@ -16,6 +16,7 @@ import torch
 
 from ..errors import OrepackError
 from ..nn import NetConfig
+from ..ores import load_instances
 from ..reward import RewardConfig
 from ..rollout import greedy_actor, greedy_eval
 from ..vector import PackEngine
@@ -26,6 +27,7 @@ __all__ = [
     "setup",
     "init_from",
     "PeriodicEval",
+    "eval_instances",
     "resolve_device",
     "seed_everything",
     "training_stream_seeds",
@@ -348,6 +350,21 @@ def plot_curve(csv_path: Path, png_path: Path, title: str) -> None:
     plt.close(fig)
 
 
+def eval_instances(engine: PackEngine, trained_on: str | None) -> list[str | None]:
+    """The instances to evaluate on: every instance of the library at the training bin size
+    (library 1: all eight), else the training instance (or the whole pool)."""
+    try:
+        insts = load_instances()
+    except Exception:  # a user library: no sample instances
+        insts = {}
+    same = [
+        i.id
+        for i in insts.values()
+        if i.library == engine.library.name and tuple(i.bin) == (engine.L, engine.W)
+    ]
+    return same or [trained_on]
+
+
 class PeriodicEval:
     """Greedy PD on one instance every ``every`` env steps (the ``eval_pd`` column of the log).
 
@@ -372,6 +389,21 @@ class PeriodicEval:
         self.args = (library, [instance], mode, bin)
         self.kw = dict(episodes=episodes, seed=0, device=device)
         self.q = q
+
+    @classmethod
+    def of_run(cls, cfg: TrainConfig, engine: PackEngine, q: bool = False) -> PeriodicEval:
+        """The periodic evaluation of a run: on ``cfg.eval_instance``, else the first of
+        :func:`eval_instances`, at the training bin size, every ``cfg.eval_every`` steps."""
+        on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
+        return cls(
+            cfg.eval_every,
+            cfg.library,
+            on,
+            cfg.mode,
+            (engine.L, engine.W),
+            q=q,
+            device=engine.device,
+        )
 
     def __call__(self, step: int, net: torch.nn.Module) -> float:
         """The greedy PD when an evaluation is due, else NaN."""

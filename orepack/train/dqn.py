@@ -33,7 +33,7 @@ from .common import (
     init_from,
     setup,
 )
-from .report import eval_instances, finish_run
+from .report import finish_run
 
 __all__ = ["DQNConfig", "train_dqn", "VARIANTS"]
 
@@ -105,16 +105,7 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
     r_term = torch.zeros(cfg.buffer_size, device=dev)
     write, filled = 0, 0
 
-    eval_on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
-    periodic = PeriodicEval(
-        cfg.eval_every,
-        cfg.library,
-        eval_on,
-        cfg.mode,
-        (engine.L, engine.W),
-        q=True,
-        device=dev,
-    )
+    periodic = PeriodicEval.of_run(cfg, engine, q=True)
     stats = EpisodeStats()
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
     step, it, grad_steps = 0, 0, 0

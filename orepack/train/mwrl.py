@@ -30,7 +30,7 @@ from .common import (
     init_from,
     setup,
 )
-from .report import eval_instances, finish_run
+from .report import finish_run
 
 __all__ = ["MWRLConfig", "train_mwrl"]
 
@@ -71,15 +71,7 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
     p_reward = torch.zeros(cfg.pool_size, device=dev)
     write, filled = 0, 0
 
-    eval_on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
-    periodic = PeriodicEval(
-        cfg.eval_every,
-        cfg.library,
-        eval_on,
-        cfg.mode,
-        (engine.L, engine.W),
-        device=dev,
-    )
+    periodic = PeriodicEval.of_run(cfg, engine)
     stats = EpisodeStats()
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
     step, it = 0, 0

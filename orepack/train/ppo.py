@@ -25,7 +25,7 @@ from .common import (
     init_from,
     setup,
 )
-from .report import eval_instances, finish_run
+from .report import finish_run
 
 __all__ = ["PPOConfig", "train_ppo"]
 
@@ -74,15 +74,7 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
     truncs = torch.zeros(T, B, dtype=torch.bool, device=dev)
     trunc_values = torch.zeros(T, B, device=dev)  # V(final state) of truncated episodes
 
-    eval_on = cfg.eval_instance or eval_instances(engine, cfg.instance)[0]
-    periodic = PeriodicEval(
-        cfg.eval_every,
-        cfg.library,
-        eval_on,
-        cfg.mode,
-        (engine.L, engine.W),
-        device=dev,
-    )
+    periodic = PeriodicEval.of_run(cfg, engine)
     stats = EpisodeStats()
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
     batch = T * B

@@ -10,27 +10,11 @@ import torch
 
 from ..checkpoints import save_checkpoint
 from ..nn import NetConfig
-from ..ores import load_instances
 from ..rollout import greedy_actor, greedy_eval
 from ..vector import PackEngine
-from .common import RunLog, plot_curve
+from .common import RunLog, eval_instances, plot_curve
 
-__all__ = ["finish_run", "eval_instances"]
-
-
-def eval_instances(engine: PackEngine, trained_on: str | None) -> list[str | None]:
-    """The instances to evaluate on: every instance of the library at the training bin size
-    (library 1: all eight), else the training instance (or the whole pool)."""
-    try:
-        insts = load_instances()
-    except Exception:  # a user library: no sample instances
-        insts = {}
-    same = [
-        i.id
-        for i in insts.values()
-        if i.library == engine.library.name and tuple(i.bin) == (engine.L, engine.W)
-    ]
-    return same or [trained_on]
+__all__ = ["finish_run"]
 
 
 def finish_run(
