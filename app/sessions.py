@@ -1,5 +1,5 @@
 """Sessions (one env + one policy) and games (a human board and an agent board on the same
-ore stream), held per client, capped and evicted when idle.
+ore stream); :mod:`app.session_store` holds them per client, capped and evicted.
 
 A session's state shows the *pending* decision: after every change the policy decides for the
 current ore, and a step without an action applies exactly that decision. So the
@@ -12,7 +12,6 @@ from __future__ import annotations
 import secrets
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -20,13 +19,14 @@ import numpy as np
 
 from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
-from orepack.nfm import landing_np
+from orepack.nfm import canonical_rotations, landing_np
 from orepack.ores import Library
 from orepack.policies import Decision, Policy
+from orepack.types import decode_action
 
-from .errors import Conflict, LabFull, NotFound
+from .errors import Conflict
 
-__all__ = ["Session", "Game", "SessionStore", "new_id"]
+__all__ = ["Session", "Game", "new_id"]
 
 
 def new_id() -> str:
@@ -63,8 +63,10 @@ def _ore_json(ore_id: str | None, m: np.ndarray | None) -> dict[str, Any] | None
         "id": ore_id,
         "rows": _rows(m),
         "area": int(np.asarray(m).sum()),
-        # numpy.rot90 is the convention (DESIGN.md); sent so pages need not re-implement it.
+        # numpy.rot90 is the convention (docs/lab.md); sent so pages need not re-implement it.
         "rotations": [_rows(np.rot90(m, k)) for k in range(4)],
+        # rotation k is played as canonical[k] (the duplicate-rotation rule of the mask)
+        "canonical": canonical_rotations(m).tolist(),
     }
 
 
@@ -127,14 +129,10 @@ class Session:
 
     def pending_cells(self) -> list[list[int]] | None:
         """Cells the pending decision would fill (for the highlight), or None."""
-        d, m = self.pending, self.info["ore_matrix"]
-        if d is None or m is None:
+        p = self.pending.placement if self.pending is not None else None
+        if p is None or not p.feasible:
             return None
-        k, y = divmod(int(d.action), self.W)
-        x = int(landing_np(self.obs["nfm"][k])[y])  # the NFM of the state shown
-        if x < 0:
-            return None
-        return (np.argwhere(np.rot90(m, k) > 0) + np.array([x, y])).tolist()
+        return [list(c) for c in p.cells]
 
     @property
     def W(self) -> int:
@@ -159,7 +157,7 @@ class Session:
         if self.done:
             raise Conflict("the episode is over; reset the session or start a new one")
         if not bool(self.info["action_mask"][a]):
-            k, y = divmod(a, self.W)
+            k, y = decode_action(a, self.W)
             raise Conflict(
                 f"forbidden move: ore {self.info['ore']!r} in rotation {k} does not fit in "
                 f"column {y} (masked); the board is unchanged"
@@ -184,15 +182,25 @@ class Session:
                 raise OrepackError(f"policy {self.policy_name!r} chose action {a}, out of range")
         else:
             a = self.check_action(action)
-        before, ore_id = self.obs["bin"], self.info["ore"]
+        ore_id = self.info["ore"]
         self.obs, _, term, trunc, self.info = self.env.step(a)
         self.steps += 1
         self.last_action = a
         self.last_valid = bool(self.info.get("valid", True))
-        # The cells that changed are where the ore went (no placement logic repeated here).
-        self.last_cells = np.argwhere((self.obs["bin"] > 0.5) & (before < 0.5)).tolist()
-        if self.last_cells:
-            self.placements.append({"ore": ore_id, "action": a, "cells": self.last_cells})
+        # the env reports the move it played (orepack.types.Placement): no rule repeated here
+        p = self.info.get("placement")
+        self.last_cells = [list(c) for c in p.cells] if p is not None else []
+        if p is not None:
+            self.placements.append(
+                {
+                    "ore": ore_id,
+                    "action": a,
+                    "rotation": p.rotation,
+                    "column": p.column,
+                    "row": p.row,
+                    "cells": self.last_cells,
+                }
+            )
         self.done = bool(term or trunc)
         self.pd_history.append(float(self.info["pd"]))
         self._decide()
@@ -219,7 +227,11 @@ class Session:
             "value": float(d.value) if d is not None and d.value is not None else None,
             "scores": _finite_or_none(d.scores) if d is not None else None,
             "action": int(d.action) if d is not None else None,
+            "placement": d.placement.to_json() if d is not None and d.placement else None,
             "pending_cells": self.pending_cells(),
+            # (4, W) landing row of every (rotation, column), -1 where the ore fits nowhere:
+            # with the ore's canonical rotations, pages preview any move without packing rules
+            "landing": landing_np(obs["nfm"]).tolist() if info["ore"] is not None else None,
             "decision_ms": round(self.decision_ms, 3)
             if d is not None and self.decision_ms
             else None,
@@ -298,102 +310,3 @@ class Game:
             "human": self.human.state(),
             "agent": self.agent.state(),
         }
-
-
-class SessionStore:
-    """Sessions and games by id, isolated per client, capped, evicted when idle.
-
-    Args:
-        max_total: most objects held at once; beyond it, creating one is refused (429)
-            after idle ones are evicted.
-        max_per_client: most objects one client holds; its least recently used is evicted.
-        idle_s: an object not used for this long is evicted.
-        on_evict: called with each evicted object (outside the lock).
-    """
-
-    def __init__(
-        self,
-        max_total: int,
-        max_per_client: int,
-        idle_s: float,
-        on_evict: Callable[[Any], None] | None = None,
-    ):
-        self.max_total = max_total
-        self.max_per_client = max_per_client
-        self.idle_s = idle_s
-        self.on_evict = on_evict
-        self._items: dict[str, Session | Game] = {}
-        self._lock = threading.Lock()
-        self.evicted = 0
-
-    def __len__(self) -> int:
-        return len(self._items)
-
-    def add(self, item: Session | Game) -> None:
-        """Hold a new session or game (evicting idle ones, and the client's oldest if it is at
-        its cap)."""
-        gone: list[Session | Game] = []
-        with self._lock:
-            gone += self._evict_idle_locked()
-            mine = sorted(
-                (v for v in self._items.values() if v.owner == item.owner),
-                key=lambda v: v.last_used,
-            )
-            while len(mine) >= self.max_per_client:
-                old = mine.pop(0)
-                gone.append(self._items.pop(old.id))
-            if len(self._items) >= self.max_total:
-                raise LabFull(
-                    f"the lab holds {len(self._items)} sessions (the most it keeps); "
-                    f"try again when idle ones expire ({self.idle_s:.0f} s)"
-                )
-            self._items[item.id] = item
-        self._notify(gone)
-
-    def get(self, id: str, owner: str, kind: type | None = None) -> Any:
-        """The object of this client with this id (404 for any other client's id: ids do not
-        leak between clients)."""
-        with self._lock:
-            item = self._items.get(id)
-            if (
-                item is None
-                or item.owner != owner
-                or (kind is not None and not isinstance(item, kind))
-            ):
-                what = "game" if kind is Game else "session"
-                raise NotFound(f"no {what} {id!r} (it may have expired after being idle)")
-            item.last_used = time.monotonic()
-            return item
-
-    def remove(self, id: str, owner: str) -> None:
-        with self._lock:
-            item = self._items.get(id)
-            if item is None or item.owner != owner:
-                raise NotFound(f"no session {id!r}")
-            del self._items[id]
-        if self.on_evict:
-            self.on_evict(item)
-
-    def evict_idle(self) -> int:
-        """Drop everything idle for longer than ``idle_s``; returns how many."""
-        with self._lock:
-            gone = self._evict_idle_locked()
-        self._notify(gone)
-        return len(gone)
-
-    def clear(self) -> None:
-        with self._lock:
-            gone = list(self._items.values())
-            self._items.clear()
-        self._notify(gone)
-
-    def _evict_idle_locked(self) -> list[Session | Game]:
-        now = time.monotonic()
-        old = [k for k, v in self._items.items() if now - v.last_used > self.idle_s]
-        return [self._items.pop(k) for k in old]
-
-    def _notify(self, gone: list[Session | Game]) -> None:
-        self.evicted += len(gone)
-        if self.on_evict:
-            for g in gone:
-                self.on_evict(g)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from fastapi import APIRouter, Query, Response
 
 from ..deps import ClientDep, LabDep, blocking, fast_json
-from ..schemas import SessionCreate, SessionOut, StepRequest
+from ..schemas import SessionCreate, SessionOut, StepRequest, error_responses
 from ..sessions import Session
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
@@ -17,7 +17,12 @@ def _out(s: Session, nfm: bool = True, status_code: int = 200) -> Response:
     return fast_json({"id": s.id, "state": s.state(nfm=nfm)}, status_code)
 
 
-@router.post("", status_code=201, response_model=None, responses={201: {"model": SessionOut}})
+@router.post(
+    "",
+    status_code=201,
+    response_model=None,
+    responses={201: {"model": SessionOut}} | error_responses(400, 404, 413, 422, 429),
+)
 async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) -> Response:
     """Start a session: ``{"id", "state"}``."""
 
@@ -28,10 +33,15 @@ async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) ->
         with s.lock:
             return _out(s, status_code=201)
 
-    return await blocking(lab, work)
+    size = lab.resolve(body.library, body.instance, body.bin)[2]
+    return await blocking(lab, work, bin_size=size)
 
 
-@router.get("/{session_id}", response_model=None, responses={200: {"model": SessionOut}})
+@router.get(
+    "/{session_id}",
+    response_model=None,
+    responses={200: {"model": SessionOut}} | error_responses(404, 422),
+)
 async def get_session(
     session_id: str, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
 ) -> Response:
@@ -41,10 +51,14 @@ async def get_session(
         with s.lock:
             return _out(s, nfm)
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=s.bin)
 
 
-@router.post("/{session_id}/step", response_model=None, responses={200: {"model": SessionOut}})
+@router.post(
+    "/{session_id}/step",
+    response_model=None,
+    responses={200: {"model": SessionOut}} | error_responses(400, 404, 409, 413, 422),
+)
 async def step_session(
     session_id: str, body: StepRequest, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
 ) -> Response:
@@ -57,10 +71,14 @@ async def step_session(
             s.step(body.action)
             return _out(s, nfm)
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=s.bin)
 
 
-@router.post("/{session_id}/reset", response_model=None, responses={200: {"model": SessionOut}})
+@router.post(
+    "/{session_id}/reset",
+    response_model=None,
+    responses={200: {"model": SessionOut}} | error_responses(400, 404, 413, 422),
+)
 async def reset_session(
     session_id: str,
     lab: LabDep,
@@ -74,10 +92,10 @@ async def reset_session(
             s.reset(seed)
             return _out(s)
 
-    return await blocking(lab, work)
+    return await blocking(lab, work, bin_size=s.bin)
 
 
-@router.delete("/{session_id}", status_code=204)
+@router.delete("/{session_id}", status_code=204, responses=error_responses(400, 404, 413, 422))
 def delete_session(session_id: str, lab: LabDep, client: ClientDep) -> Response:
     lab.sessions.get(session_id, client, Session)
     lab.sessions.remove(session_id, client)
