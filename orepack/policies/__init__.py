@@ -23,6 +23,8 @@ __all__ = [
     "HEURISTICS",
     "LEARNED",
     "POLICY_NAMES",
+    "SEARCH",
+    "AGENT",
 ]
 
 HEURISTICS: dict[str, Callable[..., Policy]] = {
@@ -33,7 +35,11 @@ HEURISTICS: dict[str, Callable[..., Policy]] = {
     "lookahead": Lookahead,
 }
 LEARNED = ("mwrl", "ppo")
-POLICY_NAMES: tuple[str, ...] = tuple(HEURISTICS) + LEARNED
+#: search baselines over after-states (orepack/policies/search.py); they need the pool
+SEARCH = ("lookahead-contact", "expectimax-contact")
+#: the after-state agent (orepack/agent/)
+AGENT = ("agent",)
+POLICY_NAMES: tuple[str, ...] = tuple(HEURISTICS) + SEARCH + LEARNED + AGENT
 
 
 def make_policy(
@@ -62,6 +68,14 @@ def make_policy(
     """
     if name in HEURISTICS:
         pol = HEURISTICS[name](reward=reward)
+    elif name in SEARCH:
+        from .search import POLICIES as _search
+
+        pol = _search[name](library=library, instance=instance, bin=bin, reward=reward)
+    elif name in AGENT:
+        from ..agent.policy import make_agent
+
+        pol = make_agent(library=library, instance=instance, bin=bin, mode=mode, notice=notice)
     elif name in LEARNED:
         from .learned import LearnedPolicy, default_checkpoint
 

@@ -1,0 +1,186 @@
+"""The ``agent`` policy: the after-state network behind the Policy protocol, with optional
+decision-time search.
+
+``make_agent(library, instance, bin, mode, search=0)`` loads the embedded checkpoint
+(``orepack/models/agent-library1.json``) or ``checkpoint=PATH``. One set of weights plays
+OP-1s and OP-2s (the "next ore known" inputs are zero in OP-1s) on any bin size.
+
+``search=N`` (N > 0): expectimax over the network's top-N candidates. For each candidate c,
+``Q(c) = area(c) + E_next[max_p (area(p) + V(after(c, p)))]``: in OP-2s the next ore is the
+known one; in OP-1s a chance node averages over the pool's ores (an ore that fits nowhere
+contributes ``V(after(c))``, it would be set aside). The next ore's placements p are its top
+``leaf_k`` (4) by edges in contact, ``V`` is the value head (the density still to come,
+with the ore after that unknown). The candidate with the largest Q is played.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..errors import OrepackError
+from ..nfm import landing_from_counts, landing_np, mask_from_landing, overlap_counts
+from ..ores import Library
+from ..policies.base import Decision
+from ..policies.search import pool_bank
+from .checkpoint import load_agent
+from .features import OreBank
+from .net import AfterStateNet, build_inputs
+
+__all__ = ["AgentPolicy", "make_agent", "DEFAULT_AGENT", "search_values"]
+
+DEFAULT_AGENT = Path(__file__).resolve().parent.parent / "models" / "agent-library1.json"
+
+
+def _segment_argmax(v: torch.Tensor, seg: torch.Tensor, n: int) -> torch.Tensor:
+    mx = torch.full((n,), -1e30, dtype=v.dtype).scatter_reduce(
+        0, seg, v, reduce="amax", include_self=True
+    )
+    hit = (v >= mx[seg]).nonzero()[:, 0]
+    out = torch.full((n,), -1, dtype=torch.long)
+    return out.scatter_reduce(0, seg[hit], hit, reduce="amin", include_self=False)
+
+
+def search_values(
+    net: AfterStateNet,
+    bank: OreBank,
+    after: torch.Tensor,
+    area: torch.Tensor,
+    value: torch.Tensor,
+    next_ore: int,
+    leaf_k: int = 4,
+) -> torch.Tensor:
+    """Q of candidates with after-states ``after (N, L, W)``, placed areas ``area (N,)`` (as a
+    share of the bin) and values ``value (N,)`` (density to come): expectimax over the next ore
+    (``next_ore`` >= 0: that one; -1: the pool, uniform), leaves scored by the value head."""
+    N, L, W = after.shape
+    ores = [next_ore] if next_ore >= 0 else list(bank.pool)
+    M = len(ores)
+    bins = after.repeat_interleave(M, dim=0)  # (N*M, L, W): candidate-major
+    j = torch.tensor(ores, dtype=torch.long).repeat(N)
+    counts = overlap_counts(bins, bank.kernels[j])
+    land = landing_from_counts(counts)
+    mask = mask_from_landing(land, bank.bank.unique[j])
+    inp = build_inputs(bins, bank, j, torch.full_like(j, -1), land, mask, leaf_k)
+    c = inp.cand
+    best = torch.zeros(N * M)
+    fits = c.count > 0
+    if len(c):
+        _, v = net(inp.maps, inp.feats, c.env, N * M)
+        q_leaf = inp.area + v / 10
+        pick = _segment_argmax(q_leaf, c.env, N * M)
+        ok = pick >= 0
+        best[ok] = q_leaf[pick[ok]]
+    rest = value.repeat_interleave(M)  # an ore that fits nowhere is set aside
+    best = torch.where(fits, best, rest)
+    return area + best.reshape(N, M).mean(dim=1)
+
+
+class AgentPolicy:
+    """The after-state agent playing by the Policy protocol.
+
+    Args:
+        net: the network; bank: the kernel bank of the pool the env draws from;
+        mode: ``"op1s"`` (the next ore is hidden from the network) or ``"op2s"``;
+        search: N > 0 for decision-time expectimax over the top-N candidates.
+    """
+
+    modes: tuple[str, ...] = ("op1s", "op2s")
+
+    def __init__(
+        self,
+        net: AfterStateNet,
+        bank: OreBank,
+        mode: str = "op1s",
+        search: int = 0,
+        leaf_k: int = 4,
+        name: str = "agent",
+    ):
+        if mode not in ("op1s", "op2s"):
+            raise OrepackError(f"mode must be op1s or op2s, not {mode!r}")
+        if search < 0:
+            raise OrepackError(f"search must be >= 0, not {search}")
+        self.net, self.bank, self.mode, self.search, self.leaf_k = net, bank, mode, search, leaf_k
+        self.name = name if not search else f"{name} (search {search})"
+        self.notes: list[str] = []
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
+        mask = np.asarray(obs["action_mask"]).astype(bool)
+        A = mask.shape[0]
+        probs = np.zeros(A)
+        scores = np.full(A, -np.inf)
+        if not mask.any():
+            return Decision(action=0, probabilities=probs, scores=scores)
+        with torch.inference_mode():
+            L, W = np.asarray(obs["bin"]).shape
+            bins = torch.as_tensor(np.asarray(obs["bin"], dtype=np.float32))[None]
+            landing = torch.from_numpy(landing_np(np.asarray(obs["nfm"])))[None]
+            ore = torch.tensor([self.bank.index(info["ore_matrix"])])
+            nm = info.get("next_ore_matrix") if self.mode == "op2s" else None
+            nxt = torch.tensor([self.bank.index(nm) if nm is not None else -1])
+            inp = build_inputs(
+                bins, self.bank, ore, nxt, landing, torch.from_numpy(mask)[None], self.net.cfg.top_k
+            )
+            c = inp.cand
+            logits, value = self.net(inp.maps, inp.feats, c.env, 1)
+            p = torch.softmax(logits, dim=0)
+            act = c.action.numpy()
+            probs[act] = p.numpy()
+            scores[act] = logits.numpy()
+            best = int(torch.argmax(logits))
+            extra: dict[str, Any] = {}
+            if self.search and len(c) > 1:
+                top = torch.topk(logits, min(self.search, len(c))).indices
+                q = search_values(
+                    self.net,
+                    self.bank,
+                    c.after[top],
+                    inp.area[top],
+                    value[top] / 10,
+                    int(nxt[0]),
+                    self.leaf_k,
+                )
+                best = int(top[int(torch.argmax(q))])
+                extra["search_q"] = {
+                    int(c.action[t]): float(v) for t, v in zip(top, q, strict=True)
+                }
+            pd_now = float(bins.sum()) / (L * W)
+            v = pd_now + float(inp.area[best]) + float(value[best]) / 10
+        return Decision(
+            action=int(act[best]), probabilities=probs, value=v, scores=scores, extra=extra
+        )
+
+
+def make_agent(
+    library: str | Library | None = None,
+    instance: str | None = None,
+    bin: tuple[int, int] | None = None,
+    mode: str = "op1s",
+    search: int = 0,
+    checkpoint: str | Path | None = None,
+    notice=None,
+) -> AgentPolicy:
+    """The agent for a library/instance (its pool feeds the OP-1s chance terms).
+
+    Raises:
+        OrepackError: no embedded agent (with the command that trains one), a bad checkpoint.
+    """
+    path = Path(checkpoint) if checkpoint else DEFAULT_AGENT
+    if checkpoint is None and not path.exists():
+        raise OrepackError(
+            f"no embedded agent at {path}; train one with: orepack train --algo agent --out runs/agent"
+        )
+    net, meta = load_agent(path)
+    pol = AgentPolicy(net, pool_bank(library, instance), mode=mode, search=search)
+    tb = meta.get("env", {}).get("bin")
+    if bin is not None and tb and list(bin) != list(tb):
+        pol.notes.append(f"agent was trained on {tb[0]}x{tb[1]} bins, playing {bin[0]}x{bin[1]}")
+    if notice:
+        notice(f"agent: {path.stem} (trained on {meta.get('env', {}).get('library')} {tb})")
+    return pol

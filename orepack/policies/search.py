@@ -1,0 +1,110 @@
+"""Search baselines over the bin *after* each placement: lookahead-contact and
+expectimax-contact.
+
+* **lookahead-contact** (OP-2s): score of a candidate = edges of the current ore in contact
+  now + the best edges in contact of the known next ore over its placements on the after-state
+  (0 when it fits nowhere there).
+* **expectimax-contact** (OP-1s, plays OP-2s too by ignoring the next ore): the same with the
+  next ore's term averaged over the pool's ores (each equally likely to come next, as the env
+  draws them; an ore that fits nowhere on the after-state counts 0), over the top 12
+  candidates by edges in contact now (the others are not considered).
+
+Ties are broken bottom-left (deepest row, then leftmost column, then lowest rotation), as in
+the other heuristics. All candidates are scored at once (:mod:`orepack.agent.features`): the
+after-states are one batch, the next ores' landing rows and contacts are 2-D correlations of
+that batch. Both need the pool, so they are built with the library and instance they play.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..agent.features import OreBank, expand, next_ore_terms
+from ..nfm import landing_np
+from ..ores import Library, resolve_instance
+from .base import Decision
+
+__all__ = ["LookaheadContact", "ExpectimaxContact", "POLICIES", "pool_bank"]
+
+
+def pool_bank(library: str | Library | None, instance: str | None) -> OreBank:
+    """The kernel bank of the pool that ``instance`` (or the whole library) draws from."""
+    _, pool, _, _ = resolve_instance(library or "library1", instance)
+    return OreBank([o.matrix for o in pool])
+
+
+class _ContactSearch:
+    name = "contact-search"
+    modes: tuple[str, ...] = ("op1s", "op2s")
+    top_k: int | None = None
+
+    def __init__(
+        self,
+        library: str | Library | None = None,
+        instance: str | None = None,
+        bin: tuple[int, int] | None = None,
+        reward: Any = None,
+        top_k: int | None = None,
+    ):
+        self.bank = pool_bank(library, instance)
+        if top_k is not None:
+            self.top_k = top_k
+
+    def reset(self, seed: int | None = None) -> None:
+        pass
+
+    def next_term(self, after: torch.Tensor, info: dict[str, Any]) -> torch.Tensor:
+        raise NotImplementedError
+
+    def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
+        mask = np.asarray(obs["action_mask"]).astype(bool)
+        W = mask.shape[0] // 4
+        scores = np.full(mask.shape, -np.inf)
+        if not mask.any():
+            return Decision(action=0, scores=scores)
+        with torch.inference_mode():
+            bins = torch.as_tensor(np.asarray(obs["bin"], dtype=np.float32))[None]
+            landing = torch.from_numpy(landing_np(np.asarray(obs["nfm"])))[None]
+            ore = torch.tensor([self.bank.index(info["ore_matrix"])])
+            c = expand(bins, self.bank, ore, landing, torch.from_numpy(mask)[None], self.top_k)
+            total = c.edges + self.next_term(c.after, info)
+            tie = c.bl.double() / float(4 * W * bins.shape[1] + 1)
+        s = total.double().numpy() + 1e-6 * tie.numpy()
+        scores[c.action.numpy()] = s
+        return Decision(action=int(c.action[int(np.argmax(s))]), scores=scores)
+
+
+class LookaheadContact(_ContactSearch):
+    """OP-2s: edges in contact now + the best edges of the known next ore on the after-state."""
+
+    name = "lookahead-contact"
+    modes = ("op2s",)
+
+    def next_term(self, after, info):
+        nxt = info.get("next_ore_matrix")
+        if nxt is None:
+            return torch.zeros(after.shape[0])
+        j = self.bank.index(nxt)
+        best, _, _ = next_ore_terms(
+            after, self.bank.kernels[j], self.bank.edges[j], self.bank.bank.unique[j][None]
+        )
+        return best[:, 0]
+
+
+class ExpectimaxContact(_ContactSearch):
+    """OP-1s: edges in contact now + the pool average of the next ore's best edges on the
+    after-state, over the top 12 candidates by edges now."""
+
+    name = "expectimax-contact"
+    top_k = 12
+
+    def next_term(self, after, info):
+        b = self.bank
+        best, _, _ = next_ore_terms(after, b.pool_kernels, b.pool_edges, b.pool_unique)
+        return best.mean(dim=1)
+
+
+POLICIES = {"lookahead-contact": LookaheadContact, "expectimax-contact": ExpectimaxContact}
