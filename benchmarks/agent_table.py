@@ -33,20 +33,29 @@ from orepack.ores import load_instances  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
 
 
-def parse_spec(spec: str) -> tuple[str, str, int]:
+def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
+    """``NAME@MODE[:key=value,...]`` -> (name, mode, options); options: ``search=N``,
+    ``ckpt=PATH`` (an agent checkpoint instead of the embedded one)."""
     name, _, rest = spec.partition("@")
     mode, _, opt = (rest or "op1s").partition(":")
-    search = int(opt.split("=", 1)[1]) if opt.startswith("search=") else 0
-    return name, mode, search
+    opts = dict(kv.split("=", 1) for kv in opt.split(",") if "=" in kv)
+    return name, mode, opts
 
 
 def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: int, seed: int):
-    name, mode, search = parse_spec(spec)
+    name, mode, opts = parse_spec(spec)
     env_bin = tuple(int(v) for v in bin_.split("x")) if bin_ else None
     if name == "agent":
         from orepack.agent.policy import make_agent
 
-        pol = make_agent(library=library, instance=instance, bin=env_bin, mode=mode, search=search)
+        pol = make_agent(
+            library=library,
+            instance=instance,
+            bin=env_bin,
+            mode=mode,
+            search=int(opts.get("search", 0)),
+            checkpoint=opts.get("ckpt"),
+        )
     else:
         pol = make_policy(name, library=library, mode=mode, bin=env_bin, instance=instance)
     return evaluate(pol, library, instance, bin_, mode, episodes, seed)
@@ -65,13 +74,24 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         default=["lookahead-contact@op2s", "expectimax-contact@op1s", "agent@op1s", "agent@op2s"],
     )
-    ap.add_argument("--cache", default=str(ROOT / "runs" / "agent_table" / "cache.json"))
+    ap.add_argument(
+        "--cache",
+        default=str(ROOT / "runs" / "agent_table" / "cache.json"),
+        help="results are written here and read from every *.json beside it",
+    )
     ap.add_argument("--json", default=None, help="also write the table as JSON here")
+    ap.add_argument("--no-table", action="store_true", help="only run (and cache) the episodes")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     insts = a.instances or [i.id for i in load_instances().values() if i.library == a.library]
     cache_p = Path(a.cache)
-    cache = json.loads(cache_p.read_text()) if cache_p.exists() else {}
+    cache = {}
+    for f in sorted(cache_p.parent.glob("*.json")) if cache_p.parent.exists() else []:
+        try:
+            cache.update(json.loads(f.read_text()))
+        except (json.JSONDecodeError, OSError):
+            continue
+    mine = json.loads(cache_p.read_text()) if cache_p.exists() else {}
     specs = [a.baseline] + [p for p in a.policies if p != a.baseline]
     res: dict[tuple[str, str], dict] = {}
     for inst in insts:
@@ -80,18 +100,20 @@ def main(argv: list[str] | None = None) -> int:
             if key not in cache:
                 t = time.time()
                 r = run_one(spec, a.library, inst, a.bin, a.episodes, a.seed)
-                cache[key] = {
+                cache[key] = mine[key] = {
                     "pd": r["pd"],
                     "ms": r["decision_ms_median"],
                     "dangerous_rate": r["dangerous_rate"],
                 }
                 cache_p.parent.mkdir(parents=True, exist_ok=True)
-                cache_p.write_text(json.dumps(cache))
+                cache_p.write_text(json.dumps(mine))
                 print(
                     f"  {spec} {inst}: {np.mean(r['pd']):.4f} ({time.time() - t:.0f} s)",
                     file=sys.stderr,
                 )
             res[(spec, inst)] = cache[key]
+    if a.no_table:
+        return 0
     base = a.baseline
     head = ["instance", base] + [f"{p} (diff ± CI)" for p in specs[1:]]
     print(

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import KernelBank, overlap_counts, place_batched
+from ..nfm import KernelBank, place_batched
 from ..reward import placement_terms
 
 __all__ = ["OreBank", "Candidates", "expand", "contact_maps", "next_ore_terms", "bl_key"]
@@ -61,15 +61,22 @@ class OreBank:
 
     def _build(self) -> None:
         self.bank = KernelBank.build(self._mats)
-        s = self.bank.size
         n = len(self._mats)
         self.kernels = self.bank.kernels  # (N, 4, s, s)
         self.edges = self.bank.edges  # (N, 4, s+2, s+2)
-        p = torch.tensor(self.pool, dtype=torch.long)
-        self.pool_kernels = self.kernels[p].reshape(-1, s, s)
-        self.pool_edges = self.edges[p].reshape(-1, s + 2, s + 2)
-        self.pool_unique = self.bank.unique[p]
+        self.pool_kernels, self.pool_owner = self.rotations(self.pool)
         self.n = n
+
+    def rotations(self, ores: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """The distinct rotations of ``ores`` ``(K, s, s)`` and the position in ``ores`` of
+        the ore each belongs to ``(K,)``."""
+        pos, kern = [], []
+        for i, j in enumerate(ores):
+            for k in range(4):
+                if bool(self.bank.unique[j, k]):
+                    pos.append(i)
+                    kern.append(self.kernels[j, k])
+        return torch.stack(kern), torch.tensor(pos, dtype=torch.long)
 
     def index(self, m: np.ndarray) -> int:
         """Index of an ore matrix in the bank (added, and the bank rebuilt, if unknown)."""
@@ -179,66 +186,94 @@ def expand(
     )
 
 
+_FFT_CACHE: dict[tuple, torch.Tensor] = {}
+
+
+def _fft_size(n: int) -> int:
+    """The smallest m >= n whose prime factors are 2, 3 and 5 (fast FFT sizes)."""
+    m = n
+    while True:
+        r = m
+        for p in (2, 3, 5):
+            while r % p == 0:
+                r //= p
+        if r == 1:
+            return m
+        m += 1
+
+
+def correlate(planes: torch.Tensor, kernels: torch.Tensor, L: int, W: int) -> torch.Tensor:
+    """``(P, 1, L+s-1, W+s-1)`` planes correlated with ``(K, s, s)`` kernels -> ``(P, K, L, W)``.
+
+    A direct 2-D convolution for small kernels; for kernels of 8x8 and more (library 2's ores
+    are up to 20x20) through real FFTs of the padded plane, the kernels' transforms cached
+    (several times faster; float32 error far below the 0.5 that decides "fits").
+    """
+    s = kernels.shape[-1]
+    if s < 8:
+        return F.conv2d(planes, kernels[:, None])
+    Hp, Wp = (_fft_size(n) for n in planes.shape[-2:])
+    key = (kernels.data_ptr(), tuple(kernels.shape), Hp, Wp)
+    kf = _FFT_CACHE.get(key)
+    if kf is None:
+        if len(_FFT_CACHE) > 64:
+            _FFT_CACHE.clear()
+        kf = _FFT_CACHE[key] = torch.fft.rfft2(kernels, s=(Hp, Wp)).conj()
+    pf = torch.fft.rfft2(planes[:, 0], s=(Hp, Wp))  # zero-padded: no wrap-around below L, W
+    out = torch.fft.irfft2(pf[:, None] * kf[None], s=(Hp, Wp))
+    return out[:, :, :L, :W]
+
+
 def next_ore_terms(
     after: torch.Tensor,
     kernels: torch.Tensor,
-    edges: torch.Tensor,
-    unique: torch.Tensor,
+    owner: torch.Tensor,
+    n: int,
     chunk: int = 256,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Best contact of each of N possible next ores on each after-state.
+    """Best contact of each of n possible next ores on each after-state.
 
     Args:
         after: ``(C, L, W)`` after-states.
-        kernels: ``(4N, s, s)`` rotations of the N next ores (shared by every after-state), or
-            ``(C, 4, s, s)`` one next ore per after-state (N = 1).
-        edges: the matching edge kernels, ``(4N, s+2, s+2)`` or ``(C, 4, s+2, s+2)``.
-        unique: ``(N, 4)`` or ``(C, 4)`` bool: rotation differs from the earlier ones.
+        kernels: ``(K, s, s)`` the distinct rotations of the n next ores (shared by every
+            after-state); owner: ``(K,)`` long, the ore (0..n-1) of each rotation.
 
     Returns:
-        ``best (C, N)`` edges of the best landing-row placement (0 when it fits nowhere),
-        ``fits (C, N)`` bool, and ``fitmap (C, L, W)``: the share of the next ores' unique
-        rotations that fit with their corner at each cell.
+        ``best (C, n)`` edges in contact of the best landing-row placement (0 when it fits
+        nowhere), ``fits (C, n)`` bool, and ``fitmap (C, L, W)``: the share of the K rotations
+        that fit with their corner at each cell.
+
+    The edges in contact of a feasible placement are the sum, over the ore's cells, of each
+    cell's occupied (or wall) 4-neighbours (a neighbour inside the ore is free in the bin), so
+    one correlation with the ore's own kernel gives them: the same pass as the overlap counts,
+    on a second input plane.
     """
     C, L, W = after.shape
-    per_cand = kernels.dim() == 4
+    K, s = kernels.shape[0], kernels.shape[-1]
     if C == 0:
-        n = 1 if per_cand else kernels.shape[0] // 4
         z = torch.zeros(0, n)
         return z, z.bool(), torch.zeros(0, L, W)
+    cross = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
+    rows = torch.arange(L).view(L, 1)
+    w = kernels[:, None].float()
     outs = []
     for i in range(0, C, chunk):
-        a = after[i : i + chunk]
+        a = after[i : i + chunk].float()[:, None]
         c = a.shape[0]
-        if per_cand:
-            counts = overlap_counts(a, kernels[i : i + chunk], exact=False)  # (c, 4, L, W)
-            wall = F.pad(a.float(), (1, edges.shape[-1] - 1, 1, edges.shape[-1] - 1), value=1.0)
-            s2 = edges.shape[-1]
-            cm = F.conv2d(
-                wall.reshape(1, c, L + s2, W + s2),
-                edges[i : i + chunk].reshape(c * 4, 1, s2, s2),
-                groups=c,
-            ).reshape(c, 4, L + 1, W + 1)[:, :, :L, :W]
-            uq = unique[i : i + chunk][:, None, :]  # (c, 1, 4)
-        else:
-            counts = overlap_counts(a, kernels, shared=True, exact=False)  # (c, 4N, L, W)
-            cm = contact_maps(a, edges)
-            uq = unique[None]  # (1, N, 4)
-        fit = counts < 0.5
-        rows = torch.arange(L).view(L, 1)
-        land = torch.where(fit, rows, -1).amax(dim=-2)  # (c, 4N, W)
-        e = cm.gather(2, land.clamp(min=0)[:, :, None, :]).squeeze(2)  # (c, 4N, W)
-        n = land.shape[1] // 4
-        land = land.reshape(c, n, 4, W)
-        ok = (land >= 0) & uq[..., None]
-        e = torch.where(ok, e.reshape(c, n, 4, W), torch.full_like(e.reshape(c, n, 4, W), -1.0))
-        best = e.amax(dim=(2, 3))
-        fits = ok.any(dim=3).any(dim=2)
-        best = torch.where(fits, best, torch.zeros_like(best))
-        u = uq[..., None, None]  # (c or 1, n, 4, 1, 1)
-        okmap = (fit.reshape(c, n, 4, L, W) & u).float().sum(dim=(1, 2))
-        fitmap = okmap / u.float().sum(dim=(1, 2)).clamp(min=1)
-        outs.append((best, fits, fitmap))
+        occn = F.conv2d(F.pad(a, (1, 1, 1, 1), value=1.0), cross)
+        planes = torch.cat(
+            [F.pad(a, (0, s - 1, 0, s - 1), value=1.0), F.pad(occn, (0, s - 1, 0, s - 1))], dim=0
+        )
+        out = correlate(planes, w[:, 0], L, W)  # (2c, K, L, W)
+        fit = out[:c] < 0.5
+        land = torch.where(fit, rows, -1).amax(dim=-2)  # (c, K, W)
+        e = out[c:].gather(2, land.clamp(min=0)[:, :, None, :]).squeeze(2)
+        e = torch.where(land >= 0, e, torch.full_like(e, -1.0)).amax(dim=2)  # (c, K)
+        best = torch.full((c, n), -1.0).scatter_reduce(
+            1, owner[None].expand(c, K), e, reduce="amax", include_self=True
+        )
+        fits = best >= 0
+        outs.append((best.clamp(min=0).round(), fits, fit.float().sum(dim=1) / K))
     return (
         torch.cat([o[0] for o in outs]),
         torch.cat([o[1] for o in outs]),

@@ -89,19 +89,18 @@ def build_inputs(
     B, L, W = bins.shape
     c = expand(bins, bank, ore, landing, mask, top_k)
     C = len(c)
-    best, fits, fmap = next_ore_terms(c.after, bank.pool_kernels, bank.pool_edges, bank.pool_unique)
+    best, fits, fmap = next_ore_terms(c.after, bank.pool_kernels, bank.pool_owner, len(bank.pool))
     pool_best = best.mean(dim=1) if C else torch.zeros(0)
     pool_fit = fits.float().mean(dim=1) if C else torch.zeros(0)
-    known = nxt[c.env] >= 0
+    nxt_c = nxt[c.env]
+    known = nxt_c >= 0
     kbest = torch.zeros(C)
     kfit = torch.zeros(C)
     kmap = torch.zeros(C, L, W)
-    if known.any():
-        ki = known.nonzero()[:, 0]
-        j = nxt[c.env[ki]]
-        kb, kf, km = next_ore_terms(
-            c.after[ki], bank.kernels[j], bank.edges[j], bank.bank.unique[j]
-        )
+    for j in torch.unique(nxt_c[known]).tolist():
+        ki = (nxt_c == j).nonzero()[:, 0]
+        kern, owner = bank.rotations([j])
+        kb, kf, km = next_ore_terms(c.after[ki], kern, owner, 1)
         kbest[ki], kfit[ki], kmap[ki] = kb[:, 0], kf[:, 0].float(), km
     kn = known.float()
     score = c.edges + torch.where(known, kbest, pool_best)

@@ -87,10 +87,8 @@ class LookaheadContact(_ContactSearch):
         nxt = info.get("next_ore_matrix")
         if nxt is None:
             return torch.zeros(after.shape[0])
-        j = self.bank.index(nxt)
-        best, _, _ = next_ore_terms(
-            after, self.bank.kernels[j], self.bank.edges[j], self.bank.bank.unique[j][None]
-        )
+        kern, owner = self.bank.rotations([self.bank.index(nxt)])
+        best, _, _ = next_ore_terms(after, kern, owner, 1)
         return best[:, 0]
 
 
@@ -103,7 +101,7 @@ class ExpectimaxContact(_ContactSearch):
 
     def next_term(self, after, info):
         b = self.bank
-        best, _, _ = next_ore_terms(after, b.pool_kernels, b.pool_edges, b.pool_unique)
+        best, _, _ = next_ore_terms(after, b.pool_kernels, b.pool_owner, len(b.pool))
         return best.mean(dim=1)
 
 
