@@ -24,7 +24,7 @@ import torch
 from ..errors import OrepackError
 from ..nfm import landing_from_counts, landing_np, mask_from_landing, overlap_counts
 from ..ores import Library
-from ..policies.base import Decision
+from ..policies.base import Decision, decision
 from ..policies.search import pool_bank
 from .checkpoint import load_agent
 from .features import OreBank
@@ -152,8 +152,8 @@ class AgentPolicy:
                 }
             pd_now = float(bins.sum()) / (L * W)
             v = pd_now + float(inp.area[best]) + float(value[best]) / 10
-        return Decision(
-            action=int(act[best]), probabilities=probs, value=v, scores=scores, extra=extra
+        return decision(
+            obs, info, int(act[best]), probabilities=probs, value=v, scores=scores, extra=extra
         )
 
 

@@ -25,7 +25,7 @@ import torch
 from ..agent.features import OreBank, expand, next_ore_terms
 from ..nfm import landing_np
 from ..ores import Library, resolve_instance
-from .base import Decision
+from .base import Decision, decision
 
 __all__ = ["LookaheadContact", "ExpectimaxContact", "POLICIES", "pool_bank"]
 
@@ -64,7 +64,7 @@ class _ContactSearch:
         W = mask.shape[0] // 4
         scores = np.full(mask.shape, -np.inf)
         if not mask.any():
-            return Decision(action=0, scores=scores)
+            return Decision(action=0, scores=scores)  # no current ore: nothing to place
         with torch.inference_mode():
             bins = torch.as_tensor(np.asarray(obs["bin"], dtype=np.float32))[None]
             landing = torch.from_numpy(landing_np(np.asarray(obs["nfm"])))[None]
@@ -74,7 +74,7 @@ class _ContactSearch:
             tie = c.bl.double() / float(4 * W * bins.shape[1] + 1)
         s = total.double().numpy() + 1e-6 * tie.numpy()
         scores[c.action.numpy()] = s
-        return Decision(action=int(c.action[int(np.argmax(s))]), scores=scores)
+        return decision(obs, info, int(c.action[int(np.argmax(s))]), scores=scores)
 
 
 class LookaheadContact(_ContactSearch):
