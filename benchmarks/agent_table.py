@@ -93,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
             continue
     mine = json.loads(cache_p.read_text()) if cache_p.exists() else {}
     specs = [a.baseline] + [p for p in a.policies if p != a.baseline]
+    if a.no_table:  # run only what was asked (the baseline may be run by another process)
+        specs = list(a.policies)
     res: dict[tuple[str, str], dict] = {}
     for inst in insts:
         for spec in specs:
