@@ -34,6 +34,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
         episodes=a.episodes,
         seed=a.seed,
         notice=lambda m: print(m, file=sys.stderr),
+        search=a.search,
     )
     if sys.stderr.isatty():  # a progress bar for people, nothing for scripts
         from rich.progress import Progress
@@ -48,6 +49,10 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def _cmd_train(a: argparse.Namespace) -> int:
+    if a.algo == "agent":
+        from .agent.train import cli_train_agent
+
+        return cli_train_agent(a)
     from .train import cli_train
 
     return cli_train(a)
@@ -111,10 +116,15 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--episodes", type=_positive, default=100)
     sp.add_argument("--seed", type=int, default=0)
     sp.add_argument("--json", action="store_true")
+    sp.add_argument(
+        "--search", type=int, default=0, help="agent only: decision-time search over the top N"
+    )
 
     sp = add("train", _cmd_train, "Train a learner and write a checkpoint.")
     sp.add_argument(
-        "--algo", required=True, choices=["mwrl", "ppo", "dqn", "ddqn", "dueling", "qlearning"]
+        "--algo",
+        required=True,
+        choices=["mwrl", "ppo", "dqn", "ddqn", "dueling", "qlearning", "agent"],
     )
     sp.add_argument("--mode", choices=["op1s", "op2s"], required=True)
     sp.add_argument("--library", required=True)

@@ -49,6 +49,7 @@ def evaluate(
     seed: int = 0,
     notice: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    search: int = 0,
 ) -> dict:
     """Mean packing density and friends of ``policy`` over ``episodes`` seeded episodes.
 
@@ -74,6 +75,7 @@ def evaluate(
             bin=env.bin_size,
             notice=notice,
             instance=env.engine.instance,
+            search=search,
         )
     )
     runs = []

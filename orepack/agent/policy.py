@@ -174,7 +174,7 @@ def make_agent(
     path = Path(checkpoint) if checkpoint else DEFAULT_AGENT
     if checkpoint is None and not path.exists():
         raise OrepackError(
-            f"no embedded agent at {path}; train one with: orepack train --algo agent --out runs/agent"
+            f"no embedded agent at {path}; train one with: orepack train --algo agent --mode op1s --library library1 --steps 9600 --out runs/agent"
         )
     net, meta = load_agent(path)
     pol = AgentPolicy(net, pool_bank(library, instance), mode=mode, search=search)

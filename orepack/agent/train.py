@@ -251,6 +251,35 @@ def train_agent(
     return {"net": net, "meta": meta, "paths": paths, "log": history}
 
 
+def cli_train_agent(args) -> int:
+    """``orepack train --algo agent --library L [--instance I] [--bin LxW] --steps N --seed S
+    --out DIR [--init CKPT]``: the default recipe (:class:`AgentTrainConfig`) with the env
+    steps spread over its rounds (``--mode`` is ignored: one agent plays both modes);
+    writes ``DIR/agent-LIBRARY.json`` + ``.safetensors``."""
+    torch.set_num_threads(1)
+    insts = (args.instance,) if args.instance else None
+    base = AgentTrainConfig()
+    n_inst = (
+        len(insts)
+        if insts
+        else len(
+            [i for i in load_instances().values() if i.library == load_library(args.library).name]
+        )
+    )
+    per_round = max(1, args.steps // (base.rounds * n_inst * base.envs_per_instance))
+    kw = {"library": args.library, "instances": insts, "seed": args.seed}
+    kw["steps_per_round"] = per_round
+    if args.bin:
+        kw["bin"] = tuple(int(v) for v in str(args.bin).lower().split("x"))
+    cfg = AgentTrainConfig(**kw)
+    out = Path(args.out) / f"agent-{load_library(args.library).name}"
+    r = train_agent(cfg, out=out, init=args.init, log=lambda s: print(s, flush=True))
+    print(f"trained agent for {r['meta']['steps']} steps in {r['meta']['wall_time_s']:.0f} s")
+    for p in r["paths"]:
+        print(f"  wrote {p}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m orepack.agent.train --out runs/agent/NAME [--seed S] [--rounds R] ...``"""
     import argparse

@@ -51,6 +51,7 @@ def make_policy(
     reward: RewardConfig | None = None,
     notice: Callable[[str], None] | None = None,
     instance: str | None = None,
+    search: int = 0,
 ) -> Policy:
     """Build a policy by name (``POLICY_NAMES``) or from a checkpoint path.
 
@@ -63,10 +64,13 @@ def make_policy(
         reward: Eq. 7 weights for the reward-based heuristics.
         notice: called with a one-line note (for example which default model was chosen).
         instance: the instance played (the full-information baselines plan for its pool).
+        search: decision-time search over the top-N candidates (the ``agent`` only).
 
     Raises:
         OrepackError: unknown name, unusable checkpoint, or a mode the policy cannot play.
     """
+    if search and name not in AGENT:
+        raise OrepackError(f"--search is for the policy 'agent', not {name!r}")
     if name in HEURISTICS:
         pol = HEURISTICS[name](reward=reward)
     elif name in SEARCH:
@@ -76,7 +80,9 @@ def make_policy(
     elif name in AGENT:
         from ..agent.policy import make_agent
 
-        pol = make_agent(library=library, instance=instance, bin=bin, mode=mode, notice=notice)
+        pol = make_agent(
+            library=library, instance=instance, bin=bin, mode=mode, search=search, notice=notice
+        )
     elif name in LEARNED:
         from .learned import LearnedPolicy, default_checkpoint
 
