@@ -96,10 +96,26 @@ def main(argv: list[str] | None = None) -> int:
     if a.no_table:  # run only what was asked (the baseline may be run by another process)
         specs = list(a.policies)
     res: dict[tuple[str, str], dict] = {}
+    def cached(spec: str, inst: str) -> dict | None:
+        """The result for these episodes, or the first ``episodes`` of a longer cached run
+        from the same seed (the same ore streams)."""
+        key = f"{spec}|{a.library}|{inst}|{a.bin}|{a.episodes}|{a.seed}"
+        if key in cache:
+            return cache[key]
+        for k, v in cache.items():
+            sp, lib, ins, b, n, sd = k.rsplit("|", 5)
+            if (sp, lib, ins, b, sd) == (spec, a.library, inst, str(a.bin), str(a.seed)):
+                if int(n) >= a.episodes:
+                    return {**v, "pd": v["pd"][: a.episodes]}
+        return None
+
     for inst in insts:
         for spec in specs:
             key = f"{spec}|{a.library}|{inst}|{a.bin}|{a.episodes}|{a.seed}"
-            if key not in cache:
+            hit = cached(spec, inst)
+            if hit is not None:
+                cache[key] = hit
+            else:
                 t = time.time()
                 r = run_one(spec, a.library, inst, a.bin, a.episodes, a.seed)
                 cache[key] = mine[key] = {

@@ -46,13 +46,13 @@ class AgentTrainConfig:
     """bins stepped together per instance"""
     rounds: int = 6
     """DAgger rounds (round 0 follows the expert)"""
-    steps_per_round: int = 120
+    steps_per_round: int = 50
     """engine steps per round (each steps every bin of every instance)"""
     beta: float = 0.3
     """per-step probability of executing the expert's action in rounds > 0"""
     p_known: float = 0.5
     """probability that a state shows the next ore (OP-2s) instead of hiding it (OP-1s)"""
-    epochs: int = 3
+    epochs: int = 2
     """passes over the buffer after each round"""
     batch: int = 64
     """states per minibatch"""

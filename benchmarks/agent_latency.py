@@ -1,0 +1,87 @@
+"""Decision latency of the agent and the search baselines (batch 1, one torch thread).
+
+States come from seeded greedy-contact episodes; each policy decides on the same states.
+Reported: the median and p95 of the wall time and the median of the thread's CPU time
+(``time.thread_time``), since on a shared machine the wall time includes waiting for a core.
+
+    .venv/bin/python benchmarks/agent_latency.py --states 60
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from orepack.env import OrePackEnv  # noqa: E402
+from orepack.policies import make_policy  # noqa: E402
+
+CASES = [
+    ("library1", "S-10-1", None),
+    ("library1", "S-20-1", None),
+    ("library2", "E2", None),
+]
+
+
+def states(library, instance, bin_, mode, n, seed=0):
+    env = OrePackEnv(library, instance, bin=bin_, mode=mode)
+    gc = make_policy("greedy-contact", library=library, mode=mode, instance=instance)
+    out = []
+    s = seed
+    while len(out) < n:
+        obs, info = env.reset(seed=s)
+        done = False
+        while not done and len(out) < n:
+            out.append((obs, info))
+            obs, _, term, trunc, info = env.step(gc.decide(obs, info).action)
+            done = term or trunc
+        s += 1
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--states", type=int, default=60)
+    ap.add_argument("--search", type=int, nargs="*", default=[0, 4])
+    ap.add_argument("--checkpoint", default=None)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    print("| bin | instance | mode | policy | wall median / p95 ms | CPU median ms |")
+    print("|---|---|---|---|---|---|")
+    for lib, inst, b in CASES:
+        for mode in ("op1s", "op2s"):
+            sts = states(lib, inst, b, mode, a.states)
+            pols = [("expectimax-contact" if mode == "op1s" else "lookahead-contact", None)]
+            pols += [("agent", s) for s in a.search]
+            for name, s in pols:
+                if name == "agent":
+                    from orepack.agent.policy import make_agent
+
+                    pol = make_agent(lib, inst, mode=mode, search=s, checkpoint=a.checkpoint)
+                else:
+                    pol = make_policy(name, library=lib, mode=mode, instance=inst)
+                pol.decide(*sts[0])  # warm caches
+                wall, cpu = [], []
+                for obs, info in sts:
+                    t, c = time.perf_counter(), time.thread_time()
+                    pol.decide(obs, info)
+                    cpu.append((time.thread_time() - c) * 1e3)
+                    wall.append((time.perf_counter() - t) * 1e3)
+                L, W = sts[0][0]["bin"].shape
+                label = name if name != "agent" else f"agent search={s}"
+                print(
+                    f"| {L}x{W} | {inst} | {mode} | {label} | {np.median(wall):.1f} / "
+                    f"{np.percentile(wall, 95):.1f} | {np.median(cpu):.1f} |",
+                    flush=True,
+                )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
