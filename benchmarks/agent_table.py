@@ -96,6 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.no_table:  # run only what was asked (the baseline may be run by another process)
         specs = list(a.policies)
     res: dict[tuple[str, str], dict] = {}
+
     def cached(spec: str, inst: str) -> dict | None:
         """The result for these episodes, or the first ``episodes`` of a longer cached run
         from the same seed (the same ore streams)."""
