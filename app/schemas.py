@@ -118,6 +118,8 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
     """OpenAPI ``responses`` for these error statuses, all with :class:`ErrorBody`."""
     what = {
         400: "malformed request (a bad Content-Length)",
+        401: "this lab asks for its token (Authorization: Bearer, ?token= or its cookie)",
+        403: "refused: another client's ore, or a Host or Origin the lab does not serve",
         404: "no such session, game, ore or checkpoint (or another client's)",
         409: "refused by the current state: a masked move, a finished episode, a taken name",
         413: "request body or upload too large, or a bin over the memory budget",
