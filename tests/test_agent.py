@@ -175,6 +175,7 @@ def test_checkpoint_round_trip_and_refusals(tmp_path):
         load_agent(jpath)
 
 
+@pytest.mark.slow
 def test_training_smoke_run_writes_a_playable_checkpoint(tmp_path):
     from orepack.agent.policy import make_agent
     from orepack.agent.train import AgentTrainConfig, train_agent

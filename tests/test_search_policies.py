@@ -136,6 +136,7 @@ def test_registry_and_modes():
         make_policy("lookahead-contact", library="library1", mode="op1s")
 
 
+@pytest.mark.slow
 def test_search_policies_play_an_episode_without_dangerous_actions():
     from orepack.evaluate import evaluate
 
