@@ -24,6 +24,7 @@ def evaluate(
     seed: int = 0,
     notice: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    search: int = 0,
 ) -> dict:
     """Mean packing density and friends of ``policy`` over ``episodes`` seeded episodes.
 
@@ -51,6 +52,7 @@ def evaluate(
             bin=(eng.L, eng.W),
             notice=notice,
             instance=eng.instance,
+            search=search,
         )
     )
     runs = []
