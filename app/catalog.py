@@ -18,7 +18,7 @@ from typing import Any
 
 from orepack.errors import OrepackError
 from orepack.ores import Instance, Library, load_instances, load_library, sample_names
-from orepack.policies import POLICY_NAMES, Policy, make_policy
+from orepack.policies import AGENT, LEARNED, POLICY_NAMES, Policy, make_policy
 
 from .errors import NotFound
 from .store import USER_LIBRARY, UserLibrary
@@ -128,7 +128,7 @@ class Catalog:
         so a missing default checkpoint shows as unavailable instead of failing a request)."""
         found: dict[str, PolicyInfo] = {}
         for name in POLICY_NAMES:
-            kind = "learned" if name in ("mwrl", "ppo") else "heuristic"
+            kind = "learned" if name in LEARNED + AGENT else "heuristic"
             info = PolicyInfo(name, kind)
             reasons = []
             for mode in ("op1s", "op2s"):

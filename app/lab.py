@@ -110,13 +110,18 @@ class Lab:
         return None
 
     def default_policy(self, mode: str) -> str:
-        """The embedded learned model for the mode when it loads, else the best heuristic."""
-        prefs = ("mwrl", "ppo", "greedy-reward") if mode == "op1s" else ("ppo", "mwrl", "lookahead")
+        """The embedded after-state agent (the strongest player, docs/agent.md) when it loads,
+        then the paper's learners, else the best search heuristic."""
+        prefs = (
+            ("agent", "mwrl", "ppo", "expectimax-contact", "greedy-contact")
+            if mode == "op1s"
+            else ("agent", "ppo", "mwrl", "lookahead-contact", "greedy-contact")
+        )
         for name in prefs:
             info = self.catalog.policies.get(name)
             if info and info.available and mode in info.modes:
                 return name
-        return "greedy-reward"
+        return "greedy-contact"
 
     def info(self) -> dict[str, Any]:
         s = self.settings

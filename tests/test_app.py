@@ -59,6 +59,9 @@ def test_health_libraries_policies_lab(client):
     assert info["viser_port"] is None
     assert info["limits"]["max_upload_bytes"] == 10 * 1024 * 1024
     assert info["default_policy"]["op1s"] in pols
+    # the human plays against the strongest player: the embedded after-state agent
+    assert pols["agent"]["available"] and pols["agent"]["kind"] == "learned"
+    assert info["default_policy"] == {"op1s": "agent", "op2s": "agent"}
 
 
 def test_pages_docs_and_cookie(client):

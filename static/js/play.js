@@ -53,7 +53,7 @@ async function init() {
 function randomSeed() { return Math.floor(Math.random() * 1e6); }
 
 let policiesCache = null;
-let defaults = { op1s: "greedy-reward", op2s: "lookahead" };
+let defaults = { op1s: "agent", op2s: "agent" };
 function fillPolicies(pols, defs) {
   if (pols) policiesCache = pols;
   if (defs) defaults = defs;
