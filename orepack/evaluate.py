@@ -21,6 +21,8 @@ def run_episode(
     options = {"sequence": sequence} if sequence is not None else None
     obs, info = env.reset(seed=seed, options=options)
     policy.reset(seed)
+    if sequence is not None and hasattr(policy, "set_sequence"):
+        policy.set_sequence(sequence)  # the sequence baselines plan the known sequence
     times: list[float] = []
     done = False
     while not done:

@@ -340,5 +340,154 @@ class AlbanoPolicy:
         return hist, waste
 
 
+class AlbanoSequencePolicy:
+    """The paper's protocol for Albano (§4.4): the episode's own sequence, in arrival order,
+    planned with a rolling horizon (``orepack evaluate --policy albano-seq``).
+
+    At each decision the ores are the current one and the next ``horizon - 1`` of the
+    episode's stream (known: full information on the sequence, see
+    :mod:`orepack.policies.sequence`), in that order. A beam search places them one by one:
+    the children of a node are the allowed actions of the next ore (the environment's landing
+    rule; an ore that fits nowhere is a misfit and the node goes on unchanged), the
+    ``branch`` best by contact (greedy-contact's score, ties bottom-left) per node; the
+    ``beam`` children with the least waste (free cells no pool ore can still cover, as in
+    :class:`AlbanoSearch`) are kept. The policy plays the first action of the best node at
+    the horizon (least waste, then most area) and plans again at the next decision.
+    """
+
+    name = "albano-seq"
+    modes = ("op1s", "op2s")
+
+    def __init__(
+        self,
+        library: str | Library | None = None,
+        instance: str | None = None,
+        bin: tuple[int, int] | str | None = None,
+        horizon: int = 4,
+        beam: int = 4,
+        branch: int = 8,
+        reward: Any = None,
+        **_: Any,
+    ):
+        from .sequence import StreamOracle
+
+        if library is None:
+            raise OrepackError("policy 'albano-seq' needs the library (and instance) it plays")
+        if min(horizon, beam, branch) < 1:
+            raise OrepackError("albano-seq: horizon, beam and branch must be at least 1")
+        _, self.pool, self.bin, _ = resolve_instance(library, instance, bin)
+        self.search = AlbanoSearch(self.pool, *self.bin)
+        self.horizon, self.beam, self.branch = int(horizon), int(beam), int(branch)
+        self.oracle = StreamOracle([o.id for o in self.pool])
+        self.last_plan: list[tuple[int, int, int, int]] = []
+
+    def reset(self, seed: int | None = None) -> None:
+        self.oracle.reset(seed)
+
+    def set_sequence(self, sequence: list[str]) -> None:
+        self.oracle.set_sequence(sequence)
+
+    def _children(
+        self, bins: torch.Tensor, counts: torch.Tensor, t: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The ``branch`` best allowed actions of ore ``t`` on each node: parent, k, x, y."""
+        from ..nfm import mask_from_landing
+        from ..reward import all_candidates, placement_terms
+
+        s, W = self.search, self.bin[1]
+        B = bins.shape[0]
+        land = landing_from_counts(counts[:, 4 * t : 4 * t + 4])  # (B, 4, W)
+        mask = mask_from_landing(land, s.bank.unique[t][None].expand(B, -1))
+        k, x, y = all_candidates(land)
+        ore = torch.full((B,), t, dtype=torch.long)
+        terms = placement_terms(bins, s.bank, ore, k, x, y)
+        edges = terms["contact"] * s.bank.perimeters[t][k]
+        kk = torch.arange(4).repeat_interleave(W)
+        yy = torch.arange(W).repeat(4)
+        bl = x.long() * (4 * W) + (W - 1 - yy) * 4 + (3 - kk)
+        score = edges.double().round() * (4 * W * (self.bin[0] + 1)) + bl.double()
+        score = torch.where(mask, score, torch.full_like(score, -torch.inf))
+        top = score.topk(min(self.branch, 4 * W), dim=1)
+        par = torch.arange(B)[:, None].expand_as(top.indices)
+        ok = torch.isfinite(top.values)
+        a = top.indices[ok]
+        par = par[ok]
+        return par, a // W, x[par, a], a % W
+
+    @torch.inference_mode()
+    def plan(
+        self, board: np.ndarray, window: list[int], first_actions: np.ndarray | None = None
+    ) -> tuple[list[tuple[int, int, int, int]], float]:
+        """Beam search over the ``window`` ores (pool indices, in order) from ``board``.
+
+        Returns the best node's placements ``(type, k, x, y)`` in order (misfits left out)
+        and its waste."""
+        s = self.search
+        L, W = self.bin
+        bins = torch.from_numpy(np.asarray(board, np.float32))[None]
+        counts = s.counts(bins)
+        waste = s.waste(bins, counts)
+        hist: list[list[tuple[int, int, int, int]]] = [[]]
+        for t in window:
+            par, k, x, y = self._children(bins, counts, t)
+            has = torch.zeros(bins.shape[0], dtype=torch.bool)
+            has[par] = True
+            if len(par) == 0:
+                continue  # a misfit in every node: the next ore comes
+            kern = s.bank.kernels[t][None].expand(len(par), -1, -1, -1)
+            cb = place_batched(bins[par], kern, k, x, y)
+            cc = s.counts(cb)
+            cw = s.waste(cb, cc)
+            ch = [
+                hist[int(p)] + [(t, int(kk), int(xx), int(yy))]
+                for p, kk, xx, yy in zip(
+                    par.tolist(), k.tolist(), x.tolist(), y.tolist(), strict=True
+                )
+            ]
+            # nodes where ore t fits nowhere carry on unchanged (a misfit)
+            stay = (~has).nonzero()[:, 0]
+            if len(stay):
+                cb = torch.cat([cb, bins[stay]])
+                cc = torch.cat([cc, counts[stay]])
+                cw = torch.cat([cw, waste[stay]])
+                ch += [hist[int(i)] for i in stay.tolist()]
+            filled = cb.sum(dim=(1, 2))
+            seen: set[bytes] = set()
+            order = []
+            for i in sorted(range(len(ch)), key=lambda i: (int(cw[i]), -float(filled[i]), i)):
+                key = np.packbits(cb[i].to(torch.uint8).numpy()).tobytes()
+                if key in seen:
+                    continue
+                seen.add(key)
+                order.append(i)
+                if len(order) == self.beam:
+                    break
+            sel = torch.tensor(order)
+            bins, counts, waste = cb[sel], cc[sel], cw[sel]
+            hist = [ch[i] for i in order]
+        return hist[0], float(waste[0])
+
+    def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
+        mask = np.asarray(obs["action_mask"]).astype(bool)
+        board = np.asarray(obs["bin"], np.float32)
+        L, W = board.shape
+        if (L, W) != tuple(self.bin):
+            raise OrepackError(
+                f"policy 'albano-seq' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
+            )
+        acts = np.flatnonzero(mask)
+        if len(acts) == 0:
+            return Decision(action=0)
+        window = self.oracle.window(info, self.horizon)
+        hist, waste = self.plan(board, window)
+        self.last_plan = hist
+        if not hist or hist[0][0] != window[0]:
+            return Decision(action=int(acts[0]))  # cannot happen: the mask has an action
+        a = hist[0][1] * W + hist[0][3]
+        return Decision(
+            action=int(a), extra={"horizon": len(window), "plan": len(hist), "waste": waste}
+        )
+
+
 #: Policies for ``make_policy`` (``orepack evaluate --policy albano``).
-POLICIES = {"albano": AlbanoPolicy}
+POLICIES = {"albano": AlbanoPolicy, "albano-seq": AlbanoSequencePolicy}

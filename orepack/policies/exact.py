@@ -55,6 +55,8 @@ __all__ = [
     "board_of",
     "solve_toledo",
     "ToledoPolicy",
+    "ToledoSequencePolicy",
+    "solve_window",
     "POLICIES",
     "plan_report",
 ]
@@ -400,6 +402,171 @@ class ToledoPolicy:
         return Decision(action=int(acts[0]))  # solver found nothing in time: first allowed
 
 
+def solve_window(
+    pool: Sequence[Ore],
+    board: np.ndarray,
+    window: Sequence[int],
+    force: Sequence[tuple[int, int, int]],
+    time_limit: float = 0.5,
+    seed: int = 0,
+    term_budget: int = TERM_BUDGET,
+    hint: Sequence[tuple[int, int, int, int]] | None = None,
+) -> tuple[list[tuple[int, int, int, int]], str]:
+    """The dotted-board model of a rolling-horizon window of the sequence.
+
+    Ore ``window[0]`` (a pool index) must take exactly one of the positions ``force``
+    (``(k, x, y)``: the landing-rule positions of its allowed actions); every later ore of the
+    window takes at most one position anywhere in the free cells (on the coarse grid of
+    :func:`solve_toledo` above ``term_budget``). Lexicographic objective: the most area placed
+    first, then the lowest packing (the least sum, over the cells covered, of their height
+    above the bottom wall), the dotted-board's strip-packing objective (least length) in our
+    bin's frame. One CP-SAT worker, deterministic time ``time_limit``.
+
+    Returns:
+        The chosen ``(window index j, k, x, y)`` placements and the solver status name.
+    """
+    from ortools.sat.python import cp_model
+
+    L, W = board.shape
+    free = np.asarray(board).reshape(-1) < 0.5
+    sub = [pool[t] for t in window]
+    g = _grid_for(sub, L, W, term_budget)
+    height = (L - 1 - np.arange(L * W) // W).astype(np.int64)
+    cands: list[tuple[int, int, int, int, np.ndarray]] = []
+    first = pool[window[0]]
+    for k, x, y in force:
+        dx, dy = np.nonzero(first.rotation(k))
+        cands.append((0, k, x, y, (x + dx) * W + (y + dy)))
+    n_forced = len(cands)
+    for j, t in enumerate(window[1:], start=1):
+        for _, k, x, y, cells in _candidates([pool[t]], L, W, free, g):
+            cands.append((j, k, x, y, cells))
+    hinted = set()
+    if hint:
+        index = {c[:4]: i for i, c in enumerate(cands)}
+        for h in hint:
+            if h in index:
+                hinted.add(index[h])
+            elif h[0] > 0:
+                dx, dy = np.nonzero(pool[window[h[0]]].rotation(h[1]))
+                cells = (h[2] + dx) * W + (h[3] + dy)
+                if free[cells].all():
+                    hinted.add(len(cands))
+                    cands.append((*h, cells))
+    model = cp_model.CpModel()
+    v = [model.NewBoolVar(f"p{i}") for i in range(len(cands))]
+    for i in hinted:
+        model.AddHint(v[i], True)
+    cover: list[list[int]] = [[] for _ in range(L * W)]
+    per_ore: list[list[int]] = [[] for _ in window]
+    for i, (j, *_rest, cells) in enumerate(cands):
+        per_ore[j].append(i)
+        for c in cells:
+            cover[c].append(i)
+    for lst in cover:
+        if len(lst) > 1:
+            model.AddAtMostOne(v[i] for i in lst)
+    model.AddExactlyOne(v[i] for i in range(n_forced))
+    for lst in per_ore[1:]:
+        if len(lst) > 1:
+            model.AddAtMostOne(v[i] for i in lst)
+    big = int(height.max() + 1) * L * W
+    weight = [big * len(c[4]) - int(height[c[4]].sum()) for c in cands]
+    model.Maximize(sum(w * x for w, x in zip(weight, v, strict=True)))
+    solver = cp_model.CpSolver()
+    solver.parameters.num_workers = 1
+    solver.parameters.random_seed = int(seed)
+    solver.parameters.max_deterministic_time = float(time_limit)
+    solver.parameters.max_time_in_seconds = float(time_limit) * 4 + 5
+    status = solver.Solve(model)
+    chosen = []
+    if status in (cp_model.OPTIMAL, cp_model.FEASIBLE):
+        chosen = [c[:4] for i, c in enumerate(cands) if solver.BooleanValue(v[i])]
+    return chosen, solver.StatusName(status)
+
+
+class ToledoSequencePolicy:
+    """The paper's protocol for Toledo (§4.4): the episode's own sequence, in arrival order,
+    with a rolling horizon (``orepack evaluate --policy toledo-seq``).
+
+    At each decision it solves :func:`solve_window` for the current ore and the next
+    ``horizon - 1`` ores of the episode's stream (known: full information on the sequence,
+    :mod:`orepack.policies.sequence`), the current ore forced into one of the positions its
+    allowed actions land on, warm-started with the Albano rolling-horizon plan
+    (:class:`~orepack.policies.albano.AlbanoSequencePolicy`, the same window), and plays the
+    current ore's position. The later ores of the window may sit anywhere free (the model has
+    no order or gravity): the horizon is a relaxation, re-planned at every step.
+    """
+
+    name = "toledo-seq"
+    modes = ("op1s", "op2s")
+
+    def __init__(
+        self,
+        library: str | Library | None = None,
+        instance: str | None = None,
+        bin: tuple[int, int] | str | None = None,
+        horizon: int = 4,
+        time_limit: float = 0.5,
+        reward: Any = None,
+        **_: Any,
+    ):
+        from .albano import AlbanoSequencePolicy
+
+        if library is None:
+            raise OrepackError("policy 'toledo-seq' needs the library (and instance) it plays")
+        if horizon < 1 or time_limit <= 0:
+            raise OrepackError("toledo-seq: horizon must be at least 1 and the time limit > 0")
+        self.library, self.pool, self.bin, self.instance = resolve_instance(library, instance, bin)
+        self.horizon, self.time_limit = int(horizon), float(time_limit)
+        self.albano = AlbanoSequencePolicy(
+            self.library, self.instance, self.bin, horizon=horizon, beam=2, branch=4
+        )
+        self.oracle = self.albano.oracle
+        self.seed = 0
+
+    def reset(self, seed: int | None = None) -> None:
+        self.seed = int(seed or 0)
+        self.oracle.reset(seed)
+
+    def set_sequence(self, sequence: list[str]) -> None:
+        self.oracle.set_sequence(sequence)
+
+    def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
+        mask = np.asarray(obs["action_mask"]).astype(bool)
+        board = np.asarray(obs["bin"]).astype(np.uint8)
+        L, W = board.shape
+        if (L, W) != tuple(self.bin):
+            raise OrepackError(
+                f"policy 'toledo-seq' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
+            )
+        acts = np.flatnonzero(mask)
+        if len(acts) == 0:
+            return Decision(action=0)
+        window = self.oracle.window(info, self.horizon)
+        land = landing_rows(board, self.pool[window[0]].matrix)
+        force = [(int(a // W), int(land[a // W, a % W]), int(a % W)) for a in acts]
+        plan, _ = self.albano.plan(board, window)
+        # the Albano plan as (window index, k, x, y): its placements follow the window's order
+        hint, j = [], 0
+        for t, k, x, y in plan:
+            while j < len(window) and window[j] != t:
+                j += 1
+            if j < len(window):
+                hint.append((j, k, x, y))
+                j += 1
+        chosen, status = solve_window(
+            self.pool, board, window, force, self.time_limit, self.seed, hint=hint
+        )
+        by_pos = {(k, x, y): k * W + y for (k, x, y) in force}
+        for j, k, x, y in chosen:
+            if j == 0 and (k, x, y) in by_pos:
+                return Decision(action=by_pos[(k, x, y)], extra={"status": status})
+        if hint and hint[0][0] == 0:  # no solution in time: the warm start's first action
+            return Decision(action=hint[0][1] * W + hint[0][3], extra={"status": status})
+        return Decision(action=int(acts[0]), extra={"status": status})
+
+
 def plan_report(plan: Plan, policy: str | None = None, mode: str = "op1s", seed: int = 0) -> dict:
     """A plan as the ``evaluate`` JSON contract (one deterministic 'episode')."""
     n = len(plan.placements)
@@ -426,4 +593,4 @@ def plan_report(plan: Plan, policy: str | None = None, mode: str = "op1s", seed:
 
 
 #: Policies for ``make_policy`` (``orepack evaluate --policy toledo``).
-POLICIES = {"toledo": ToledoPolicy}
+POLICIES = {"toledo": ToledoPolicy, "toledo-seq": ToledoSequencePolicy}
