@@ -1,9 +1,10 @@
 """The step reward (the paper's Eq. 7) and its terms, batched over bins and candidate actions.
 
-The paper names the terms of Eq. 7 (gap, proximity to neighbours, orientation, height, fit)
-but does not define them precisely. The reading chosen here, for a placement of rotation k of
-an ore of area ``a`` and perimeter ``P`` (unit edges) with its box's upper-left corner at
-``(x, y)`` in an ``L x W`` bin:
+Two named configurations (:data:`REWARD_CONFIGS`, ``RewardConfig.named(name)``):
+
+``"ours"`` (the default, ``RewardConfig()``) - our own reading of Eq. 7's five terms, written
+before the paper's text was at hand, for a placement of rotation k of an ore of area ``a`` and
+perimeter ``P`` (unit edges) with its box's upper-left corner at ``(x, y)`` in an ``L x W`` bin:
 
 * **fit** ``= 1``: the placement itself. Multiplied by ``a / (L*W)`` below, the episode's sum
   of fit terms is exactly the final packing density (Eq. 1), the quantity we want.
@@ -18,9 +19,48 @@ an ore of area ``a`` and perimeter ``P`` (unit edges) with its box's upper-left 
 
 ``r = scale * (a / (L*W)) * (w_fit + w_contact*contact + w_height*height + w_orient*orient
 - w_gap*gap)``. Scaling every shaping term by the ore's area keeps them commensurate with the
-density it adds; the terms only rank placements of the same ore. ``RewardConfig.area_only()``
-keeps the fit term alone (reward = density gained), for comparison. A forbidden action places
-nothing and gets ``-dangerous_penalty``.
+density it adds; the terms only rank placements of the same ore.
+
+``"paper"`` - Eq. 7 as the paper writes it (§3.2.3), with ``M_i`` the bin *before* ore ``i``
+is placed (the paper's definition of ``M_i``), ``l_i x w_i`` the box of the rotation
+(``h_k x w_k``), ``m_i`` the ore:
+
+    r = scale / (L*W) * ( - eta * r_gap - gamma * (l_i + w_i + 1 - sum m_outer + sum m_i)
+                          - delta * r_ori - phi * x_i + kappa * (sum m_ref - sum m_i) )
+
+* ``m_outer = M_i[x-1 : x+1+h, y-1 : y+1+w]``, the box grown by one cell on every side; cells
+  outside the bin count as occupied (walls are neighbours, as in the NFM's padding). The
+  proximity term ``l + w + 1 - sum m_outer + sum m_i`` falls by one for every occupied cell
+  or wall cell around (and inside) the box (``paper_prox``).
+* ``m_ref = M_i[x : x+h, y : y+w]``, the box itself: ``sum m_ref - sum m_i`` is the number of
+  cells of the box already taken (by ores the placement interlocks with) minus the ore's area
+  (``paper_fit``).
+* ``x_i``: the paper puts the origin at the upper-left corner and says ``-phi * x_i``
+  "encourages a lower position", while its landing rule drops an ore as close to the bottom as
+  it goes. Taken literally in our frame (x grows toward the bottom, DESIGN.md) the term would
+  push ores *up*, against both. We read ``x_i`` in the frame the sentence implies, x counted
+  from the bottom: ``x_i = L - (x + h_k)``, the free rows between the ore's box and the bottom
+  wall (0 when it touches it) (``paper_height``).
+* ``r_gap`` and ``r_ori`` are 0/1 without a formula in the paper. ``r_gap = 1`` when the
+  placement encloses a hole (our gap term ``> 0``); ``r_ori = 1`` when another rotation of the
+  ore has a fuller bottom row than this one (the orientation is not the one best suited to
+  lie flat) (``paper_gap``, ``paper_ori``).
+
+Reading ``M_i`` as the bin *after* the placement adds ``a`` to both sums, which shifts the
+reward of every action of an ore by the same constant (``(gamma + kappa) * a``): the ranking
+of the placements, hence greedy-reward and MWRL's advantage ``r - V(s)``, is the same. The
+paper gives no weights. Ours (``REWARD_CONFIGS["paper"]``: ``gamma = 1, kappa = 1, eta = 1,
+delta = 2, phi = 0``) are the best of a sweep of greedy-reward's PD on library 1
+(``benchmarks/reward_sweep.py``; docs/core.md has the numbers): proximity is the strongest
+term, fit and the orientation flag add to it, the height term does not (it only helps a
+setting without proximity). The best setting still ranks placements worse than ``"ours"``
+(greedy-reward 0.867 against 0.880), so ``"ours"`` stays the default. The paper's Eq. 7 has no
+term for the area placed, so its episode return is not the PD (read with the bin before the
+placement, every placement even costs ``(gamma + kappa) * a``); ``w_fit`` (0 in ``"paper"``)
+adds our density term back if wanted.
+
+``"area"`` (``RewardConfig.area_only()``) keeps the fit term of ``"ours"`` alone (reward =
+density gained). A forbidden action places nothing and gets ``-dangerous_penalty``.
 
 Every term is computed from windows of the (padded) bin around the candidate placement, so one
 function serves the environment (one action), the vectorized environment (B actions) and the
@@ -36,14 +76,30 @@ import torch.nn.functional as F
 
 from .nfm import KernelBank
 
-__all__ = ["RewardConfig", "placement_terms", "all_candidates", "combine", "TERMS"]
+__all__ = [
+    "RewardConfig",
+    "REWARD_CONFIGS",
+    "placement_terms",
+    "all_candidates",
+    "combine",
+    "TERMS",
+    "PAPER_TERMS",
+]
 
 TERMS = ("contact", "gap", "height", "orient")
+"""terms of the ``"ours"`` scheme"""
+PAPER_TERMS = ("paper_gap", "paper_prox", "paper_ori", "paper_height", "paper_fit")
+"""terms of the ``"paper"`` scheme (Eq. 7 as written), in cells or 0/1"""
+SCHEMES = ("ours", "paper")
 
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Weights of Eq. 7 (see the module docstring for each term's reading)."""
+    """Weights of Eq. 7 (see the module docstring for each term's reading).
+
+    ``scheme`` picks the terms: ``"ours"`` uses ``w_*`` (``w_fit`` included), ``"paper"``
+    uses ``paper_*`` (the paper's symbols in brackets) and ``w_fit``.
+    """
 
     w_fit: float = 1.0
     """weight of the placement itself (area / bin area): the density gained"""
@@ -59,11 +115,42 @@ class RewardConfig:
     """overall scale, so that a whole episode's return is about 10 x density"""
     dangerous_penalty: float = 1.0
     """reward -dangerous_penalty for an action the mask forbids (it places nothing)"""
+    scheme: str = "ours"
+    """``"ours"`` or ``"paper"`` (Eq. 7 as written)"""
+    paper_gap: float = 0.0
+    """(eta) penalty when the placement encloses a hole (``paper`` scheme)"""
+    paper_prox: float = 0.0
+    """(gamma) weight of ``l + w + 1 - sum m_outer + sum m_i``, a penalty (``paper`` scheme)"""
+    paper_ori: float = 0.0
+    """(delta) penalty when another rotation lies flatter (``paper`` scheme)"""
+    paper_height: float = 0.0
+    """(phi) weight of ``x_i``, free rows under the ore's box, a penalty (``paper`` scheme)"""
+    paper_fit: float = 0.0
+    """(kappa) weight of ``sum m_ref - sum m_i`` (``paper`` scheme)"""
+
+    def __post_init__(self) -> None:
+        if self.scheme not in SCHEMES:
+            raise ValueError(
+                f"reward scheme must be one of {', '.join(SCHEMES)}, not {self.scheme!r}"
+            )
 
     @classmethod
     def area_only(cls) -> RewardConfig:
         """Reward = density gained (times scale): no shaping terms."""
         return cls(w_contact=0.0, w_gap=0.0, w_height=0.0, w_orient=0.0)
+
+    @classmethod
+    def named(cls, name: str) -> RewardConfig:
+        """One of :data:`REWARD_CONFIGS` (``"ours"``, ``"paper"``, ``"area"``).
+
+        Raises:
+            ValueError: an unknown name.
+        """
+        if name not in REWARD_CONFIGS:
+            raise ValueError(
+                f"unknown reward configuration {name!r}: use one of {', '.join(REWARD_CONFIGS)}"
+            )
+        return REWARD_CONFIGS[name]
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -125,13 +212,31 @@ def placement_terms(
     holes = sum((win[:, :, e] * (edges == e).float()).sum(dim=(-1, -2)) for e in (1, 2, 3, 4))
     per = bank.perimeters[ore[:, None], kk]
     area = bank.areas[ore][:, None]
-    h = bank.shapes[ore[:, None], kk, 0].float()
+    hw = bank.shapes[ore[:, None], kk]  # (B, A, 2)
+    h, w = hw[..., 0], hw[..., 1]
     out = {
         "contact": contact_edges / per,
         "gap": torch.clamp(holes / area, max=1.0),
-        "height": (xx.float() + h) / L,
+        "height": (xx.float() + h.float()) / L,
         "orient": bank.bottom_fill[ore[:, None], kk],
     }
+    # Eq. 7 as written: window sums over the box (m_ref) and the box grown by one (m_outer)
+    ar = torch.arange(s + 2, device=bins.device)
+    r_in = ar[None, None, :] < (h + 2)[..., None]  # (B, A, s+2): rows x-1 .. x+h
+    c_in = ar[None, None, :] < (w + 2)[..., None]
+    outer = r_in[..., :, None] & c_in[..., None, :]
+    inner = ((ar[None, None, :] >= 1) & (ar[None, None, :] <= h[..., None]))[..., :, None] & (
+        (ar[None, None, :] >= 1) & (ar[None, None, :] <= w[..., None])
+    )[..., None, :]
+    occ = win[:, :, 0]
+    sum_outer = (occ * outer).sum(dim=(-1, -2))
+    sum_ref = (occ * inner).sum(dim=(-1, -2))
+    fill = bank.bottom_fill[ore] * bank.unique[ore]  # (B, 4)
+    out["paper_gap"] = (holes > 0).float()
+    out["paper_prox"] = (h + w + 1).float() - sum_outer + area
+    out["paper_ori"] = (out["orient"] < fill.max(dim=1).values[:, None] - 1e-6).float()
+    out["paper_height"] = (L - xx - h).float()
+    out["paper_fit"] = sum_ref - area
     return out
 
 
@@ -147,10 +252,22 @@ def all_candidates(landing: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, t
 def combine(
     terms: dict[str, torch.Tensor], cfg: RewardConfig, area: torch.Tensor, bin_cells: int
 ) -> torch.Tensor:
-    """Eq. 7: weighted sum of the terms, scaled by the density the ore adds.
+    """Eq. 7: the weighted sum of the terms of ``cfg.scheme``.
 
-    ``area`` broadcasts against the terms (``(B, 1)`` for ``(B, A)`` terms).
+    ``"ours"``: scaled by the density the ore adds; ``"paper"``: the terms are in cells, scaled
+    by ``scale / bin_cells`` (plus ``w_fit`` times the density added). ``area`` broadcasts
+    against the terms (``(B, 1)`` for ``(B, A)`` terms).
     """
+    if cfg.scheme == "paper":
+        cells = (
+            cfg.w_fit * area
+            - cfg.paper_gap * terms["paper_gap"]
+            - cfg.paper_prox * terms["paper_prox"]
+            - cfg.paper_ori * terms["paper_ori"]
+            - cfg.paper_height * terms["paper_height"]
+            + cfg.paper_fit * terms["paper_fit"]
+        )
+        return cfg.scale * cells / bin_cells
     shaped = (
         cfg.w_fit
         + cfg.w_contact * terms["contact"]
@@ -159,3 +276,20 @@ def combine(
         - cfg.w_gap * terms["gap"]
     )
     return cfg.scale * (area / bin_cells) * shaped
+
+
+#: The named reward configurations. ``"paper"``'s weights: the best of the greedy-reward sweep
+#: on library 1 (``benchmarks/reward_sweep.py``; docs/core.md has the numbers).
+REWARD_CONFIGS: dict[str, RewardConfig] = {
+    "ours": RewardConfig(),
+    "paper": RewardConfig(
+        w_fit=0.0,
+        scheme="paper",
+        paper_gap=1.0,
+        paper_prox=1.0,
+        paper_ori=2.0,
+        paper_height=0.0,
+        paper_fit=1.0,
+    ),
+    "area": RewardConfig.area_only(),
+}
