@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from orepack.experiments import net_actor, rollout
 from orepack.policies.learned import LearnedPolicy
 from orepack.reward import RewardConfig
+from orepack.rollout import greedy_actor, play
 from orepack.train import train
 
 INSTANCES = ["S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1"]
@@ -57,7 +57,7 @@ def main() -> None:
     pol = LearnedPolicy.load(out / f"{name}.json")
     per = {}
     for iid in INSTANCES:
-        run = rollout(net_actor(pol), "library1", iid, "op1s", a.episodes, 10_000)
+        run = play(greedy_actor(pol.net, pol.is_q), "library1", iid, "op1s", a.episodes, 10_000)
         per[iid] = float(np.mean(run["pd"]))
     mean = float(np.mean(list(per.values())))
     print(f"{name}: trained {a.steps} steps in {t_train:.0f} s; mean PD {mean:.4f}")

@@ -6,7 +6,7 @@ import pytest
 
 from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
-from orepack.evaluate import evaluate, run_episode
+from orepack.evaluate import evaluate
 from orepack.ores import load_library
 from orepack.policies import make_policy
 from orepack.policies.albano import AlbanoSequencePolicy
@@ -82,12 +82,18 @@ def test_albano_seq_plans_the_window_in_order():
     assert obs["action_mask"][d.action]
 
 
-def test_sequence_policy_plays_a_fixed_sequence_through_run_episode():
+def test_sequence_policy_plays_a_fixed_sequence():
     env = OrePackEnv(library="library1", instance="S-5-1")
     pol = AlbanoSequencePolicy("library1", "S-5-1", horizon=2, beam=1, branch=2)
     seq = [o.id for o in env.pool][:2] * 3
-    out = run_episode(env, pol, seed=5, sequence=seq)  # tells the policy the sequence
-    assert out["placed"] == 6 and out["dangerous"] == 0
+    obs, info = env.reset(seed=5, options={"sequence": seq})
+    pol.reset(5)
+    pol.set_sequence(seq)  # a replayed sequence is told to the policy
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(pol.decide(obs, info).action)
+        done = term or trunc
+    assert info["placed"] == 6 and info["dangerous"] == 0
 
 
 @pytest.mark.slow
