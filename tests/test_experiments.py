@@ -71,11 +71,17 @@ def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):
             assert cells["toledo"]["bound"] >= cells["toledo"]["mean"]
             # the same seeds for every online method of a row: same number of episodes
             assert {c["n"] for k, c in cells.items() if k not in ("toledo", "albano")} == {2}
+            assert cells["albano-seq"]["dangerous"] == 0
     assert set(data["ablation"]) == {"full", "no-both"}
     assert set(data["dangerous"]) >= {"ddqn", "mwrl", "bottom-left"}
     assert data["dangerous"]["bottom-left"] == 0.0 and data["dangerous"]["mwrl"] == 0.0
     assert set(data["decision_ms"]) >= {"toledo", "albano", "mwrl", "bottom-left"}
-    assert data["paper"]["decision_ms"] == {"mwrl": 530.0, "toledo": 16270.0}
+    assert data["paper"]["decision_ms"] == {"mwrl": 530.0, "toledo-seq": 16270.0}
+    assert data["paper"]["tables"]["table1"]["S-5-1"]["MWRL"] == 0.7493
+    t1 = (out / "table1.md").read_text()
+    assert "The paper's values beside ours" in t1 and "| S-5-1 | 0.712 |" in t1
+    assert "Albano (sequence)" in t1  # the paper's protocol, beside the offline planners
+    assert "no such table" in (out / "table4.md").read_text()
     for fig in (
         "fig6_learning_curves",
         "fig7_ablation",
@@ -111,3 +117,19 @@ def test_cli_refuses_bad_profile_and_bad_out(tmp_path, monkeypatch, capsys):
     f.write_text("x")
     assert main(["reproduce", "--quick", "--out", str(f)]) == 2
     assert "not a folder" in capsys.readouterr().err
+
+
+def test_paper_beside_and_rank_correlation():
+    from orepack.experiments.tables import paper_beside, spearman
+
+    assert spearman([1, 2, 3], [10, 20, 30]) == pytest.approx(1.0)
+    assert spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
+    assert spearman([1, 2], [1, 2]) is None
+    cell = lambda v, n=100: {"mean": v, "n": n}  # noqa: E731
+    cells = {"S-5-1": {"mwrl": cell(0.9), "ppo": cell(0.8), "toledo-seq": cell(0.95, 2)}}
+    text = "\n".join(paper_beside("table1", cells, 100))
+    row = next(line for line in text.splitlines() if line.startswith("| S-5-1"))
+    assert "0.749 | 0.900" in row  # the paper's MWRL beside ours
+    assert "0.712 | 0.950 (n=2)" in row  # Toledo: the sequence column, its seed count
+    assert "+0.020 | +0.100" in row  # MWRL - PPO: the paper's gap, then ours
+    assert "no such table" in "\n".join(paper_beside("table4", {}, 100))

@@ -79,13 +79,18 @@ def write_figures(results: dict, out: Path) -> list[Path]:
         yerr=[ov[k]["ci95"] for k in keys],
         capsize=3,
         color=[
-            "tab:gray" if next(m for m in METHODS if m.key == k).kind == "planner" else "tab:blue"
+            {"planner": "tab:gray", "sequence": "tab:olive"}.get(
+                next(m for m in METHODS if m.key == k).kind, "tab:blue"
+            )
             for k in keys
         ],
     )
     ax.set_ylim(max(0.0, min(ov[k]["mean"] for k in keys) - 0.1), 1.0)
     ax.set_ylabel("average PD, tables 1–3")
-    ax.set_title("Fig. 8 — overall average packing density (grey: offline planners)" + tag)
+    ax.set_title(
+        "Fig. 8 — overall average packing density (grey: offline planners, olive: "
+        "knowing the sequence)" + tag
+    )
     plt.setp(ax.get_xticklabels(), rotation=35, ha="right", fontsize=8)
     fig.tight_layout()
     written.append(_save(fig, out / "fig8_overall_pd.png", plt))

@@ -18,7 +18,16 @@ import numpy as np
 
 from ..errors import OrepackError
 from ..ores import load_instances
-from .profiles import ABLATIONS, METHODS, PAIRS, PAPER, TRAIN_LIBRARY, Method, Profile
+from .profiles import (
+    ABLATIONS,
+    METHODS,
+    PAIRS,
+    PAPER,
+    SEQUENCE_SETTINGS,
+    TRAIN_LIBRARY,
+    Method,
+    Profile,
+)
 from .rollouts import play_network, play_policies
 from .statistics import ci95, plan_cell, summarize
 
@@ -157,6 +166,16 @@ class Harness:
                 return summarize(play_policies(make, lib, iid, m.mode, p.episodes, p.seed))
 
             return self._cached(base, compute)
+        if m.kind == "sequence":
+            from ..policies import make_policy
+
+            def compute_seq() -> dict:
+                def make() -> Any:
+                    return make_policy(m.key, library=lib, mode=m.mode, bin=inst.bin, instance=iid)
+
+                return summarize(play_policies(make, lib, iid, m.mode, p.episodes, p.seed))
+
+            return self._cached({**base, "settings": SEQUENCE_SETTINGS[m.key]}, compute_seq)
         if m.kind == "learned":
             tlib = TRAIN_LIBRARY[table]
             pol = self.learned_policy(m, tlib)
@@ -229,7 +248,7 @@ class Harness:
 
         inst = self.instances[iid]
         tlib = "library2" if inst.library == "library2" else "library1"
-        if m.kind == "heuristic":
+        if m.kind in ("heuristic", "sequence"):
             pol: Any = m.key
         elif m.kind == "learned":
             pol = self.learned_policy(m, tlib)

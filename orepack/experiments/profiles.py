@@ -6,6 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from .paper import PAPER
+
 __all__ = [
     "PAPER",
     "Profile",
@@ -15,16 +17,8 @@ __all__ = [
     "ABLATIONS",
     "TRAIN_LIBRARY",
     "PAIRS",
+    "SEQUENCE_SETTINGS",
 ]
-
-PAPER: dict[str, Any] = {
-    "decision_ms": {"mwrl": 530.0, "toledo": 16270.0},
-    "note": "The paper's table values are not available here; only the decision times quoted "
-    "in issue 7 (MWRL 0.53 s, Toledo 16.27 s) are known. The paper's libraries differ "
-    "from ours (its figures of them are not available), so only orderings and ratios "
-    "could compare anyway.",
-}
-
 
 # ---------------------------------------------------------------------------- configuration
 
@@ -86,7 +80,11 @@ class Profile:
 
 PROFILES: dict[str, Profile] = {
     "full": Profile(
-        "full", episodes=100, toledo_time=10.0, train_steps={"library1": 15_000, "library2": 4_000}
+        "full",
+        episodes=100,
+        toledo_time=10.0,
+        train_steps={"library1": 15_000, "library2": 4_000},
+        episode_caps={"lookahead": (20, 5), "albano-seq": (10, 2), "toledo-seq": (2, 1)},
     ),
     "quick": Profile(
         "quick",
@@ -98,7 +96,7 @@ PROFILES: dict[str, Profile] = {
         train_eval_episodes=1,
         timing_episodes=1,
         smoke=True,
-        episode_caps={"lookahead": (2, 0)},
+        episode_caps={"lookahead": (2, 0), "albano-seq": (1, 0), "toledo-seq": (1, 0)},
         toledo_terms=300_000,
         tables={
             "table1": ["S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1"],
@@ -128,6 +126,7 @@ PROFILES: dict[str, Profile] = {
         methods=(
             "toledo",
             "albano",
+            "albano-seq",
             "ddqn",
             "ppo",
             "mwrl",
@@ -150,7 +149,9 @@ class Method:
     label: str
     """column header"""
     kind: str
-    """'planner', 'heuristic', 'learned' (trained here) or 'default' (embedded checkpoint)"""
+    """'planner' (offline, full information: chooses the ores), 'sequence' (the paper's protocol
+    for its exact methods: knows the episode's sequence, packs it in arrival order with a
+    rolling horizon), 'heuristic', 'learned' (trained here) or 'default' (embedded checkpoint)"""
     mode: str = "op1s"
     """the mode it plays"""
     algo: str | None = None
@@ -164,6 +165,8 @@ class Method:
 METHODS: list[Method] = [
     Method("toledo", "Toledo", "planner", in_paper=True),
     Method("albano", "Albano", "planner", in_paper=True),
+    Method("toledo-seq", "Toledo (sequence)", "sequence", in_paper=True),
+    Method("albano-seq", "Albano (sequence)", "sequence", in_paper=True),
     Method("qlearning", "Q-learning", "learned", algo="qlearning", in_paper=True),
     Method("ddqn", "DDQN", "learned", algo="ddqn", in_paper=True),
     Method("dueling", "Dueling DQN", "learned", algo="dueling", in_paper=True),
@@ -179,6 +182,14 @@ METHODS: list[Method] = [
     Method("bottom-left", "bottom-left", "heuristic"),
     Method("random", "random", "heuristic"),
 ]
+
+#: The settings the sequence columns play with (the policies' defaults; part of their cells'
+#: cache keys): ``albano-seq`` horizon 4 ores, beam 4, 8 children per node; ``toledo-seq``
+#: horizon 4, 0.5 deterministic CP-SAT units per decision, warm start Albano beam 2 x 4.
+SEQUENCE_SETTINGS: dict[str, dict[str, Any]] = {
+    "albano-seq": {"horizon": 4, "beam": 4, "branch": 8},
+    "toledo-seq": {"horizon": 4, "time_limit": 0.5, "hint": "albano-seq beam 2 branch 4"},
+}
 
 #: The ablation variants of Fig. 7: MWRL (OP-1s) with the switches of the network.
 ABLATIONS: dict[str, dict[str, bool]] = {
