@@ -84,7 +84,7 @@ PROFILES: dict[str, Profile] = {
         episodes=100,
         toledo_time=10.0,
         train_steps={"library1": 15_000, "library2": 4_000},
-        episode_caps={"lookahead": (20, 5), "albano-seq": (10, 2), "toledo-seq": (2, 1)},
+        episode_caps={"lookahead": (20, 5), "albano-seq": (5, 1), "toledo-seq": (1, 1)},
     ),
     "quick": Profile(
         "quick",
