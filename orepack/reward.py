@@ -54,7 +54,8 @@ delta = 2, phi = 0``) are the best of a sweep of greedy-reward's PD on library 1
 (``benchmarks/reward_sweep.py``; docs/core.md has the numbers): proximity is the strongest
 term, fit and the orientation flag add to it, the height term does not (it only helps a
 setting without proximity). The best setting still ranks placements worse than ``"ours"``
-(greedy-reward 0.867 against 0.880), so ``"ours"`` stays the default. The paper's Eq. 7 has no
+(greedy-reward 0.867 against 0.880; MWRL trained 15 000 steps with either ends level, 0.870
+against 0.869 on table 1, docs/core.md), so ``"ours"`` stays the default. The paper's Eq. 7 has no
 term for the area placed, so its episode return is not the PD (read with the bin before the
 placement, every placement even costs ``(gamma + kappa) * a``); ``w_fit`` (0 in ``"paper"``)
 adds our density term back if wanted.
