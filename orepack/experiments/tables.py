@@ -266,8 +266,15 @@ def write_tables(results: dict, out: Path) -> list[Path]:
         lg = results["decision_ms_large"].get(m.key)
         pp = PAPER["decision_ms"].get(m.key)
         po = paper_overall.get(m.key)
+        ns = [
+            row[m.key]
+            for t in ("table1", "table2", "table3")
+            for row in results.get(t + "_n", {}).values()
+            if m.key in row
+        ]
+        ov = f"{o['mean']:.3f}" + (" (cells of 1 run: no CI)" if 1 in ns else f" ± {o['ci95']:.3f}")
         lines.append(
-            f"| {labels[m.key]} | {o['mean']:.3f} ± {o['ci95']:.3f} | "
+            f"| {labels[m.key]} | {ov} | "
             f"{'–' if po is None else f'{po[0]:.3f} ({po[1]} cells)'} | "
             f"{'–' if d is None else f'{d:.4f}'} | {'–' if s is None else f'{s:.2f}'} | "
             f"{'–' if lg is None else f'{lg:.2f}'} | {'n/a' if pp is None else f'{pp:.0f}'} |"
