@@ -96,21 +96,6 @@ class Catalog:
     def instances_of(self, library: str) -> list[Instance]:
         return [i for i in self.instances.values() if i.library == library]
 
-    def instance(self, library: str, instance: Any) -> Instance | None:
-        """The instance (None for 'every ore of the library'), checked to belong to it."""
-        if instance is None or instance == "":
-            return None
-        if not isinstance(instance, str):
-            raise OrepackError("'instance' must be a string or null")
-        inst = self.instances.get(instance)
-        if inst is None:
-            raise OrepackError(f"unknown instance {instance!r}")
-        if inst.library != library:
-            raise OrepackError(
-                f"instance {instance!r} belongs to library {inst.library!r}, not {library!r}"
-            )
-        return inst
-
     def libraries_json(self) -> list[dict[str, Any]]:
         out = []
         for name in self.library_names():
@@ -194,7 +179,7 @@ class Catalog:
             root = self.checkpoints_dir.resolve()
             path = (root / name).resolve()
             if path.parent != root or not path.is_file():
-                raise NotFound(f"no checkpoint {name!r} in {self.checkpoints_dir}")
+                raise NotFound(f"no checkpoint {name!r} in the lab's checkpoints folder")
             return str(path)
         known = [p for p, i in self.policies.items() if i.available] + self.checkpoint_files()
         raise OrepackError(f"unknown policy {name!r}; available: {', '.join(known)}")
@@ -208,7 +193,12 @@ class Catalog:
         lib_name = library.name if library.name in self.samples else "library1"
         try:
             pol = make_policy(target, library=lib_name, mode=mode, bin=bin)
-        except OrepackError:
+        except OrepackError as e:
+            # the answer names the checkpoint by its file name, not by a server path
+            msg = str(e)
+            for d in {str(self.checkpoints_dir.resolve()), str(self.checkpoints_dir)}:
+                msg = msg.replace(d + "/", "checkpoints/").replace(d, "checkpoints")
+            e.args = (msg,)
             raise
         except Exception as e:
             log.warning("policy %s failed to load: %r", name, e)

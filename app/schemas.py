@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
 __all__ = [
+    "ErrorBody",
+    "error_responses",
     "SessionCreate",
     "StepRequest",
     "GameCreate",
@@ -41,9 +43,14 @@ class SessionCreate(_Body):
     seed: Seed | None = Field(None, description="seed of the ore stream; random when null")
 
 
+MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
+
+
 class StepRequest(_Body):
-    action: StrictInt | None = Field(
-        None, description="a = rotation*W + column; omit to let the policy decide"
+    action: Annotated[StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1)] | None = Field(
+        None,
+        description="a = rotation*W + column (0..4W-1; 409 when masked); omit to let the "
+        "policy decide",
     )
 
 
@@ -65,14 +72,63 @@ class GameCreate(_Body):
 
 
 class MoveRequest(_Body):
-    rotation: StrictInt = Field(..., description="0..3 (counter-clockwise quarter turns)")
-    column: StrictInt = Field(..., description="0..W-1, the column of the ore's left edge")
+    rotation: StrictInt = Field(
+        ..., ge=0, le=3, description="0..3 (counter-clockwise quarter turns)"
+    )
+    column: StrictInt = Field(
+        ..., ge=0, le=MAX_SIDE - 1, description="0..W-1, the column of the ore's left edge"
+    )
 
 
 class OreCreate(_Body):
     name: str = Field(..., max_length=40)
-    rows: list[Annotated[str, Field(max_length=64)]] = Field(..., max_length=64)
+    rows: list[Annotated[str, Field(max_length=64)]] = Field(
+        ..., max_length=64, description="rows of '0'/'1'; the 1s must be one 4-connected piece"
+    )
     kind: Literal["drawn", "photo"] = "drawn"
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        # '.' and '..' are path segments: a browser normalises DELETE /api/ores/.. away,
+        # so such an ore could never be deleted
+        if v.strip() and set(v.strip()) == {"."}:
+            raise ValueError("an ore name cannot be only dots ('.', '..')")
+        return v
+
+
+# ---------------------------------------------------------------------------- errors
+
+
+class FieldError(BaseModel):
+    loc: list[str | int] = Field(description="where: 'body', then the field (and index)")
+    msg: str
+
+
+class ErrorBody(BaseModel):
+    """The body of every error the lab answers (4xx and 503)."""
+
+    detail: str = Field(description="one line saying what is wrong")
+    errors: list[FieldError] | None = Field(
+        None, description="each failed field, when the request did not validate (422)"
+    )
+
+
+def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` for these error statuses, all with :class:`ErrorBody`."""
+    what = {
+        400: "malformed request (a bad Content-Length)",
+        401: "this lab asks for its token (Authorization: Bearer, ?token= or its cookie)",
+        403: "refused: another client's ore, or a Host or Origin the lab does not serve",
+        404: "no such session, game, ore or checkpoint (or another client's)",
+        409: "refused by the current state: a masked move, a finished episode, a taken name",
+        413: "request body or upload too large, or a bin over the memory budget",
+        415: "not a PNG or JPEG",
+        422: "invalid input (the message says which field and why)",
+        429: "the lab is full: every session it can hold is in use",
+        503: "a part of the lab that is not installed",
+    }
+    return {c: {"model": ErrorBody, "description": what[c]} for c in codes}
 
 
 # ---------------------------------------------------------------------------- responses
@@ -84,11 +140,30 @@ class OreOut(BaseModel):
     rows: list[str]
     area: int
     rotations: list[list[str]] = Field(description="numpy.rot90(m, k) for k = 0..3")
+    canonical: list[int] = Field(
+        description="for each rotation k the smallest j with the same rotated matrix: the "
+        "move in rotation k is action canonical[k]*W + column (duplicates are masked)"
+    )
 
 
 class Placement(BaseModel):
     ore: str
     action: int
+    rotation: int
+    column: int
+    row: int = Field(description="landing row x of the rotated ore's upper-left cell")
+    cells: list[list[int]]
+
+
+class PendingPlacement(BaseModel):
+    """The pending decision decoded (orepack.types.Placement)."""
+
+    action: int
+    rotation: int
+    column: int
+    row: int = Field(description="landing row, -1 when the ore fits nowhere in that column")
+    canonical: int
+    allowed: bool
     cells: list[list[int]]
 
 
@@ -112,6 +187,10 @@ class SessionState(BaseModel):
         description="per-action heuristic scores (null where masked)"
     )
     action: int | None = Field(description="the action the policy will play on step {}")
+    placement: PendingPlacement | None = Field(description="that action decoded")
+    landing: list[list[int]] | None = Field(
+        description="4 x W: landing row of each (rotation, column), -1 where it fits nowhere"
+    )
     pending_cells: list[list[int]] | None = Field(description="cells that action fills")
     decision_ms: float | None
     last_action: int | None
