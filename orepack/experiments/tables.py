@@ -16,10 +16,16 @@ __all__ = ["write_tables", "paper_beside", "TITLES"]
 OURS_TO_PAPER = {v: k for k, v in PAPER_COLUMNS.items()}
 
 
-def _fmt(cell: dict | None, best: bool = False, episodes: int | None = None) -> str:
+def _fmt(
+    cell: dict | None, best: bool = False, episodes: int | None = None, seeds: bool = False
+) -> str:
+    """A cell: mean ± CI, ``(n=…)`` when it played fewer episodes (``seeds``: an online-style
+    cell even with one episode, unlike a planner's single solve)."""
     if cell is None:
         return "–"
-    if cell["n"] == 1:
+    if cell["n"] == 1 and seeds:
+        s = f"{cell['mean']:.3f} (n=1)"
+    elif cell["n"] == 1:
         s = f"{cell['mean']:.3f}"
         if cell.get("bound") is not None:
             s += f" (≤{cell['bound']:.3f}, gap {100 * cell['gap']:.1f}%)"
@@ -181,7 +187,9 @@ def write_tables(results: dict, out: Path) -> list[Path]:
             best = max(online, key=lambda k: row[k]["mean"]) if online else None
             lines.append(
                 f"| {iid} | "
-                + " | ".join(_fmt(row.get(k), k == best, p["episodes"]) for k in keys)
+                + " | ".join(
+                    _fmt(row.get(k), k == best, p["episodes"], kinds[k] == "sequence") for k in keys
+                )
                 + " |"
             )
         means = {k: np.mean([row[k]["mean"] for row in cells.values() if k in row]) for k in keys}
