@@ -155,6 +155,7 @@ def evaluate_ray(
     address: str | None = None,
     chunks: int | None = None,
     notice: Callable[[str], None] | None = None,
+    search: int = 0,
 ) -> dict:
     """:func:`orepack.evaluate.evaluate` with the seeds split over Ray tasks.
 
@@ -172,7 +173,7 @@ def evaluate_ray(
     """
     from .evaluate import episode_runs, summarize_runs
 
-    kw = dict(policy=policy, library=library, instance=instance, bin=bin, mode=mode)
+    kw = dict(policy=policy, library=library, instance=instance, bin=bin, mode=mode, search=search)
     # resolve everything once here: bad input fails fast with its one line, and the notices
     # (which default checkpoint a policy uses) are printed once, not once per task
     _, eng, pol, _ = episode_runs(seeds=range(0), notice=notice, **kw)

@@ -23,6 +23,7 @@ def episode_runs(
     seeds: Sequence[int] = range(100),
     notice: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    search: int = 0,
 ) -> tuple[list[dict], PackEngine, Policy, list[float]]:
     """Play one episode per seed (the ore stream and the policy both seeded with it), one
     after the other on one env (:func:`orepack.rollout.rollout` with a batch of one), so each
@@ -47,6 +48,7 @@ def episode_runs(
             bin=(eng.L, eng.W),
             notice=notice,
             instance=eng.instance,
+            search=search,
         )
     )
     runs = []
@@ -71,6 +73,7 @@ def evaluate(
     seed: int = 0,
     notice: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
+    search: int = 0,
 ) -> dict:
     """Mean packing density and friends of ``policy`` over ``episodes`` seeded episodes.
 
@@ -86,7 +89,9 @@ def evaluate(
         OrepackError: unknown policy, library, instance, or a bad bin.
     """
     seeds = range(seed, seed + episodes)
-    runs, eng, pol, ms = episode_runs(policy, library, instance, bin, mode, seeds, notice, progress)
+    runs, eng, pol, ms = episode_runs(
+        policy, library, instance, bin, mode, seeds, notice, progress, search
+    )
     return summarize_runs(runs, ms, policy, pol, eng, mode, seed)
 
 
