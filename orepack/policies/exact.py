@@ -32,6 +32,9 @@ the solver's bound then only bounds the restricted model: it is reported as
 ``orepack evaluate --policy toledo`` runs :class:`ToledoPolicy`, an online (rolling-horizon)
 use of the same model: at every decision it re-solves from the current bin with the current
 ore forced into one of the positions the landing rule allows, and plays that action.
+
+Why this file is long: the CP-SAT model, its coverage grid and bounds, and the policy that
+re-solves it with the current ore forced are one solver; apart they would share its internals.
 """
 
 from __future__ import annotations
