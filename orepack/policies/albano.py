@@ -41,7 +41,8 @@ from ..errors import OrepackError
 from ..nfm import KernelBank, landing_from_counts, overlap_counts, place_batched
 from ..ores import Library, Ore, resolve_instance
 from .base import Decision, decision
-from .plans import Plan, PlannedPlacement, current_ore_index
+from .plans import InstancePolicy, Plan, PlannedPlacement, current_ore_index
+from .sequence import SequencePolicy
 
 __all__ = ["AlbanoSearch", "solve_albano", "AlbanoPolicy", "POLICIES"]
 
@@ -250,7 +251,7 @@ def solve_albano(
     )
 
 
-class AlbanoPolicy:
+class AlbanoPolicy(InstancePolicy):
     """Online use of the search, for ``orepack evaluate --policy albano``.
 
     The current ore must go first (every allowed action is a child of the root); the search
@@ -259,26 +260,12 @@ class AlbanoPolicy:
     """
 
     name = "albano"
-    modes = ("op1s", "op2s")
 
-    def __init__(
-        self,
-        library: str | Library | None = None,
-        instance: str | None = None,
-        bin: tuple[int, int] | str | None = None,
-        beam: int = 4,
-        time_limit: float | None = 5.0,
-        reward: Any = None,
-        **_: Any,
-    ):
-        if library is None:
-            raise OrepackError("policy 'albano' needs the library (and instance) it plays")
-        _, self.pool, self.bin, _ = resolve_instance(library, instance, bin)
+    def __init__(self, *where: Any, beam: int = 4, time_limit: float | None = 5.0, **kw: Any):
+        """``where``: library, instance, bin (:class:`InstancePolicy`)."""
+        super().__init__(*where, **kw)
         self.search = AlbanoSearch(self.pool, *self.bin)
         self.beam, self.time_limit = int(beam), time_limit
-
-    def reset(self, seed: int | None = None) -> None:
-        pass
 
     @torch.inference_mode()
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
@@ -331,7 +318,7 @@ class AlbanoPolicy:
         return hist, waste
 
 
-class AlbanoSequencePolicy:
+class AlbanoSequencePolicy(SequencePolicy):
     """The paper's protocol for Albano (§4.4): the episode's own sequence, in arrival order,
     planned with a rolling horizon (``orepack evaluate --policy albano-seq``).
 
@@ -347,36 +334,18 @@ class AlbanoSequencePolicy:
     """
 
     name = "albano-seq"
-    modes = ("op1s", "op2s")
 
-    def __init__(
-        self,
-        library: str | Library | None = None,
-        instance: str | None = None,
-        bin: tuple[int, int] | str | None = None,
-        horizon: int = 4,
-        beam: int = 4,
-        branch: int = 8,
-        reward: Any = None,
-        **_: Any,
-    ):
-        from .sequence import StreamOracle
-
-        if library is None:
-            raise OrepackError("policy 'albano-seq' needs the library (and instance) it plays")
-        if min(horizon, beam, branch) < 1:
-            raise OrepackError("albano-seq: horizon, beam and branch must be at least 1")
-        _, self.pool, self.bin, _ = resolve_instance(library, instance, bin)
+    def __init__(self, *where: Any, horizon: int = 4, beam: int = 4, branch: int = 8, **kw: Any):
+        """``where``: library, instance, bin (:class:`InstancePolicy`)."""
+        self.horizon, self.beam, self.branch = horizon, beam, branch
+        super().__init__(*where, **kw)
         self.search = AlbanoSearch(self.pool, *self.bin)
         self.horizon, self.beam, self.branch = int(horizon), int(beam), int(branch)
-        self.oracle = StreamOracle([o.id for o in self.pool])
         self.last_plan: list[tuple[int, int, int, int]] = []
 
-    def reset(self, seed: int | None = None) -> None:
-        self.oracle.reset(seed)
-
-    def set_sequence(self, sequence: list[str]) -> None:
-        self.oracle.set_sequence(sequence)
+    def check(self) -> None:
+        if min(self.horizon, self.beam, self.branch) < 1:
+            raise OrepackError("albano-seq: horizon, beam and branch must be at least 1")
 
     def _children(
         self, bins: torch.Tensor, counts: torch.Tensor, t: int

@@ -50,7 +50,8 @@ from ..errors import OrepackError
 from ..nfm import landing_rows
 from ..ores import Library, Ore, resolve_instance, unique_rotations
 from .base import Decision, decision
-from .plans import Plan, PlannedPlacement, current_ore_index
+from .plans import InstancePolicy, Plan, PlannedPlacement, current_ore_index
+from .sequence import SequencePolicy
 
 __all__ = [
     "solve_toledo",
@@ -253,7 +254,7 @@ def solve_toledo(
     )
 
 
-class ToledoPolicy:
+class ToledoPolicy(InstancePolicy):
     """Online (rolling-horizon) use of the dotted-board model, for ``orepack evaluate``.
 
     At each decision it solves the model from the current bin, with the current ore forced
@@ -264,26 +265,12 @@ class ToledoPolicy:
     """
 
     name = "toledo"
-    modes = ("op1s", "op2s")
 
-    def __init__(
-        self,
-        library: str | Library | None = None,
-        instance: str | None = None,
-        bin: tuple[int, int] | str | None = None,
-        time_limit: float = 2.0,
-        reward: Any = None,
-        **_: Any,
-    ):
-        if library is None:
-            raise OrepackError("policy 'toledo' needs the library (and instance) it plays")
-        self.library, self.pool, self.bin, self.instance = resolve_instance(library, instance, bin)
+    def __init__(self, *where: Any, time_limit: float = 2.0, **kw: Any):
+        """``where``: library, instance, bin (:class:`InstancePolicy`)."""
+        super().__init__(*where, **kw)
         self.time_limit = float(time_limit)
-        self.seed = 0
         self._albano: Any = None
-
-    def reset(self, seed: int | None = None) -> None:
-        self.seed = int(seed or 0)
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
         mask = np.asarray(obs["action_mask"]).astype(bool)
@@ -417,7 +404,7 @@ def solve_window(
     return chosen, solver.StatusName(status)
 
 
-class ToledoSequencePolicy:
+class ToledoSequencePolicy(SequencePolicy):
     """The paper's protocol for Toledo (§4.4): the episode's own sequence, in arrival order,
     with a rolling horizon (``orepack evaluate --policy toledo-seq``).
 
@@ -431,38 +418,22 @@ class ToledoSequencePolicy:
     """
 
     name = "toledo-seq"
-    modes = ("op1s", "op2s")
 
-    def __init__(
-        self,
-        library: str | Library | None = None,
-        instance: str | None = None,
-        bin: tuple[int, int] | str | None = None,
-        horizon: int = 4,
-        time_limit: float = 0.5,
-        reward: Any = None,
-        **_: Any,
-    ):
+    def __init__(self, *where: Any, horizon: int = 4, time_limit: float = 0.5, **kw: Any):
+        """``where``: library, instance, bin (:class:`InstancePolicy`)."""
         from .albano import AlbanoSequencePolicy
 
-        if library is None:
-            raise OrepackError("policy 'toledo-seq' needs the library (and instance) it plays")
-        if horizon < 1 or time_limit <= 0:
-            raise OrepackError("toledo-seq: horizon must be at least 1 and the time limit > 0")
-        self.library, self.pool, self.bin, self.instance = resolve_instance(library, instance, bin)
+        self.horizon, self.time_limit = horizon, time_limit
+        super().__init__(*where, **kw)
         self.horizon, self.time_limit = int(horizon), float(time_limit)
         self.albano = AlbanoSequencePolicy(
             self.library, self.instance, self.bin, horizon=horizon, beam=2, branch=4
         )
         self.oracle = self.albano.oracle
-        self.seed = 0
 
-    def reset(self, seed: int | None = None) -> None:
-        self.seed = int(seed or 0)
-        self.oracle.reset(seed)
-
-    def set_sequence(self, sequence: list[str]) -> None:
-        self.oracle.set_sequence(sequence)
+    def check(self) -> None:
+        if self.horizon < 1 or self.time_limit <= 0:
+            raise OrepackError("toledo-seq: horizon must be at least 1 and the time limit > 0")
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
         mask = np.asarray(obs["action_mask"]).astype(bool)

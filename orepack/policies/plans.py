@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import OrepackError
-from ..ores import Ore
+from ..ores import Library, Ore, resolve_instance
 
-__all__ = ["PlannedPlacement", "Plan", "board_of", "current_ore_index"]
+__all__ = ["PlannedPlacement", "Plan", "InstancePolicy", "board_of", "current_ore_index"]
 
 
 @dataclass(frozen=True)
@@ -93,3 +93,36 @@ def current_ore_index(
     if ore not in ids:
         raise OrepackError(f"ore {ore!r} is not in the pool the policy was built for")
     return ids.index(ore)
+
+
+class InstancePolicy:
+    """Base of the baselines that play one library instance (Toledo, Albano and their ``-seq``
+    forms): the library, its pool, the bin and the instance they were built for, and the
+    episode seed that ``reset`` receives.
+
+    A subclass stores its own parameters as given, then calls ``super().__init__``: it refuses
+    a missing library, then :meth:`check` (the parameters' ranges), then resolves the instance.
+    """
+
+    name = "instance"
+    modes = ("op1s", "op2s")
+
+    def __init__(
+        self,
+        library: str | Library | None = None,
+        instance: str | None = None,
+        bin: tuple[int, int] | str | None = None,
+        reward: Any = None,
+        **_: Any,
+    ):
+        if library is None:
+            raise OrepackError(f"policy {self.name!r} needs the library (and instance) it plays")
+        self.check()
+        self.library, self.pool, self.bin, self.instance = resolve_instance(library, instance, bin)
+        self.seed = 0
+
+    def check(self) -> None:
+        """Raise :class:`OrepackError` if a parameter of the subclass is out of range."""
+
+    def reset(self, seed: int | None = None) -> None:
+        self.seed = int(seed or 0)

@@ -28,8 +28,9 @@ from typing import Any
 import numpy as np
 
 from ..errors import OrepackError
+from .plans import InstancePolicy
 
-__all__ = ["StreamOracle", "BLOCK"]
+__all__ = ["StreamOracle", "SequencePolicy", "BLOCK"]
 
 #: The engine draws the stream in blocks of this many ores (one generator call per block).
 BLOCK = 64
@@ -93,3 +94,20 @@ class StreamOracle:
                 "policy reset with the episode's seed?"
             )
         return win
+
+
+class SequencePolicy(InstancePolicy):
+    """Base of the ``*-seq`` policies: an :class:`InstancePolicy` with the episode's
+    :class:`StreamOracle` (``self.oracle``), reset with the episode seed or given a fixed
+    sequence."""
+
+    def __init__(self, *where: Any, **kw: Any):
+        super().__init__(*where, **kw)
+        self.oracle = StreamOracle([o.id for o in self.pool])
+
+    def reset(self, seed: int | None = None) -> None:
+        super().reset(seed)
+        self.oracle.reset(seed)
+
+    def set_sequence(self, sequence: list[str]) -> None:
+        self.oracle.set_sequence(sequence)

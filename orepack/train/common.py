@@ -25,6 +25,10 @@ __all__ = [
     "TrainConfig",
     "ActorCriticConfig",
     "setup",
+    "seed_run",
+    "learner",
+    "run_log",
+    "NO_LOSSES",
     "init_from",
     "PeriodicEval",
     "eval_instances",
@@ -104,15 +108,46 @@ def setup(cfg: TrainConfig) -> tuple[torch.device, torch.Generator, NetConfig, P
         ``(device, generator for sampling, network config with next_ore set from the mode,
         engine)``.
     """
-    seed_everything(cfg.seed)
-    dev = torch.device(cfg.device)
-    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
-    net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
+    dev, gen, net_cfg = seed_run(cfg)
     engine = PackEngine(
         cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
     )
     engine.reset(training_stream_seeds(cfg.seed, cfg.num_envs))
     return dev, gen, net_cfg, engine
+
+
+def seed_run(cfg: TrainConfig) -> tuple[torch.device, torch.Generator, NetConfig]:
+    """Seed everything (:func:`seed_everything`) and return the run's device, the generator
+    it samples with and its network config (next_ore set from the mode)."""
+    seed_everything(cfg.seed)
+    dev = torch.device(cfg.device)
+    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
+    net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
+    return dev, gen, net_cfg
+
+
+def learner(
+    net: torch.nn.Module, cfg: TrainConfig, dev: torch.device
+) -> tuple[torch.nn.Module, torch.optim.Adam]:
+    """The network a run trains (from ``cfg.init``'s weights when given, :func:`init_from`),
+    moved to ``dev``, and its Adam optimizer (learning rate ``cfg.lr``, eps 1e-5)."""
+    init_from(net, cfg.init)
+    net = net.to(dev)
+    return net, torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
+
+
+#: The loss columns of the log before the first update (the DQN family has no policy loss).
+NO_LOSSES = {"policy_loss": float("nan"), "value_loss": float("nan"), "entropy": float("nan")}
+
+
+def run_log(
+    cfg: TrainConfig, engine: PackEngine, out, name: str, progress: bool, q: bool = False
+) -> tuple[PeriodicEval, EpisodeStats, RunLog | None]:
+    """What a run keeps track of: its periodic greedy evaluation (:meth:`PeriodicEval.of_run`),
+    its episode statistics and its log (None without ``out``)."""
+    periodic = PeriodicEval.of_run(cfg, engine, q=q)
+    log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
+    return periodic, EpisodeStats(), log
 
 
 def resolve_device(name: str | None) -> torch.device:
@@ -298,6 +333,25 @@ class RunLog:
             )
             self._bar.start()
             self._task = self._bar.add_task(name, total=total, stats="")
+
+    def iteration(
+        self,
+        step: int,
+        mean_reward: float,
+        stats: EpisodeStats,
+        eval_pd: float,
+        losses: dict[str, float],
+    ) -> dict:
+        """The row of one training iteration (the dangerous rate since the last row)."""
+        return self.log(
+            step,
+            mean_reward=mean_reward,
+            mean_pd=stats.mean_pd,
+            dangerous_rate=stats.take_dangerous_rate(),
+            episodes=stats.episodes,
+            eval_pd=eval_pd,
+            **losses,
+        )
 
     def log(self, step: int, **row: float) -> dict:
         now = time.perf_counter()

@@ -26,11 +26,10 @@ from ..reward import RewardConfig
 from ..rollout import engine_obs
 from .buffers import ObsStore
 from .common import (
-    EpisodeStats,
-    PeriodicEval,
-    RunLog,
+    NO_LOSSES,
     TrainConfig,
-    init_from,
+    learner,
+    run_log,
     setup,
 )
 from .report import finish_run
@@ -89,11 +88,8 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
         raise ValueError(f"variant must be one of {VARIANTS}, not {cfg.variant!r}")
     # ---------------------------------------------------------------- seeding and setup
     dev, gen, net_cfg, engine = setup(cfg)
-    q = QNetwork(net_cfg, dueling=cfg.variant == "dueling")
-    init_from(q, cfg.init)
-    q = q.to(dev)
+    q, opt = learner(QNetwork(net_cfg, dueling=cfg.variant == "dueling"), cfg, dev)
     target = copy.deepcopy(q) if cfg.variant != "qlearning" else q
-    opt = torch.optim.Adam(q.parameters(), lr=cfg.lr, eps=1e-5)
     obs = engine_obs(engine, net_cfg.use_nfm)
     A = 4 * engine.W
 
@@ -105,12 +101,10 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
     r_term = torch.zeros(cfg.buffer_size, device=dev)
     write, filled = 0, 0
 
-    periodic = PeriodicEval.of_run(cfg, engine, q=True)
-    stats = EpisodeStats()
-    log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
+    periodic, stats, log = run_log(cfg, engine, out, name, progress, q=True)
     step, it, grad_steps = 0, 0, 0
     rewards: list[float] = []
-    losses = {"policy_loss": float("nan"), "value_loss": float("nan"), "entropy": float("nan")}
+    losses = NO_LOSSES
     while step < cfg.total_steps:
         it += 1
         # ------------------------------------------------------------ act epsilon-greedily, unmasked
@@ -159,25 +153,13 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
             torch.nn.utils.clip_grad_norm_(q.parameters(), cfg.max_grad_norm)
             opt.step()
             grad_steps += 1
-            losses = {
-                "policy_loss": float("nan"),
-                "value_loss": loss.item(),
-                "entropy": float("nan"),
-            }
+            losses = {**NO_LOSSES, "value_loss": loss.item()}
             if target is not q and grad_steps % cfg.target_update == 0:
                 target.load_state_dict(q.state_dict())
 
         # ------------------------------------------------------------ log
         if log is not None and (it % 20 == 0 or step >= cfg.total_steps):
-            log.log(
-                step,
-                mean_reward=float(np.mean(rewards)),
-                mean_pd=stats.mean_pd,
-                dangerous_rate=stats.take_dangerous_rate(),
-                episodes=stats.episodes,
-                eval_pd=periodic(step, q),
-                **losses,
-            )
+            log.iteration(step, float(np.mean(rewards)), stats, periodic(step, q), losses)
             rewards = []
 
     return finish_run(f"dqn-{cfg.variant}", cfg, q, net_cfg, engine, step, log, out, name, q=True)

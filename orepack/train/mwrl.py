@@ -24,12 +24,12 @@ from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import (
+    NO_LOSSES,
     ActorCriticConfig,
     EpisodeStats,
-    PeriodicEval,
-    RunLog,
-    init_from,
-    seed_everything,
+    learner,
+    run_log,
+    seed_run,
     training_stream_seeds,
 )
 from .report import finish_run
@@ -135,16 +135,10 @@ def train_mwrl(
         ``{"net", "meta", "paths"}``: the trained network and its checkpoint metadata.
     """
     # ---------------------------------------------------------------- seeding and setup
-    seed_everything(cfg.seed)
-    dev = torch.device(cfg.device)
-    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
-    net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
+    dev, gen, net_cfg = seed_run(cfg)
     collector = (rollouts or MWRLCollector)(cfg, net_cfg, dev)
     engine = collector.engine
-    net = ActorCritic(net_cfg)
-    init_from(net, cfg.init)
-    net = net.to(dev)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
+    net, opt = learner(ActorCritic(net_cfg), cfg, dev)
 
     # ---------------------------------------------------------------- the experience pool
     pool = ObsStore(cfg.pool_size, collector.obs, dev)
@@ -153,11 +147,9 @@ def train_mwrl(
     p_reward = torch.zeros(cfg.pool_size, device=dev)
     write, filled = 0, 0
 
-    periodic = PeriodicEval.of_run(cfg, engine)
-    stats = EpisodeStats()
-    log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
+    periodic, stats, log = run_log(cfg, engine, out, name, progress)
     step, it = 0, 0
-    losses = {"policy_loss": float("nan"), "value_loss": float("nan"), "entropy": float("nan")}
+    losses = NO_LOSSES
     while step < cfg.total_steps:
         it += 1
         # ------------------------------------------------------------ collect with pi_theta
@@ -205,14 +197,6 @@ def train_mwrl(
 
         # ------------------------------------------------------------ log
         if log is not None and (it % 2 == 0 or step >= cfg.total_steps):
-            log.log(
-                step,
-                mean_reward=float(np.mean(rewards)),
-                mean_pd=stats.mean_pd,
-                dangerous_rate=stats.take_dangerous_rate(),
-                episodes=stats.episodes,
-                eval_pd=periodic(step, net),
-                **losses,
-            )
+            log.iteration(step, float(np.mean(rewards)), stats, periodic(step, net), losses)
 
     return finish_run("mwrl", cfg, net, net_cfg, engine, step, log, out, name)

@@ -18,13 +18,13 @@ from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import (
+    NO_LOSSES,
     ActorCriticConfig,
     EpisodeStats,
-    PeriodicEval,
-    RunLog,
     gae,
-    init_from,
-    seed_everything,
+    learner,
+    run_log,
+    seed_run,
     training_stream_seeds,
 )
 from .report import finish_run
@@ -149,24 +149,16 @@ def train_ppo(
         ``{"net", "meta", "paths"}``.
     """
     # ---------------------------------------------------------------- seeding and setup
-    seed_everything(cfg.seed)
-    dev = torch.device(cfg.device)
-    gen = torch.Generator(device="cpu").manual_seed(cfg.seed)
-    net_cfg = NetConfig(**{**cfg.net.to_json(), "next_ore": cfg.mode == "op2s"})
+    dev, gen, net_cfg = seed_run(cfg)
     collector = (rollouts or PPORollouts)(cfg, net_cfg, dev)
     engine = collector.engine
-    net = ActorCritic(net_cfg)
-    init_from(net, cfg.init)
-    net = net.to(dev)
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
+    net, opt = learner(ActorCritic(net_cfg), cfg, dev)
 
-    periodic = PeriodicEval.of_run(cfg, engine)
-    stats = EpisodeStats()
-    log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
+    periodic, stats, log = run_log(cfg, engine, out, name, progress)
     batch = cfg.num_steps * cfg.num_envs
     mb = batch // cfg.num_minibatches
     step, it = 0, 0
-    losses = {"policy_loss": float("nan"), "value_loss": float("nan"), "entropy": float("nan")}
+    losses = NO_LOSSES
     while step < cfg.total_steps:
         it += 1
         frac = min(step / cfg.total_steps, 1.0)
@@ -217,14 +209,6 @@ def train_ppo(
 
         # ------------------------------------------------------------ log
         if log is not None:
-            log.log(
-                step,
-                mean_reward=float(r.rewards.mean()),
-                mean_pd=stats.mean_pd,
-                dangerous_rate=stats.take_dangerous_rate(),
-                episodes=stats.episodes,
-                eval_pd=periodic(step, net),
-                **losses,
-            )
+            log.iteration(step, float(r.rewards.mean()), stats, periodic(step, net), losses)
 
     return finish_run("ppo", cfg, net, net_cfg, engine, step, log, out, name)
