@@ -98,18 +98,6 @@ PROFILES: dict[str, Profile] = {
         smoke=True,
         episode_caps={"lookahead": (2, 0), "albano-seq": (1, 0), "toledo-seq": (1, 0)},
         toledo_terms=300_000,
-        tables={
-            "table1": ["S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1"],
-            "table2": ["E1", "E2", "E3"],
-            "table3": ["E-1", "E-2"],
-            "table4": [
-                "ESICUP-jakobs2",
-                "ESICUP-fu",
-                "ESICUP-shapes0",
-                "ESICUP-swim",
-                "ESICUP-blaz1",
-            ],
-        },
     ),
     "tiny": Profile(
         "tiny",
