@@ -429,12 +429,8 @@ class AlbanoSequencePolicy(SequencePolicy):
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
         mask = np.asarray(obs["action_mask"]).astype(bool)
-        board = np.asarray(obs["bin"], np.float32)
-        L, W = board.shape
-        if (L, W) != tuple(self.bin):
-            raise OrepackError(
-                f"policy 'albano-seq' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
-            )
+        board = self.board_of(obs).astype(np.float32)
+        W = board.shape[1]
         acts = np.flatnonzero(mask)
         if len(acts) == 0:
             return decision(obs, info, 0)

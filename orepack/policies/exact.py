@@ -437,12 +437,8 @@ class ToledoSequencePolicy(SequencePolicy):
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
         mask = np.asarray(obs["action_mask"]).astype(bool)
-        board = np.asarray(obs["bin"]).astype(np.uint8)
-        L, W = board.shape
-        if (L, W) != tuple(self.bin):
-            raise OrepackError(
-                f"policy 'toledo-seq' was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
-            )
+        board = self.board_of(obs).astype(np.uint8)
+        W = board.shape[1]
         acts = np.flatnonzero(mask)
         if len(acts) == 0:
             return decision(obs, info, 0)

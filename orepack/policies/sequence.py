@@ -111,3 +111,13 @@ class SequencePolicy(InstancePolicy):
 
     def set_sequence(self, sequence: list[str]) -> None:
         self.oracle.set_sequence(sequence)
+
+    def board_of(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """The observation's bin, refused unless it has the size this policy plans for."""
+        board = np.asarray(obs["bin"])
+        L, W = board.shape
+        if (L, W) != tuple(self.bin):
+            raise OrepackError(
+                f"policy {self.name!r} was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
+            )
+        return board
