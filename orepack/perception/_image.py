@@ -12,7 +12,7 @@ import numpy as np
 
 from ._types import PerceptionError
 
-__all__ = ["load_image", "ImageLike"]
+__all__ = ["load_image", "ImageLike", "delta_e"]
 
 ImageLike = str | os.PathLike | bytes | bytearray | memoryview | np.ndarray
 
@@ -20,6 +20,18 @@ ImageLike = str | os.PathLike | bytes | bytearray | memoryview | np.ndarray
 MIN_SIDE = 32
 #: Largest image accepted (pixels); OpenCV's own decoder limit guards the decoding itself.
 MAX_PIXELS = 60_000_000
+
+
+def delta_e(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """CIE76 colour distance between Lab colours in OpenCV's 8-bit units (L stored as
+    L*255/100, a and b offset by 128), broadcast over the leading axes.
+
+    L is scaled back so the three axes weigh as in CIE76. Computed in float32 unless ``b``
+    is float64.
+    """
+    d = np.asarray(a, np.float32) - b
+    dl, da, db = d[..., 0] * (100.0 / 255.0), d[..., 1], d[..., 2]
+    return np.sqrt(dl * dl + da * da + db * db)
 
 
 def _decode(data: bytes, where: str) -> np.ndarray:

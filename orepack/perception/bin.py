@@ -37,9 +37,8 @@ import cv2
 import numpy as np
 
 from ..ores import parse_bin
-from ._image import load_image
+from ._image import delta_e, load_image
 from ._types import Perception, PerceptionError, check_threshold, draw_label
-from .ore import _delta_e
 
 __all__ = ["perceive_bin", "find_bin_floor"]
 
@@ -623,19 +622,14 @@ def _floor_model(
     flat = cell_lab.reshape(-1, 3)
     wts = weights.ravel()
 
-    def de(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        diff = a - b
-        diff[..., 0] *= 100.0 / 255.0
-        return np.sqrt((diff**2).sum(axis=-1))
-
     # the most common cell colour (weighted): the floor, seen in the free cells
     # (on at most 1500 x 1500 cells: the mode does not need every pair)
     sub = np.arange(0, len(flat), max(1, len(flat) // 1500))
-    D = de(flat[sub][:, None, :], flat[sub][None, :, :])
+    D = delta_e(flat[sub][:, None, :], flat[sub][None, :, :])
     score = ((D < 12.0) * wts[sub][None, :]).sum(axis=1)
     if floor_lab is not None:
         # a known floor colour picks the mode near it (light and white balance shift it)
-        near = de(flat[sub], floor_lab[None]) < 30.0
+        near = delta_e(flat[sub], floor_lab[None]) < 30.0
         if not near.any():
             return np.repeat(floor_lab[None], L * W, axis=0).reshape(L, W, 3), np.zeros(
                 (L, W), bool
@@ -645,7 +639,7 @@ def _floor_model(
         contrast = np.abs(flat[sub][:, 0] - rim_lab[0]) * (100.0 / 255.0)
         score = score * (np.maximum(contrast, 5.0) / 100.0) ** 2
     seed = flat[sub][int(np.argmax(score))]
-    floor = de(flat, seed[None]) < 12.0
+    floor = delta_e(flat, seed[None]) < 12.0
     xx, yy = np.meshgrid(np.linspace(-1, 1, W), np.linspace(-1, 1, L))
     X = np.stack(
         [
@@ -669,12 +663,12 @@ def _floor_model(
             model = X[:, :k] @ coef
         elif floor.any():
             model = np.repeat(flat[floor].mean(axis=0)[None], L * W, axis=0)
-        r = de(flat, model)
+        r = delta_e(flat, model)
         sig = 1.4826 * float(np.median(r[floor])) if floor.any() else 3.0
         # the floor may shade across the bin, but never turns into another colour
         # (cell medians of true floor lie within a few delta E of a good model: a wide
         # threshold would let dark or pale ores in and the model drift towards them)
-        new = (r < float(np.clip(4.0 * sig, 6.0, 12.0))) & (de(flat, seed[None]) < 35.0)
+        new = (r < float(np.clip(4.0 * sig, 6.0, 12.0))) & (delta_e(flat, seed[None]) < 35.0)
         if (new == floor).all():
             break
         floor = new
@@ -753,7 +747,7 @@ def perceive_bin(
     model, floor_cells = _floor_model(cell_lab, weights, floor_lab, rim_lab)
     # per-pixel difference from the floor model, in each cell's core
     model_px = np.repeat(np.repeat(model, n, axis=0), n, axis=1)
-    d = _delta_e(lab8, model_px)
+    d = delta_e(lab8, model_px)
     dcore = d.reshape(L, n, W, n)[:, m0:m1, :, m0:m1]
     fl = dcore.transpose(0, 2, 1, 3)[floor_cells]
     # the floor's own spread (noise, texture, what the smooth model misses): the pixel

@@ -33,7 +33,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ._image import load_image
+from ._image import delta_e, load_image
 from ._types import (
     Perception,
     PerceptionError,
@@ -170,15 +170,6 @@ def _fit_floor(small_f: np.ndarray, exclude: np.ndarray, degree: int = 2) -> np.
     return cv2.resize(lab, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def _delta_e(lab8: np.ndarray, lab_floor: np.ndarray) -> np.ndarray:
-    """CIE76 colour distance between an 8-bit Lab image and a float Lab image (same units)."""
-    diff = cv2.subtract(lab8.astype(np.float32), lab_floor)
-    sq = cv2.multiply(diff, diff)
-    # L is stored as L*255/100: scale back so the three axes weigh as in CIE76
-    wts = np.array([[(100.0 / 255.0) ** 2, 1.0, 1.0]], np.float32)
-    return cv2.sqrt(cv2.transform(sq, wts))
-
-
 def _otsu(values: np.ndarray, bins: int = 256) -> float:
     hi = float(values.max())
     if hi <= 0:
@@ -211,7 +202,7 @@ def _segment(
     excl = np.zeros((h, w), np.uint8)
     cv2.fillConvexPoly(excl, np.round(_expanded_quad(corners, marker_margin)).astype(np.int32), 1)
     lab_floor = _fit_floor(f, excl)
-    d = _delta_e(cv2.cvtColor(blur, cv2.COLOR_BGR2Lab), lab_floor)
+    d = delta_e(cv2.cvtColor(blur, cv2.COLOR_BGR2Lab), lab_floor)
     d[excl > 0] = 0
     vals = d[excl == 0][::3]  # a third of the pixels is plenty for the statistics
     k = max(3, int(round(1.5 * px_per_mm)) | 1)  # ~1.5 mm: specks and hairline gaps

@@ -78,10 +78,6 @@ def _lab(bgr: tuple[int, int, int] | np.ndarray) -> np.ndarray:
     return cv2.cvtColor(a, cv2.COLOR_BGR2Lab).reshape(3)
 
 
-def _delta_e(c1, c2) -> float:
-    return float(np.linalg.norm(_lab(c1) - _lab(c2)))
-
-
 def _pick_colour(
     rng: np.random.Generator,
     palette: dict[str, tuple[int, int, int]],
