@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ..errors import OrepackError
-from ..nn import NetConfig
+from ..nn import NetConfig, masked_entropy
 from ..ores import load_instances
 from ..reward import RewardConfig
 from ..rollout import greedy_actor, greedy_eval
@@ -29,6 +29,7 @@ __all__ = [
     "learner",
     "run_log",
     "NO_LOSSES",
+    "clipped_step",
     "init_from",
     "PeriodicEval",
     "eval_instances",
@@ -148,6 +149,43 @@ def run_log(
     periodic = PeriodicEval.of_run(cfg, engine, q=q)
     log = RunLog(out, name, cfg.total_steps, progress) if out is not None else None
     return periodic, EpisodeStats(), log
+
+
+def clipped_step(
+    cfg: ActorCriticConfig,
+    net: torch.nn.Module,
+    opt: torch.optim.Optimizer,
+    out,
+    mask: torch.Tensor,
+    new_logp: torch.Tensor,
+    old_logp: torch.Tensor,
+    adv: torch.Tensor,
+    target: torch.Tensor,
+) -> dict[str, float]:
+    """One gradient step of the clipped actor-critic loss that PPO and MWRL share.
+
+    Args:
+        out: the network's output on the minibatch (``logits``, ``value``), under ``mask``.
+        new_logp, old_logp: log-probabilities of the taken actions now and when they were
+            sampled (PPO: pi_old; MWRL: pi_behaviour).
+        adv: the advantages (normalised per minibatch when ``cfg.norm_adv``).
+        target: what the value is fitted to (PPO: the GAE returns; MWRL: the reward).
+
+    Returns:
+        The log's loss columns.
+    """
+    if cfg.norm_adv:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    ratio = (new_logp - old_logp).exp()
+    pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
+    v_loss = 0.5 * ((out.value - target) ** 2).mean()
+    ent = masked_entropy(out.logits, mask).mean()
+    loss = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
+    opt.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
+    opt.step()
+    return {"policy_loss": pg.item(), "value_loss": v_loss.item(), "entropy": ent.item()}
 
 
 def resolve_device(name: str | None) -> torch.device:

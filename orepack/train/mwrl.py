@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..nn import ActorCritic, NetConfig, masked_entropy
+from ..nn import ActorCritic, NetConfig
 from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
@@ -27,6 +27,7 @@ from .common import (
     NO_LOSSES,
     ActorCriticConfig,
     EpisodeStats,
+    clipped_step,
     learner,
     run_log,
     seed_run,
@@ -178,22 +179,10 @@ def train_mwrl(
                 new_logp = logp_all.gather(1, p_action[b][:, None])[:, 0]
                 r = p_reward[b]
                 adv = r - out_.value.detach()  # Eq. 16: one-step advantage
-                if cfg.norm_adv:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                ratio = (new_logp - p_logp[b]).exp()
-                pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
-                v_loss = 0.5 * ((out_.value - r) ** 2).mean()  # Eq. 15: V fitted to r
-                ent = masked_entropy(out_.logits, ob["action_mask"]).mean()
-                loss = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
-                opt.step()
-                losses = {
-                    "policy_loss": pg.item(),
-                    "value_loss": v_loss.item(),
-                    "entropy": ent.item(),
-                }
+                # Eq. 14 with pi_behaviour's log-probabilities; Eq. 15: V fitted to r
+                losses = clipped_step(
+                    cfg, net, opt, out_, ob["action_mask"], new_logp, p_logp[b], adv, r
+                )
 
         # ------------------------------------------------------------ log
         if log is not None and (it % 2 == 0 or step >= cfg.total_steps):

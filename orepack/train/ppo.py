@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..nn import ActorCritic, NetConfig, masked_entropy
+from ..nn import ActorCritic, NetConfig
 from ..rollout import engine_obs
 from ..vector import PackEngine
 from .buffers import ObsStore
@@ -21,6 +21,7 @@ from .common import (
     NO_LOSSES,
     ActorCriticConfig,
     EpisodeStats,
+    clipped_step,
     gae,
     learner,
     run_log,
@@ -189,23 +190,17 @@ def train_ppo(
                 ob = r.obs.get(idx)
                 o = net(ob, ob["action_mask"])  # the stored mask, re-applied
                 new_logp = torch.log_softmax(o.logits, -1).gather(1, b_actions[idx][:, None])[:, 0]
-                ratio = (new_logp - b_logps[idx]).exp()
-                a_ = b_adv[idx]
-                if cfg.norm_adv:
-                    a_ = (a_ - a_.mean()) / (a_.std() + 1e-8)
-                pg = -torch.min(ratio * a_, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a_).mean()
-                v_loss = 0.5 * ((o.value - b_ret[idx]) ** 2).mean()
-                ent = masked_entropy(o.logits, ob["action_mask"]).mean()
-                loss = pg + cfg.vf_coef * v_loss - cfg.ent_coef * ent
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), cfg.max_grad_norm)
-                opt.step()
-                losses = {
-                    "policy_loss": pg.item(),
-                    "value_loss": v_loss.item(),
-                    "entropy": ent.item(),
-                }
+                losses = clipped_step(
+                    cfg,
+                    net,
+                    opt,
+                    o,
+                    ob["action_mask"],
+                    new_logp,
+                    b_logps[idx],
+                    b_adv[idx],
+                    b_ret[idx],
+                )
 
         # ------------------------------------------------------------ log
         if log is not None:
