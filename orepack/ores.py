@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ._resources import data_dir
 from .errors import OrepackError
 
 __all__ = [
@@ -34,9 +35,9 @@ __all__ = [
     "random_library",
 ]
 
-#: Folder of the sample libraries (``sample_libraries/`` at the repository root; the package
-#: is installed editable, so it is found beside the package).
-SAMPLE_DIR = Path(__file__).resolve().parent.parent / "sample_libraries"
+#: Folder of the sample libraries (``sample_libraries/`` at the repository root, package data
+#: ``orepack/sample_libraries`` in the wheel; see :mod:`orepack._resources`).
+SAMPLE_DIR = data_dir("orepack", "sample_libraries")
 
 
 class LibraryError(OrepackError):

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 from fastapi import APIRouter
 from fastapi.responses import FileResponse
 
-STATIC_DIR = Path(__file__).resolve().parent.parent.parent / "static"
+from orepack._resources import data_dir
+
+# ``static/`` at the repository root, package data of the lab package in the wheel
+STATIC_DIR = data_dir(__name__.partition(".")[0], "static")
 
 router = APIRouter(tags=["pages"], include_in_schema=False)
 

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .._resources import data_dir
 from ..checkpoints import Checkpoint, load_checkpoint
 from ..errors import OrepackError
 from ..ores import Library, load_library, parse_bin
@@ -29,7 +30,7 @@ from .base import Decision
 
 __all__ = ["LearnedPolicy", "default_checkpoint", "MODELS_DIR", "embedded_models"]
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+MODELS_DIR = data_dir("orepack", "models")
 
 
 class LearnedPolicy:
