@@ -13,7 +13,8 @@ from orepack.esicup import EsicupError, convert, rasterize
 from orepack.evaluate import evaluate
 from orepack.ores import SAMPLE_DIR, load_instances, load_library
 
-ESICUP_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "benchmarks" / "esicup"
+# the ESICUP sources the committed libraries were converted from (shipped with the repository)
+ESICUP_DIR = Path(__file__).resolve().parents[1] / "sample_libraries" / "esicup"
 COMMITTED = ["jakobs2", "fu", "shapes0", "swim", "blaz1"]
 
 
@@ -153,7 +154,6 @@ def test_committed_libraries_load_and_their_instances_hold_20_to_60_ores(name):
     assert 20 <= res["placed_mean"] <= 60
 
 
-@pytest.mark.skipif(not ESICUP_DIR.exists(), reason="the shared ESICUP files are not here")
 @pytest.mark.parametrize("name", COMMITTED)
 def test_committed_libraries_are_the_converter_output(name):
     committed = json.loads((SAMPLE_DIR / f"esicup_{name}.json").read_text())
