@@ -1,7 +1,8 @@
-"""The ``orepack`` command (contract in DESIGN.md: scripts and checks call it).
+"""The ``orepack`` command (its verbs: ``orepack --help``; the README shows each in use).
 
 Each verb parses its options here and calls one library function; bad input (an
-:class:`~orepack.errors.OrepackError`) prints one line naming what is wrong and exits with 2.
+:class:`~orepack.errors.OrepackError`, or an option value argparse refuses) prints one line
+naming what is wrong and exits with 2.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import json
 import sys
 from collections.abc import Callable, Sequence
 
+from . import __version__
 from .errors import OrepackError
 
 __all__ = ["main", "build_parser"]
@@ -77,81 +79,237 @@ def _cmd_import_esicup(a: argparse.Namespace) -> int:
     return cli_import_esicup(a)
 
 
-def _positive(v: str) -> int:
+# ---------------------------------------------------------------------------- option types
+
+
+def _int(v: str) -> int:
     try:
-        n = int(v)
+        return int(v)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{v!r} is not an integer") from None
+
+
+def _positive(v: str) -> int:
+    n = _int(v)
     if n <= 0:
         raise argparse.ArgumentTypeError(f"{v!r} must be positive")
     return n
 
 
+def _seed(v: str) -> int:
+    n = _int(v)
+    if not 0 <= n < 2**32:
+        raise argparse.ArgumentTypeError(f"{v!r} must be an integer from 0 to 2**32 - 1")
+    return n
+
+
+def _port(v: str) -> int:
+    n = _int(v)
+    if not 0 <= n <= 65535:
+        raise argparse.ArgumentTypeError(f"{v!r} is not a port (0 to 65535; 0: any free port)")
+    return n
+
+
+def _positive_float(v: str) -> float:
+    try:
+        x = float(v)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{v!r} is not a number") from None
+    if not x > 0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"{v!r} must be a positive number")
+    return x
+
+
+class _Help(argparse.RawDescriptionHelpFormatter):
+    """Every option's help ends with its default (when it has one and the text does not name
+    it already); descriptions and epilogs keep their line breaks."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        h = action.help or ""
+        d = action.default
+        if (
+            "default" not in h
+            and d not in (None, False, argparse.SUPPRESS)
+            and action.option_strings
+            and action.nargs != 0
+        ):
+            h += " (default: %(default)s)"
+        return h
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's own errors (a bad option value) as one line and exit status 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+# ---------------------------------------------------------------------------- the parser
+
+_LIBRARY_HELP = (
+    "a sample library (library1, library2, generalization, esicup_blaz1, esicup_fu, "
+    "esicup_jakobs2, esicup_shapes0, esicup_swim) or a library JSON file"
+)
+_MODE_HELP = "op1s: the agent sees the current ore; op2s: the next ore too"
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="orepack", description="Autonomous ore-packing lab.")
+    p = _Parser(
+        prog="orepack",
+        description="Autonomous ore-packing lab: policies, training, perception, the PyBullet "
+        "arm, the paper's experiments and the interactive lab.",
+        epilog="Run 'orepack COMMAND --help' for a command's options.",
+        formatter_class=_Help,
+    )
+    p.add_argument("--version", action="version", version=f"orepack {__version__}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    def add(name: str, fn: Callable[[argparse.Namespace], int], help: str):
-        sp = sub.add_parser(name, help=help, description=help)
+    def add(name: str, fn: Callable[[argparse.Namespace], int], help: str, epilog: str = ""):
+        sp = sub.add_parser(
+            name, help=help, description=help, epilog=epilog or None, formatter_class=_Help
+        )
         sp.set_defaults(func=fn)
         return sp
 
-    sp = add("lab", _cmd_lab, "Start the lab (FastAPI + Viser) on the embedded default models.")
-    sp.add_argument("--host", default="127.0.0.1")
-    sp.add_argument("--port", type=int, default=8000)
-    sp.add_argument("--viser-port", type=int, default=8080)
-    sp.add_argument("--data-dir", default=None, help="user library and leaderboard folder")
+    sp = add(
+        "lab",
+        _cmd_lab,
+        "Start the lab (FastAPI pages and REST API + the Viser 3D view) on the embedded "
+        "default models.",
+    )
+    sp.add_argument("--host", default="127.0.0.1", help="address both servers listen on")
+    sp.add_argument("--port", type=_port, default=8000, help="web port (0: any free port)")
+    sp.add_argument("--viser-port", type=_port, default=8080, help="Viser port (0: any free port)")
+    sp.add_argument(
+        "--data-dir",
+        default=None,
+        help="folder of the user's libraries, leaderboard and checkpoints (default: lab_data "
+        "in the current folder)",
+    )
 
     sp = add("evaluate", _cmd_evaluate, "Evaluate a policy over seeded episodes.")
-    sp.add_argument("--policy", required=True, help="policy name or checkpoint path")
-    sp.add_argument("--library", required=True, help="sample library name or JSON file")
-    sp.add_argument("--instance", default=None)
-    sp.add_argument("--bin", default=None, help="LxW")
-    sp.add_argument("--mode", choices=["op1s", "op2s"], default="op1s")
-    sp.add_argument("--episodes", type=_positive, default=100)
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--json", action="store_true")
-
-    sp = add("train", _cmd_train, "Train a learner and write a checkpoint.")
     sp.add_argument(
-        "--algo", required=True, choices=["mwrl", "ppo", "dqn", "ddqn", "dueling", "qlearning"]
+        "--policy",
+        default="mwrl",
+        help="random, bottom-left, greedy-contact, greedy-reward, lookahead (op2s), mwrl, ppo "
+        "(the embedded models), toledo, albano, or a checkpoint NAME.json",
     )
-    sp.add_argument("--mode", choices=["op1s", "op2s"], required=True)
-    sp.add_argument("--library", required=True)
-    sp.add_argument("--instance", default=None)
-    sp.add_argument("--bin", default=None)
-    sp.add_argument("--steps", type=_positive, default=50_000)
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--device", choices=["cpu", "cuda", "auto"], default="auto")
-    sp.add_argument("--out", required=True)
-    sp.add_argument("--init", default=None, help="start from this checkpoint (fine-tuning)")
-
-    sp = add("reproduce", _cmd_reproduce, "Regenerate the paper's tables and figures.")
-    sp.add_argument("--quick", action="store_true")
-    sp.add_argument("--out", default="results")
-
-    sp = add("perceive", _cmd_perceive, "Turn a camera image into an ore or bin matrix.")
-    sp.add_argument("image")
-    sp.add_argument("--kind", choices=["ore", "bin"], required=True)
-    sp.add_argument("--unit-mm", type=float, default=None)
-    sp.add_argument("--marker-mm", type=float, default=None)
-    sp.add_argument("--threshold", type=float, default=None)
-    sp.add_argument("--bin", default=None, help="LxW (for --kind bin)")
-    sp.add_argument("--json", action="store_true")
-    sp.add_argument("--debug", default=None, help="write a debug PNG here")
-
-    sp = add("sim", _cmd_sim, "Run the PyBullet arm packing episodes.")
-    sp.add_argument("--library", default="library1")
-    sp.add_argument("--instance", default="S-5-1")
-    sp.add_argument("--policy", default="mwrl")
-    sp.add_argument("--episodes", type=_positive, default=1)
-    sp.add_argument("--seed", type=int, default=0)
-    sp.add_argument("--json", action="store_true")
-    sp.add_argument("--record", default=None, help="write PNG frames and a GIF here")
-    sp.add_argument("--gui", action="store_true", help="open PyBullet's GUI (local use)")
-    sp.add_argument("--bin", default=None, help="LxW (overrides the instance's bin)")
+    sp.add_argument("--library", required=True, help=_LIBRARY_HELP)
     sp.add_argument(
-        "--max-steps", type=_positive, default=None, help="stop an episode after this many ores"
+        "--instance",
+        default=None,
+        help="instance id, e.g. S-5-1 (default: the library's whole pool in its default bin)",
+    )
+    sp.add_argument("--bin", default=None, help="bin size LxW (default: the instance's bin)")
+    sp.add_argument("--mode", choices=["op1s", "op2s"], default="op1s", help=_MODE_HELP)
+    sp.add_argument("--episodes", type=_positive, default=100, help="seeded episodes to play")
+    sp.add_argument(
+        "--seed", type=_seed, default=0, help="first episode seed (episodes use seed, seed+1, ...)"
+    )
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+
+    sp = add(
+        "train",
+        _cmd_train,
+        "Train a learner and write a checkpoint, a CSV log and the learning curve.",
+        epilog="After training it plays the network greedily (20 seeded episodes each) on "
+        "every instance of\nthe library at the training bin (library1: all eight), else on "
+        "the training instance,\nand prints the results as a JSON block; --no-eval skips "
+        "that.",
+    )
+    sp.add_argument(
+        "--algo",
+        required=True,
+        choices=["mwrl", "ppo", "dqn", "ddqn", "dueling", "qlearning"],
+        help="mwrl (OP-1s), ppo (OP-2s), or the DQN family",
+    )
+    sp.add_argument("--mode", choices=["op1s", "op2s"], required=True, help=_MODE_HELP)
+    sp.add_argument("--library", required=True, help=_LIBRARY_HELP)
+    sp.add_argument(
+        "--instance", default=None, help="train on this instance (default: the whole pool)"
+    )
+    sp.add_argument("--bin", default=None, help="bin size LxW (default: the instance's bin)")
+    sp.add_argument("--steps", type=_positive, default=50_000, help="environment steps")
+    sp.add_argument("--seed", type=_seed, default=0, help="seeds everything")
+    sp.add_argument(
+        "--device",
+        choices=["cpu", "cuda", "auto"],
+        default="auto",
+        help="auto: cuda when available",
+    )
+    sp.add_argument("--out", required=True, help="run folder (created)")
+    sp.add_argument("--init", default=None, help="start from this checkpoint (fine-tuning)")
+    sp.add_argument(
+        "--no-eval",
+        dest="eval",
+        action="store_false",
+        help="skip the evaluation after training",
+    )
+
+    sp = add(
+        "reproduce",
+        _cmd_reproduce,
+        "Regenerate the paper's tables and figures on our libraries.",
+        epilog="The full run takes about 74 minutes on 2 cores; --quick runs every table and "
+        "figure on\n4 episodes per cell, learners trained for a few hundred steps and short "
+        "solver budgets\n(a few minutes; numbers marked as a smoke test). Finished cells are "
+        "cached under\nOUT/cache/, so an interrupted run resumes.",
+    )
+    sp.add_argument(
+        "--quick",
+        action="store_true",
+        help="the quick profile: the same tables and figures, smoke-test numbers",
+    )
+    sp.add_argument("--out", default="results", help="output folder")
+
+    sp = add(
+        "perceive",
+        _cmd_perceive,
+        "Turn a camera image into an ore or bin matrix.",
+        epilog="The matrix (or --json) goes to stdout, a summary line to stderr. Example photos: "
+        "docs/figures/ore_photo.jpg\n(--kind ore --unit-mm 40 --marker-mm 50) and "
+        "docs/figures/bin_photo.jpg (--kind bin).",
+    )
+    sp.add_argument("image", help="photo file (PNG or JPEG)")
+    sp.add_argument("--kind", choices=["ore", "bin"], required=True, help="what the photo shows")
+    sp.add_argument(
+        "--unit-mm",
+        type=_positive_float,
+        default=None,
+        help="cell size in mm (--kind ore; required there)",
+    )
+    sp.add_argument(
+        "--marker-mm",
+        type=_positive_float,
+        default=None,
+        help="side of the ArUco 4x4_50 id-0 marker in mm (--kind ore; required there)",
+    )
+    sp.add_argument(
+        "--threshold",
+        type=float,
+        default=None,
+        help="ore: share of a cell the ore must cover; bin: share that must differ from the "
+        "floor (default: the detector's, see docs/perception.md)",
+    )
+    sp.add_argument("--bin", default=None, help="floor size LxW in cells (--kind bin; required)")
+    sp.add_argument("--json", action="store_true", help="print the contract JSON")
+    sp.add_argument("--debug", default=None, help="write a debug image (PNG or JPEG) here")
+
+    sp = add("sim", _cmd_sim, "Run the PyBullet arm packing episodes with its hand-eye camera.")
+    sp.add_argument("--library", default="library1", help=_LIBRARY_HELP)
+    sp.add_argument("--instance", default="S-5-1", help="instance id ('' for the whole pool)")
+    sp.add_argument("--policy", default="mwrl", help="policy name or checkpoint (as in evaluate)")
+    sp.add_argument("--episodes", type=_positive, default=1, help="seeded episodes to run")
+    sp.add_argument("--seed", type=_seed, default=0, help="first episode seed")
+    sp.add_argument("--json", action="store_true", help="print one JSON object")
+    sp.add_argument("--record", default=None, help="write PNG frames and a GIF into this folder")
+    sp.add_argument("--gui", action="store_true", help="open PyBullet's GUI (local use)")
+    sp.add_argument("--bin", default=None, help="bin size LxW (default: the instance's bin)")
+    sp.add_argument(
+        "--max-steps",
+        type=_positive,
+        default=None,
+        help="stop an episode after this many ores (default: when no ore fits)",
     )
     sp.add_argument(
         "--mode",
@@ -161,10 +319,24 @@ def build_parser() -> argparse.ArgumentParser:
     )
 
     sp = add("import-esicup", _cmd_import_esicup, "Rasterize an ESICUP instance into a library.")
-    sp.add_argument("file")
-    sp.add_argument("--unit", type=float, required=True, help="instance units per cell")
-    sp.add_argument("--out", required=True)
+    sp.add_argument("file", help="ESICUP instance JSON (e.g. sample_libraries/esicup/fu.json)")
+    sp.add_argument("--unit", type=_positive_float, required=True, help="instance units per cell")
+    sp.add_argument("--out", required=True, help="library JSON to write")
     return p
+
+
+def _one_line(e: Exception) -> str | None:
+    """A settings error (pydantic's ValidationError, e.g. from an OREPACK_* variable) in one
+    line, or None for anything else."""
+    if type(e).__name__ != "ValidationError" or not hasattr(e, "errors"):
+        return None
+    errs = e.errors()
+    if not errs:
+        return str(e).splitlines()[0]
+    first = errs[0]
+    where = ".".join(str(x) for x in first.get("loc", ())) or "settings"
+    more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
+    return f"{where}: {first.get('msg', 'invalid')}{more}"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -183,6 +355,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except Exception as e:
+        line = _one_line(e)
+        if line is None:
+            raise
+        print(f"orepack {args.command}: error: {line}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

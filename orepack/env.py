@@ -13,13 +13,12 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from . import ENV_ID
 from .ores import Library
 from .reward import RewardConfig
 from .vector import PackEngine
 
 __all__ = ["OrePackEnv", "ENV_ID"]
-
-ENV_ID = "orepack/OrePack-v0"
 
 
 class OrePackEnv(gym.Env):

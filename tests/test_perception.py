@@ -429,8 +429,10 @@ def test_cli_ore_json_and_debug(tmp_path, capsys, one_ore):
     assert out["shape"] == list(truth.shape) and out["area_cells"] == int(truth.sum())
     assert cv2.imread(str(dbg)).shape == img.shape
     rc = main(["perceive", str(f), "--kind", "ore", "--unit-mm", "40", "--marker-mm", "50"])
-    text = capsys.readouterr().out
-    assert rc == 0 and "#" in text and "cells" in text
+    cap = capsys.readouterr()
+    # stdout: the matrix alone (``> file``); the summary line on stderr
+    assert rc == 0 and set(cap.out) <= set("#.\n") and len(cap.out.splitlines()) == truth.shape[0]
+    assert "cells" in cap.err
 
 
 def test_cli_bin_json(tmp_path, capsys):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import cv2
@@ -19,7 +20,8 @@ def cli_perceive(args: argparse.Namespace) -> int:
     ``--kind ore`` needs ``--unit-mm`` and ``--marker-mm`` (``--threshold`` is the coverage
     threshold); ``--kind bin`` needs ``--bin LxW`` (``--threshold`` is the share of a cell
     that must differ from the floor). ``--json`` prints ``{"rows", "shape", "area_cells",
-    "ms"}``; otherwise the matrix is drawn with ``#`` and ``.``. ``--debug OUT.png`` writes
+    "ms"}``; otherwise the matrix is drawn with ``#`` and ``.``; either alone on stdout, the
+    summary line on stderr. ``--debug OUT.png`` writes
     the debug image.
 
     Raises:
@@ -68,5 +70,9 @@ def cli_perceive(args: argparse.Namespace) -> int:
             ok = False
         if not ok:
             raise PerceptionError(f"--debug {out}: cannot write the image there")
-    print(json.dumps(res.to_json()) if args.json else res.text())
+    # stdout holds the result alone (``> file`` gives the matrix or the JSON); the summary
+    # line for people goes to stderr
+    *matrix, summary = res.text().splitlines()
+    print(json.dumps(res.to_json()) if args.json else "\n".join(matrix))
+    print(summary, file=sys.stderr)
     return 0

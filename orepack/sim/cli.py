@@ -20,9 +20,10 @@ from typing import Any
 import numpy as np
 
 from ..errors import OrepackError
+from . import _quiet  # noqa: F401  (before .session: pybullet without its banner)
 from .session import SimConfig, SimSession, SimStep, summarize
 
-__all__ = ["cli_sim", "run_episodes", "Recorder"]
+__all__ = ["cli_sim", "run_episodes", "expected_steps", "Recorder"]
 
 
 class Recorder:
@@ -162,6 +163,7 @@ def run_episodes(
     gui: bool = False,
     config: SimConfig | None = None,
     on_step: Callable[[SimStep], None] | None = None,
+    on_episode: Callable[[int, int], None] | None = None,
 ) -> dict[str, Any]:
     """Run ``episodes`` seeded episodes (seeds ``seed, seed+1, ...``) and summarize them.
 
@@ -174,6 +176,8 @@ def run_episodes(
         gui: PyBullet's GUI instead of headless.
         config: the cell's settings.
         on_step: called with every :class:`SimStep`.
+        on_episode: called at the start of each episode with its index and
+            :func:`expected_steps`.
 
     Returns:
         :func:`~orepack.sim.session.summarize` of all steps, plus ``record`` (the GIF path).
@@ -199,6 +203,8 @@ def run_episodes(
                 library, instance, policy, seed + e, bin=bin, mode=mode, max_steps=max_steps
             )
             meta = session.meta()
+            if on_episode is not None:
+                on_episode(e, expected_steps(session.env.engine))
             steps: list[SimStep] = []
             while not session.done:
                 st = session.step()
@@ -217,6 +223,14 @@ def run_episodes(
         gif = rec.finish()
         out["record"] = str(gif) if gif else str(rec.out)
     return out
+
+
+def expected_steps(engine: Any) -> int:
+    """About how many decisions an episode takes: as many ores of the pool's mean area as
+    would fill the bin (ores arrive uniformly from the pool), at most the step cap. A
+    progress estimate: a policy that packs loosely ends earlier, misfits add a few."""
+    mean_area = sum(o.area for o in engine.pool) / len(engine.pool)
+    return max(1, min(int(engine.max_steps), round(engine.L * engine.W / mean_area)))
 
 
 def _report(res: dict[str, Any]) -> str:
@@ -241,19 +255,25 @@ def _report(res: dict[str, Any]) -> str:
 
 def cli_sim(args: argparse.Namespace) -> int:
     """``orepack sim``: see the module docstring."""
-    notice = (
-        (lambda st: None)
-        if args.json
-        else (
-            lambda st: print(
-                f"  step {st.index + 1}: {st.ore_id} -> k={st.rotation} y={st.column} "
-                f"x={st.row}  acc {st.bin_accuracy:.0%}  err "
-                f"{st.placement_error_cells:.2f}  {st.step_s:.2f} s"
-                + (f"  FAILURE {st.failure}" if st.failure else ""),
-                file=sys.stderr,
-            )
+    expected = {"steps": 0}
+
+    def episode(e: int, n: int) -> None:
+        expected["steps"] = n
+        if not args.json:
+            print(f"episode {e + 1}/{args.episodes}: about {n} steps expected", file=sys.stderr)
+
+    def notice(st: SimStep) -> None:
+        # progress on stderr: step i of the expected ~n (stdout keeps the result)
+        if args.json:
+            return
+        print(
+            f"  step {st.index + 1}/~{expected['steps']}: {st.ore_id} -> k={st.rotation} "
+            f"y={st.column} x={st.row}  acc {st.bin_accuracy:.0%}  err "
+            f"{st.placement_error_cells:.2f}  {st.step_s:.2f} s"
+            + (f"  FAILURE {st.failure}" if st.failure else ""),
+            file=sys.stderr,
         )
-    )
+
     res = run_episodes(
         library=args.library,
         instance=args.instance or None,
@@ -266,6 +286,7 @@ def cli_sim(args: argparse.Namespace) -> int:
         max_steps=getattr(args, "max_steps", None),
         mode=getattr(args, "mode", None),
         on_step=notice,
+        on_episode=episode,
     )
     print(json.dumps(res) if args.json else _report(res))
     return 0

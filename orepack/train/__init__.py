@@ -100,7 +100,9 @@ def cli_train(args: argparse.Namespace) -> int:
     # one thread: the loops are many small ops, and on shared cores a second OpenMP thread
     # spin-waits (measured several times slower under load)
     torch.set_num_threads(1)
-    extra = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
+    extra: dict = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
+    if not getattr(args, "eval", True):  # --no-eval
+        extra["eval_episodes"] = 0
     res = train(
         args.algo,
         args.mode,
@@ -118,5 +120,6 @@ def cli_train(args: argparse.Namespace) -> int:
     print(f"trained {args.algo} ({args.mode}) for {meta['steps']} steps in {meta['wall_time_s']} s")
     for p in res["paths"]:
         print(f"  wrote {p}")
-    print(json.dumps(meta["evaluation"]["instances"], indent=1))
+    if meta["evaluation"]["instances"]:
+        print(json.dumps(meta["evaluation"]["instances"], indent=1))
     return 0

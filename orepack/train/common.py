@@ -193,13 +193,18 @@ class RunLog:
                 TextColumn,
                 TimeRemainingColumn,
             )
+            from rich.table import Column
 
+            # fits 80 columns: a long name is cut, the counter and the ETA never are
             self._bar = Progress(
-                TextColumn(f"[bold]{name}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[stats]}"),
-                TimeRemainingColumn(),
+                TextColumn(
+                    f"[bold]{name}",
+                    table_column=Column(max_width=22, no_wrap=True, overflow="ellipsis"),
+                ),
+                BarColumn(bar_width=10),
+                MofNCompleteColumn(table_column=Column(no_wrap=True)),
+                TextColumn("{task.fields[stats]}", table_column=Column(no_wrap=True)),
+                TimeRemainingColumn(table_column=Column(no_wrap=True)),
             )
             self._bar.start()
             self._task = self._bar.add_task(name, total=total, stats="")
@@ -213,9 +218,8 @@ class RunLog:
         self._f.flush()
         if self._bar is not None:
             stats = (
-                f"{sps:6.0f} steps/s  r {row.get('mean_reward', 0):+.3f}  "
-                f"PD {row.get('mean_pd', float('nan')):.3f}  "
-                f"danger {row.get('dangerous_rate', 0):.3f}"
+                f"{sps:5.0f}/s r{row.get('mean_reward', 0):+.2f} "
+                f"PD {row.get('mean_pd', float('nan')):.2f}"
             )
             self._bar.update(self._task, completed=step, stats=stats)
         return row

@@ -160,7 +160,7 @@ def train_dqn(cfg: DQNConfig, out=None, name: str = "dqn", progress: bool = True
         active = ~engine.done
         res = engine.step(a)
         next_obs = engine_obs(engine, net_cfg.use_nfm)  # the final state for episodes that ended
-        rows = active.nonzero()[:, 0]
+        rows = active.nonzero()[:, 0][: cfg.total_steps - step]  # stop at total_steps
         idx = (write + torch.arange(len(rows), device=dev)) % cfg.buffer_size
         s_store.put(idx, obs, rows)
         s2_store.put(idx, next_obs, rows)

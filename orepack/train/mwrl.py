@@ -136,6 +136,8 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
         # ------------------------------------------------------------ collect with pi_theta
         rewards = []
         for _ in range(cfg.collect_steps):
+            if step >= cfg.total_steps:
+                break
             with torch.no_grad():
                 logits = net(obs, value=False).logits
                 probs = torch.softmax(logits, -1)
@@ -143,7 +145,7 @@ def train_mwrl(cfg: MWRLConfig, out=None, name: str = "mwrl", progress: bool = T
                 logp = torch.log_softmax(logits, -1).gather(1, a[:, None])[:, 0]
             active = ~engine.done
             res = engine.step(a)
-            rows = active.nonzero()[:, 0]
+            rows = active.nonzero()[:, 0][: cfg.total_steps - step]  # stop at total_steps
             idx = (write + torch.arange(len(rows), device=dev)) % cfg.pool_size
             pool.put(idx, obs, rows)
             p_action[idx], p_logp[idx], p_reward[idx] = a[rows], logp[rows], res.reward[rows]

@@ -140,8 +140,11 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
             g["lr"] = cfg.lr * (1.0 - 0.9 * frac)
 
         # ------------------------------------------------------------ rollout
+        # the last rollout is shorter and keeps only the first n samples: stop at total_steps
+        T_it = min(T, -(-(cfg.total_steps - step) // B))
+        n = min(T_it * B, cfg.total_steps - step)
         trunc_values.zero_()
-        for t in range(T):
+        for t in range(T_it):
             store.put(torch.arange(t * B, (t + 1) * B, device=dev), obs)
             with torch.no_grad():
                 o = net(obs)
@@ -159,32 +162,32 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
                 with torch.no_grad():
                     trunc_values[t] = net(engine_obs(engine, net_cfg.use_nfm)).value
             stats.add(active, res)
-            step += int(active.sum())
             engine.reset_done()
             obs = engine_obs(engine, net_cfg.use_nfm)
+        step += n
 
         # ------------------------------------------------------------ bootstrap and GAE
         with torch.no_grad():
             last_value = net(obs).value
-        next_values = torch.cat([values[1:], last_value[None]], dim=0)
-        next_values = torch.where(truncs, trunc_values, next_values)
-        adv, ret = gae(rewards, values, next_values, terms, truncs, cfg.gamma, cfg.gae_lambda)
+        r_, v_, tm_, tr_ = rewards[:T_it], values[:T_it], terms[:T_it], truncs[:T_it]
+        next_values = torch.cat([v_[1:], last_value[None]], dim=0)
+        next_values = torch.where(tr_, trunc_values[:T_it], next_values)
+        adv, ret = gae(r_, v_, next_values, tm_, tr_, cfg.gamma, cfg.gae_lambda)
 
-        # ------------------------------------------------------------ flatten
-        b_actions, b_logps = actions.reshape(-1), logps.reshape(-1)
-        b_adv, b_ret = adv.reshape(-1), ret.reshape(-1)
+        # ------------------------------------------------------------ flatten (slot t*B + b)
+        b_actions, b_logps = actions[:T_it].reshape(-1)[:n], logps[:T_it].reshape(-1)[:n]
+        b_adv, b_ret = adv.reshape(-1)[:n], ret.reshape(-1)[:n]
 
         # ------------------------------------------------------------ K epochs of minibatch SGD
         for _ in range(cfg.update_epochs):
-            perm = torch.randperm(batch, generator=gen).to(dev)
-            for s in range(0, batch, mb):
-                idx = perm[s : s + mb]
+            perm = torch.randperm(n, generator=gen).to(dev)
+            for idx in torch.tensor_split(perm, max(1, round(n / mb))):
                 ob = store.get(idx)
                 o = net(ob, ob["action_mask"])  # the stored mask, re-applied
                 new_logp = torch.log_softmax(o.logits, -1).gather(1, b_actions[idx][:, None])[:, 0]
                 ratio = (new_logp - b_logps[idx]).exp()
                 a_ = b_adv[idx]
-                if cfg.norm_adv:
+                if cfg.norm_adv and len(a_) > 1:
                     a_ = (a_ - a_.mean()) / (a_.std() + 1e-8)
                 pg = -torch.min(ratio * a_, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a_).mean()
                 v_loss = 0.5 * ((o.value - b_ret[idx]) ** 2).mean()
@@ -204,7 +207,7 @@ def train_ppo(cfg: PPOConfig, out=None, name: str = "ppo", progress: bool = True
         if log is not None:
             log.log(
                 step,
-                mean_reward=float(rewards.mean()),
+                mean_reward=float(r_.mean()),
                 mean_pd=stats.mean_pd,
                 dangerous_rate=stats.take_dangerous_rate(),
                 episodes=stats.episodes,
