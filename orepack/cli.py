@@ -120,16 +120,18 @@ def _positive_float(v: str) -> float:
     return x
 
 
-class _Help(argparse.RawDescriptionHelpFormatter):
+class _Help(argparse.HelpFormatter):
     """Every option's help ends with its default (when it has one and the text does not name
-    it already); descriptions and epilogs keep their line breaks."""
+    it already)."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
         h = action.help or ""
         d = action.default
         if (
             "default" not in h
-            and d not in (None, False, argparse.SUPPRESS)
+            and d is not None
+            and d is not False
+            and d != argparse.SUPPRESS
             and action.option_strings
             and action.nargs != 0
         ):
@@ -141,7 +143,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse's own errors (a bad option value) as one line and exit status 2."""
 
     def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        self.exit(2, f"{self.prog}: error: {message}")
 
 
 # ---------------------------------------------------------------------------- the parser
@@ -213,8 +215,8 @@ def build_parser() -> argparse.ArgumentParser:
         _cmd_train,
         "Train a learner and write a checkpoint, a CSV log and the learning curve.",
         epilog="After training it plays the network greedily (20 seeded episodes each) on "
-        "every instance of\nthe library at the training bin (library1: all eight), else on "
-        "the training instance,\nand prints the results as a JSON block; --no-eval skips "
+        "every instance of the library at the training bin (library1: all eight), else on "
+        "the training instance, and prints the results as a JSON block; --no-eval skips "
         "that.",
     )
     sp.add_argument(
@@ -251,9 +253,9 @@ def build_parser() -> argparse.ArgumentParser:
         _cmd_reproduce,
         "Regenerate the paper's tables and figures on our libraries.",
         epilog="The full run takes about 74 minutes on 2 cores; --quick runs every table and "
-        "figure on\n4 episodes per cell, learners trained for a few hundred steps and short "
-        "solver budgets\n(a few minutes; numbers marked as a smoke test). Finished cells are "
-        "cached under\nOUT/cache/, so an interrupted run resumes.",
+        "figure on 4 episodes per cell, learners trained for a few hundred steps and short "
+        "solver budgets (a few minutes; numbers marked as a smoke test). Finished cells are "
+        "cached under OUT/cache/, so an interrupted run resumes.",
     )
     sp.add_argument(
         "--quick",
@@ -267,8 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
         _cmd_perceive,
         "Turn a camera image into an ore or bin matrix.",
         epilog="The matrix (or --json) goes to stdout, a summary line to stderr. Example photos: "
-        "docs/figures/ore_photo.jpg\n(--kind ore --unit-mm 40 --marker-mm 50) and "
-        "docs/figures/bin_photo.jpg (--kind bin).",
+        "docs/figures/ore_photo.jpg (--kind ore --unit-mm 40 --marker-mm 50) and "
+        "docs/figures/bin_photo.jpg (--kind bin --bin 10x12).",
     )
     sp.add_argument("image", help="photo file (PNG or JPEG)")
     sp.add_argument("--kind", choices=["ore", "bin"], required=True, help="what the photo shows")
