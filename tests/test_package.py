@@ -85,6 +85,16 @@ print(allowed, info["dangerous"], np.isfinite(r))
     assert int(allowed) >= 1 and dangerous == "0" and finite == "True"
 
 
+def test_test_client_uses_the_recommended_http_client():
+    """Starlette's TestClient finds httpx2 (the ``[test]`` extra), so it does not warn that
+    httpx with it is deprecated."""
+    _python(
+        "import warnings\n"
+        "warnings.filterwarnings('error', message='.*httpx.*deprecated')\n"
+        "from fastapi.testclient import TestClient\n"
+    )
+
+
 # ---------------------------------------------------------------------------- the wheel
 
 #: What the wheel is built from (the links orepack/sample_libraries and app/static point at
@@ -121,7 +131,7 @@ def _wait_for(pattern: str, lines: list[str], proc: subprocess.Popen, timeout: f
 
 @pytest.mark.slow
 def test_wheel_installs_and_runs_outside_the_repository(tmp_path):
-    import httpx
+    import httpx2 as httpx
 
     t0 = time.perf_counter()
     src = tmp_path / "src"
