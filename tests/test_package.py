@@ -263,3 +263,13 @@ def test_wheel_installs_and_runs_outside_the_repository(tmp_path):
         f"wheel test: build {t_build:.0f} s, install {t_install:.0f} s "
         f"({'full' if full else 'dependencies borrowed'}), total {t_total:.0f} s"
     )
+
+
+def test_files_the_readme_examples_write_are_ignored_by_git():
+    if shutil.which("git") is None or not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    written = ["found.png", "ore_debug.png", "sim_run/episode.gif", "runs/mine/x.json"]
+    r = subprocess.run(
+        ["git", "check-ignore", *written], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert r.stdout.split() == written
