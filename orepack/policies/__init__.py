@@ -12,13 +12,14 @@ from pathlib import Path
 from ..errors import OrepackError
 from ..ores import Library
 from ..reward import RewardConfig
-from .base import Decision, Policy, masked_argmax
+from .base import Decision, Policy, decision, masked_argmax
 from .heuristics import BottomLeft, GreedyContact, GreedyReward, Lookahead, RandomPolicy
 
 __all__ = [
     "Decision",
     "Policy",
     "masked_argmax",
+    "decision",
     "make_policy",
     "HEURISTICS",
     "LEARNED",
@@ -90,18 +91,8 @@ def make_policy(
 
 
 def _extra_policies() -> dict[str, Callable[..., Policy]]:
-    """Baselines that live in optional modules (exact / offline planners)."""
-    out: dict[str, Callable[..., Policy]] = {}
-    try:
-        from . import exact
+    """The full-information baselines (exact / offline planners), imported when first asked
+    for (they are slower to import). An import error in them is a bug and surfaces as one."""
+    from . import albano, exact
 
-        out.update(getattr(exact, "POLICIES", {}))
-    except ImportError:
-        pass
-    try:
-        from . import albano
-
-        out.update(getattr(albano, "POLICIES", {}))
-    except ImportError:
-        pass
-    return out
+    return {**exact.POLICIES, **albano.POLICIES}

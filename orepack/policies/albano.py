@@ -40,8 +40,8 @@ import torch.nn.functional as F
 from ..errors import OrepackError
 from ..nfm import KernelBank, landing_from_counts, overlap_counts, place_batched
 from ..ores import Library, Ore, resolve_instance
-from .base import Decision
-from .exact import Placement, Plan
+from .base import Decision, decision
+from .plans import Plan, PlannedPlacement
 
 __all__ = ["AlbanoSearch", "solve_albano", "AlbanoPolicy", "POLICIES"]
 
@@ -214,7 +214,7 @@ def solve_albano(
         widths: the widths to run (default ``(1, beam)``).
 
     Returns:
-        A :class:`~orepack.policies.exact.Plan` with the placements, the ore ``sequence`` and
+        A :class:`~orepack.policies.plans.Plan` with the placements, the ore ``sequence`` and
         the env ``actions`` that replay it (``env.reset(options={"sequence": ...})``).
     """
     if beam < 1:
@@ -234,7 +234,7 @@ def solve_albano(
         "runs": {r[4]["width"]: r[0] / (L * W) for r in runs},
         "time_cut_any": any(r[4]["time_cut"] for r in runs),
     }
-    placements = [Placement(pool[t].id, k, x, y) for (t, k, x, y) in hist]
+    placements = [PlannedPlacement(pool[t].id, k, x, y) for (t, k, x, y) in hist]
     return Plan(
         method="albano",
         library=lib.name,
@@ -296,14 +296,14 @@ class AlbanoPolicy:
             )
         acts = np.flatnonzero(mask)
         if len(acts) == 0:
-            return Decision(action=0)
+            return decision(obs, info, 0)
         t = ids.index(info["ore"])
         hist, waste = self.best_history(board, t, acts)
         first = hist[0]
         a = first[1] * W + first[3]
         scores = np.full(4 * W, -np.inf)
         scores[acts] = -waste.numpy().astype(np.float64)
-        return Decision(action=int(a), scores=scores)
+        return decision(obs, info, int(a), scores=scores)
 
     @torch.inference_mode()
     def best_history(
