@@ -1,4 +1,5 @@
 import json
+import re
 import subprocess
 import sys
 
@@ -296,3 +297,16 @@ def test_importing_the_sim_prints_no_pybullet_banner():
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert r.returncode == 0 and r.stdout == "ok\n" and "pybullet build time" not in r.stderr
+
+
+def test_reproduce_log_lines_say_how_far_the_run_is(capsys):
+    from orepack.experiments.cli import _LogProgress
+
+    p = _LogProgress()
+    p.update(0, 40)
+    p.log("training mwrl-library1-op1s ...")
+    p.update(10, 40)
+    p.log("table1 S-5-1 bottom-left: 0.8")
+    first, second = capsys.readouterr().err.splitlines()
+    assert first == "[0/40] training mwrl-library1-op1s ..."
+    assert re.match(r"\[10/40, ETA \d+ s\] table1 S-5-1 bottom-left: 0\.8$", second)

@@ -53,8 +53,21 @@ def test_batched_rollout_plays_the_same_episodes_as_evaluate(name, mode):
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     logs: list[str] = []
-    res = ex.reproduce("tiny", out, log=logs.append)
+    res = ex.reproduce("tiny", out, log=logs.append, progress=lambda i, n: TICKS.append((i, n)))
     return out, res, logs
+
+
+TICKS: list[tuple[int, int]] = []  # the tiny run's progress calls (cells done, cells in all)
+
+
+def test_progress_counts_every_cell_once(tiny_run):
+    prof = ex.PROFILES["tiny"]
+    n = (
+        sum(len(i) for i in prof.tables.values()) * len(prof.methods)
+        + len(prof.ablations) * len(prof.tables["table1"])
+        + len(prof.methods)
+    )
+    assert TICKS == [(i, n) for i in range(n + 1)]
 
 
 def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):

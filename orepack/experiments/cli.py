@@ -9,6 +9,7 @@ import json
 import math
 import os
 import platform
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -30,8 +31,15 @@ def reproduce(
     profile: Profile | str = "full",
     out: str | Path = "results",
     log: Callable[[str], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> dict:
     """Run every experiment of a profile and write ``results.json``, the tables and figures.
+
+    Args:
+        profile: a :class:`Profile` or the name of one (``full``, ``quick``, ``tiny``).
+        out: the output folder (its ``cache/`` makes a rerun resume).
+        log: where the per-cell lines go (default: stderr).
+        progress: called with (cells done, cells in all) after each cell.
 
     Returns:
         The results dictionary (also written to ``OUT/results.json``).
@@ -40,7 +48,9 @@ def reproduce(
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    results = Harness(prof, outp, log).run()  # torch threads: set once by ``orepack`` (cli.py)
+    results = Harness(
+        prof, outp, log, progress
+    ).run()  # torch threads: set once by ``orepack`` (cli.py)
     (outp / "results.json").write_text(json.dumps(_jsonable(results), indent=1) + "\n")
     write_tables(results, outp)
     write_figures(results, outp)
@@ -95,6 +105,23 @@ def _jsonable(o: Any) -> Any:
     return o
 
 
+class _LogProgress:
+    """Per-cell log lines prefixed with ``[done/all, ETA]`` (stderr is not a terminal)."""
+
+    def __init__(self) -> None:
+        self.done, self.total, self.t0 = 0, 0, time.perf_counter()
+
+    def update(self, done: int, total: int) -> None:
+        self.done, self.total = done, total
+
+    def log(self, message: str) -> None:
+        left = ""
+        if 0 < self.done < self.total:
+            s = (time.perf_counter() - self.t0) / self.done * (self.total - self.done)
+            left = f", ETA {s / 60:.0f} min" if s >= 60 else f", ETA {s:.0f} s"
+        print(f"[{self.done}/{self.total}{left}] {message}", file=sys.stderr, flush=True)
+
+
 def cli_reproduce(args: argparse.Namespace) -> int:
     """``orepack reproduce [--quick] [--out results/]``."""
     name = os.environ.get("OREPACK_REPRO_PROFILE") or ("quick" if args.quick else "full")
@@ -103,7 +130,35 @@ def cli_reproduce(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise OrepackError(f"--out {out} exists and is not a folder")
-    res = reproduce(name, out)
+    if sys.stderr.isatty():  # a live display for people: cells done of all, elapsed, ETA
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        with Progress(
+            TextColumn(f"reproduce ({name})"),
+            BarColumn(bar_width=20),
+            MofNCompleteColumn(),
+            TextColumn("cells"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+        ) as bar:
+            task = bar.add_task("cells", total=None)
+            res = reproduce(
+                name,
+                out,
+                log=lambda m: bar.console.print(m, markup=False, highlight=False),
+                progress=lambda i, n: bar.update(task, completed=i, total=n),
+            )
+    else:  # a log: each line says how far the run is
+        state = _LogProgress()
+        res = reproduce(name, out, log=state.log, progress=state.update)
     print(
         f"wrote {out}/results.json, tables and figures ({name} profile, "
         f"{res['run']['wall_time_s']:.0f} s)"

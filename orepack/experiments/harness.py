@@ -35,8 +35,16 @@ def checkpoint_name(algo: str, mode: str, library: str, net: dict | None = None)
 class Harness:
     """One ``reproduce`` run: resolves methods, caches cells and models, writes the outputs."""
 
-    def __init__(self, profile: Profile, out: Path, log: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        profile: Profile,
+        out: Path,
+        log: Callable[[str], None] | None = None,
+        progress: Callable[[int, int], None] | None = None,
+    ):
         self.p = profile
+        self.progress = progress  # (cells done, cells in all) after each cell
+        self._done = self._total = 0
         self.out = Path(out)
         self.cache = self.out / "cache" / profile.name
         self.models = self.out / "models" / profile.name
@@ -246,10 +254,27 @@ class Harness:
         res = evaluate(pol, inst.library, iid, mode=m.mode, episodes=n, seed=self.p.seed)
         return float(res["decision_ms_median"])
 
+    # ------------------------------------------------------------------ progress
+    def planned_cells(self) -> int:
+        """The cells of a run, for the progress display: every (table instance, method), every
+        (ablation variant, table-1 instance) and one decision-time cell per method."""
+        p = self.p
+        tables = sum(len(iids) for iids in p.tables.values()) * len(self.methods)
+        variants = sum(1 for v in ABLATIONS if p.ablations is None or v in p.ablations)
+        return tables + variants * len(p.tables.get("table1", [])) + len(self.methods)
+
+    def _tick(self) -> None:
+        self._done += 1
+        if self.progress is not None:
+            self.progress(self._done, self._total)
+
     # ------------------------------------------------------------------ the run
     def run(self) -> dict:
         t_start = time.perf_counter()
         p = self.p
+        self._done, self._total = 0, self.planned_cells()
+        if self.progress is not None:
+            self.progress(0, self._total)
         results: dict[str, Any] = {
             "profile": asdict(p),
             "paper": PAPER,
@@ -269,6 +294,7 @@ class Harness:
                         if m.kind == "planner"
                         else self.online_cell(m, table, iid)
                     )
+                    self._tick()
                     if cell is None:
                         continue
                     cells[iid][m.key] = cell
@@ -292,6 +318,7 @@ class Harness:
         for m in self.methods:
             small = self.decision_ms(m, p.timing_instances[0])
             large = self.decision_ms(m, p.timing_instances[1])
+            self._tick()
             if m.kind == "planner":
                 # a planner decides a whole instance at once: its time per instance
                 small = _mean_solve_ms(results, m.key, "table1")
@@ -332,6 +359,7 @@ class Harness:
                         play_network(pol, "library1", iid, "op1s", self.p.episodes, self.p.seed)
                     ),
                 )
+                self._tick()
             means = [c["mean"] for c in per.values()]
             # the CI of an average of independent cell means: sqrt(sum ci_i^2) / n
             ci = math.sqrt(sum(c["ci95"] ** 2 for c in per.values())) / len(per)
