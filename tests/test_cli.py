@@ -310,3 +310,15 @@ def test_reproduce_log_lines_say_how_far_the_run_is(capsys):
     first, second = capsys.readouterr().err.splitlines()
     assert first == "[0/40] training mwrl-library1-op1s ..."
     assert re.match(r"\[10/40, ETA \d+ s\] table1 S-5-1 bottom-left: 0\.8$", second)
+
+
+def test_sim_expected_steps_is_the_bin_over_the_mean_ore_capped():
+    pytest.importorskip("pybullet")
+    from orepack.sim.cli import expected_steps
+    from orepack.vector import PackEngine
+
+    eng = PackEngine("library1", "S-5-1", None, "op1s", None, 1)
+    mean = sum(o.area for o in eng.pool) / len(eng.pool)
+    assert expected_steps(eng) == round(eng.L * eng.W / mean) <= eng.max_steps
+    eng.max_steps = 7
+    assert expected_steps(eng) == 7
