@@ -22,7 +22,15 @@ __all__ = ["main", "build_parser"]
 def _cmd_lab(a: argparse.Namespace) -> int:
     from app.main import run_lab
 
-    return run_lab(host=a.host, port=a.port, viser_port=a.viser_port, data_dir=a.data_dir)
+    return run_lab(
+        host=a.host,
+        port=a.port,
+        viser_port=a.viser_port,
+        data_dir=a.data_dir,
+        token=a.token,
+        no_token=a.no_token,
+        allowed_hosts=a.allowed_host,
+    )
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:
@@ -180,14 +188,26 @@ def build_parser() -> argparse.ArgumentParser:
         "Start the lab (FastAPI pages and REST API + the Viser 3D view) on the embedded "
         "default models.",
     )
-    sp.add_argument("--host", default="127.0.0.1", help="address both servers listen on")
+    sp.add_argument(
+        "--host", default="127.0.0.1", help="bind address (not loopback: a token is asked for)"
+    )
     sp.add_argument("--port", type=_port, default=8000, help="web port (0: any free port)")
     sp.add_argument("--viser-port", type=_port, default=8080, help="Viser port (0: any free port)")
     sp.add_argument(
         "--data-dir",
         default=None,
-        help="folder of the user's libraries, leaderboard and checkpoints (default: lab_data "
-        "in the current folder)",
+        help="user library and leaderboard folder (default: the user's data folder)",
+    )
+    sp.add_argument("--token", default=None, help="access token (default: a random one)")
+    sp.add_argument(
+        "--no-token", action="store_true", help="no token even off loopback (anyone may use it)"
+    )
+    sp.add_argument(
+        "--allowed-host",
+        action="append",
+        default=None,
+        metavar="NAME",
+        help="also answer to this Host name (repeatable; '*' any)",
     )
 
     sp = add("evaluate", _cmd_evaluate, "Evaluate a policy over seeded episodes.")

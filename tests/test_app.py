@@ -240,17 +240,26 @@ def test_caps_and_idle_eviction(tmp_path):
         s3 = new_session(c)["id"]  # A is at its cap: its least recently used goes
         assert c.get(f"/api/sessions/{s1}", headers=A).status_code == 404
         assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 200
-        new_session(c, headers=B)
-        r = c.post(
-            "/api/sessions",
-            json={"policy": "bottom-left"},
-            headers={"X-Orepack-Client": "client-cccccccc"},
-        )
-        assert r.status_code == 429 and "sessions" in r.json()["detail"]
+        sb = new_session(c, headers=B)["id"]
+        # the lab is full (3): a newcomer is not refused, the least recently used goes (s3)
+        assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 200
+        C = {"X-Orepack-Client": "client-cccccccc"}
+        sc = new_session(c, headers=C)["id"]
+        assert c.get(f"/api/sessions/{s3}", headers=A).status_code == 404
         lab = c.app.state.lab
+        # only when every session held is in use is a create refused
+        held = [lab.sessions.get(i, o["X-Orepack-Client"]) for i, o in ((s2, A), (sb, B), (sc, C))]
+        for h in held:
+            h.lock.acquire()
+        try:
+            r = c.post("/api/sessions", json={"policy": "bottom-left"}, headers=A)
+            assert r.status_code == 429 and "in use" in r.json()["detail"]
+        finally:
+            for h in held:
+                h.lock.release()
         lab.sessions.idle_s = 0.0  # everything is idle now
         assert lab.sessions.evict_idle() == 3
-        assert c.get(f"/api/sessions/{s3}", headers=A).status_code == 404
+        assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 404
         assert c.post("/api/sessions", json={}, headers=A).status_code == 201
 
 
@@ -505,7 +514,7 @@ def test_uploads_refused_before_decoding(tmp_path, monkeypatch):
         assert not called  # no decoder ever ran
         # missing options are refused too
         small = fake_png_header(10, 10)
-        assert perceive(c, small, unit_mm="").status_code == 422
+        assert perceive(c, small, unit_mm="0").status_code == 422
         assert perceive(c, small, kind="bin").status_code == 422
         assert perceive(c, small, kind="cube").status_code == 422
         assert perceive(c, small, threshold="2").status_code == 422
