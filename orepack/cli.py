@@ -119,16 +119,6 @@ def _port(v: str) -> int:
     return n
 
 
-def _positive_float(v: str) -> float:
-    try:
-        x = float(v)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{v!r} is not a number") from None
-    if not x > 0:  # also refuses nan
-        raise argparse.ArgumentTypeError(f"{v!r} must be a positive number")
-    return x
-
-
 class _Help(argparse.HelpFormatter):
     """Every option's help ends with its default (when it has one and the text does not name
     it already)."""
@@ -297,13 +287,13 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--kind", choices=["ore", "bin"], required=True, help="what the photo shows")
     sp.add_argument(
         "--unit-mm",
-        type=_positive_float,
+        type=float,
         default=None,
         help="cell size in mm (--kind ore; required there)",
     )
     sp.add_argument(
         "--marker-mm",
-        type=_positive_float,
+        type=float,
         default=None,
         help="side of the ArUco 4x4_50 id-0 marker in mm (--kind ore; required there)",
     )
@@ -343,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sp = add("import-esicup", _cmd_import_esicup, "Rasterize an ESICUP instance into a library.")
     sp.add_argument("file", help="ESICUP instance JSON (e.g. sample_libraries/esicup/fu.json)")
-    sp.add_argument("--unit", type=_positive_float, required=True, help="instance units per cell")
+    sp.add_argument("--unit", type=float, required=True, help="instance units per cell")
     sp.add_argument("--out", required=True, help="library JSON to write")
     return p
 

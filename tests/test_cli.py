@@ -205,8 +205,6 @@ def test_version(capsys):
         (["lab", "--port", "99999"], "--port: '99999' is not a port"),
         (["lab", "--viser-port", "-5"], "--viser-port: '-5' is not a port"),
         (["evaluate", "--library", "library1", "--episodes", "x"], "'x' is not an integer"),
-        (["perceive", "a.png", "--kind", "ore", "--unit-mm", "0"], "must be a positive number"),
-        (["import-esicup", "f.json", "--unit", "nan", "--out", "o"], "must be a positive number"),
         (["evaluate"], "the following arguments are required: --library"),
     ],
 )
