@@ -123,7 +123,9 @@ def _train_on_ray(algo, run, cfg, out, name, progress, address: str, workers: in
 
 def cli_train(args: argparse.Namespace) -> int:
     """``orepack train``: train, write the checkpoint, the CSV log and the curve, print a summary."""
-    extra = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
+    extra: dict = {"init": args.init} if getattr(args, "init", None) else {}  # --init CHECKPOINT
+    if not getattr(args, "eval", True):  # --no-eval
+        extra["eval_episodes"] = 0
     if getattr(args, "num_envs", None):
         extra["num_envs"] = args.num_envs
     if getattr(args, "ray", None) is not None:  # --ray [ADDRESS] --workers K
@@ -147,5 +149,6 @@ def cli_train(args: argparse.Namespace) -> int:
     print(f"trained {args.algo} ({args.mode}) for {meta['steps']} steps in {meta['wall_time_s']} s")
     for p in res["paths"]:
         print(f"  wrote {p}")
-    print(json.dumps(meta["evaluation"]["instances"], indent=1))
+    if meta["evaluation"]["instances"]:
+        print(json.dumps(meta["evaluation"]["instances"], indent=1))
     return 0

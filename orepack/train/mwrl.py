@@ -162,8 +162,11 @@ def train_mwrl(
         it += 1
         # ------------------------------------------------------------ collect with pi_theta
         r = collector.collect(net, gen)
-        for s in range(0, r.steps, cfg.pool_size):  # into the FIFO pool, oldest first
-            n = min(cfg.pool_size, r.steps - s)
+        take = min(
+            r.steps, cfg.total_steps - step
+        )  # the last batch is trimmed: stop at total_steps
+        for s in range(0, take, cfg.pool_size):  # into the FIFO pool, oldest first
+            n = min(cfg.pool_size, take - s)
             idx = (write + torch.arange(n, device=dev)) % cfg.pool_size
             pool.put(idx, {k: v[s : s + n].to(dev) for k, v in r.obs.items()})
             p_action[idx] = r.actions[s : s + n].to(dev)
@@ -171,7 +174,7 @@ def train_mwrl(
             write, filled = (write + n) % cfg.pool_size, min(filled + n, cfg.pool_size)
         stats.merge(r.stats)
         rewards = r.step_rewards
-        step += r.steps
+        step += take
 
         # ------------------------------------------------------------ learn from the pool
         frac = min(step / cfg.total_steps, 1.0)

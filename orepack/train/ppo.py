@@ -176,7 +176,9 @@ def train_ppo(
         # ------------------------------------------------------------ rollout (masks stored)
         r = collector.collect(net, gen)
         stats.merge(r.stats)
-        step += r.steps
+        # the last rollout keeps only its first n samples (slot t*B + b): stop at total_steps
+        n = min(batch, cfg.total_steps - step)
+        step += min(r.steps, n)
 
         # ------------------------------------------------------------ bootstrap and GAE
         next_values = torch.cat([r.values[1:], r.last_value[None]], dim=0)
@@ -185,21 +187,20 @@ def train_ppo(
             r.rewards, r.values, next_values, r.terms, r.truncs, cfg.gamma, cfg.gae_lambda
         )
 
-        # ------------------------------------------------------------ flatten
-        b_actions, b_logps = r.actions.reshape(-1), r.logps.reshape(-1)
-        b_adv, b_ret = adv.reshape(-1), ret.reshape(-1)
+        # ------------------------------------------------------------ flatten (slot t*B + b)
+        b_actions, b_logps = r.actions.reshape(-1)[:n], r.logps.reshape(-1)[:n]
+        b_adv, b_ret = adv.reshape(-1)[:n], ret.reshape(-1)[:n]
 
         # ------------------------------------------------------------ K epochs of minibatch SGD
         for _ in range(cfg.update_epochs):
-            perm = torch.randperm(batch, generator=gen).to(dev)
-            for s in range(0, batch, mb):
-                idx = perm[s : s + mb]
+            perm = torch.randperm(n, generator=gen).to(dev)
+            for idx in torch.tensor_split(perm, max(1, round(n / mb))):
                 ob = r.obs.get(idx)
                 o = net(ob, ob["action_mask"])  # the stored mask, re-applied
                 new_logp = torch.log_softmax(o.logits, -1).gather(1, b_actions[idx][:, None])[:, 0]
                 ratio = (new_logp - b_logps[idx]).exp()
                 a_ = b_adv[idx]
-                if cfg.norm_adv:
+                if cfg.norm_adv and len(a_) > 1:
                     a_ = (a_ - a_.mean()) / (a_.std() + 1e-8)
                 pg = -torch.min(ratio * a_, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * a_).mean()
                 v_loss = 0.5 * ((o.value - b_ret[idx]) ** 2).mean()
