@@ -20,7 +20,7 @@ __all__ = ["main", "build_parser"]
 
 
 def _cmd_lab(a: argparse.Namespace) -> int:
-    from app.main import run_lab
+    from orepack_lab.main import run_lab
 
     return run_lab(
         host=a.host,

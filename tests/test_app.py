@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from app.deps import get_client
-from app.main import create_app
-from app.settings import LabSettings
 from orepack.ores import load_library
+from orepack_lab.deps import get_client
+from orepack_lab.main import create_app
+from orepack_lab.settings import LabSettings
 
 A = {"X-Orepack-Client": "client-aaaaaaaa"}
 B = {"X-Orepack-Client": "client-bbbbbbbb"}

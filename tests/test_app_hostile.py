@@ -20,9 +20,9 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from app.main import create_app
-from app.settings import LabSettings
 from orepack.ores import parse_bin
+from orepack_lab.main import create_app
+from orepack_lab.settings import LabSettings
 
 A = {"X-Orepack-Client": "client-hostile-a"}
 

@@ -12,11 +12,11 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from app.lab import Lab
-from app.main import create_app
-from app.session_store import SessionStore, session_cost
-from app.sessions import Session, new_id
-from app.settings import LabSettings
+from orepack_lab.lab import Lab
+from orepack_lab.main import create_app
+from orepack_lab.session_store import SessionStore, session_cost
+from orepack_lab.sessions import Session, new_id
+from orepack_lab.settings import LabSettings
 
 
 def make_client(tmp_path: Path, **kw) -> TestClient:

@@ -15,9 +15,9 @@ import httpx
 import pytest
 from fastapi.testclient import TestClient
 
-from app.lab import Lab, LabStartupError
-from app.main import create_app, start_view
-from app.settings import LabSettings
+from orepack_lab.lab import Lab, LabStartupError
+from orepack_lab.main import create_app, start_view
+from orepack_lab.settings import LabSettings
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -196,8 +196,8 @@ def test_finished_game_survives_a_crash(tmp_path):
         .fetchall()
     )
     assert rows == [("crash", pytest.approx(g["human"]["pd"]))]
-    from app.middleware import client_owner
-    from app.store import UserLibrary
+    from orepack_lab.middleware import client_owner
+    from orepack_lab.store import UserLibrary
 
     lib = UserLibrary(tmp_path / "user_library.json")
     assert [o.id for o in lib.library().ores] == [f"crash-{i}" for i in range(5)]

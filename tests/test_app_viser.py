@@ -11,11 +11,11 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from app.images import FIT_RGB, _text_width, action_strip, nfm_labels, nfm_montage
-from app.lab import Lab
-from app.main import start_view
-from app.settings import LabSettings
-from app.view import ClientView, extrude_cells, outline_segments
+from orepack_lab.images import FIT_RGB, _text_width, action_strip, nfm_labels, nfm_montage
+from orepack_lab.lab import Lab
+from orepack_lab.main import start_view
+from orepack_lab.settings import LabSettings
+from orepack_lab.view import ClientView, extrude_cells, outline_segments
 
 
 def _normals(V: np.ndarray, F: np.ndarray) -> np.ndarray:

@@ -14,9 +14,9 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 
-from app.main import create_app
-from app.middleware import Access, viser_refusal
-from app.settings import LabSettings, default_data_dir, is_loopback
+from orepack_lab.main import create_app
+from orepack_lab.middleware import Access, viser_refusal
+from orepack_lab.settings import LabSettings, default_data_dir, is_loopback
 
 ROOT = Path(__file__).resolve().parent.parent
 A = {"X-Orepack-Client": "client-aaaa-0001"}
@@ -47,7 +47,7 @@ def test_dns_rebinding_host_is_refused(tmp_path):
 def test_this_machines_full_name_is_served(tmp_path, monkeypatch):
     import socket
 
-    import app.middleware as mw
+    import orepack_lab.middleware as mw
 
     monkeypatch.setattr(socket, "getfqdn", lambda: "lab-box.example.net")
     mw._machine_names.cache_clear()
@@ -156,8 +156,8 @@ def test_token_set_and_no_token(tmp_path):
 
 
 def test_cli_refuses_bad_token_options(tmp_path):
-    from app.main import run_lab
     from orepack.errors import OrepackError
+    from orepack_lab.main import run_lab
 
     with pytest.raises(OrepackError, match="exclude"):
         run_lab(port=0, viser_port=0, data_dir=tmp_path, token="abcdefgh12", no_token=True)
@@ -328,10 +328,10 @@ def test_viser_refusal_rules():
 
 @pytest.fixture
 def viser_lab(tmp_path, request):
-    from app.lab import Lab
+    from orepack_lab.lab import Lab
 
     kw = getattr(request, "param", {})
-    from app.main import start_view
+    from orepack_lab.main import start_view
 
     lab = Lab(LabSettings(data_dir=tmp_path, viser_port=0, simulator=False, **kw))
     lab.start()

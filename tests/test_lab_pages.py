@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from app.main import create_app
-from app.routers.pages import STATIC_DIR
-from app.settings import PERCEIVE_MARKER_MM, PERCEIVE_UNIT_MM, LabSettings
+from orepack_lab.main import create_app
+from orepack_lab.routers.pages import STATIC_DIR
+from orepack_lab.settings import PERCEIVE_MARKER_MM, PERCEIVE_UNIT_MM, LabSettings
 
 
 @pytest.fixture

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-LAB_PACKAGE = "app"  # the lab's import name (its code lies in app/)
+LAB_PACKAGE = "orepack_lab"  # the lab's import name (its code lies in app/)
 
 
 def _python(code: str, cwd: Path | None = None, timeout: float = 300) -> str:
@@ -99,7 +99,15 @@ def test_test_client_uses_the_recommended_http_client():
 
 #: What the wheel is built from (the links orepack/sample_libraries and app/static point at
 #: the top-level folders, copied beside them).
-PACKAGE_SOURCES = ("pyproject.toml", "README.md", "orepack", "app", "sample_libraries", "static")
+PACKAGE_SOURCES = (
+    "pyproject.toml",
+    "setup.py",
+    "README.md",
+    "orepack",
+    "app",
+    "sample_libraries",
+    "static",
+)
 
 
 def _borrowed_site(dest: Path) -> Path:
@@ -211,6 +219,17 @@ def test_wheel_installs_and_runs_outside_the_repository(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert all(p.startswith(str(env_dir)) for p in r.stdout.split()), r.stdout
+
+    # the lab is orepack_lab: a user's own ``app`` is theirs, and none is installed
+    r = run(str(py), "-c", "import orepack_lab, sys; print(orepack_lab.__file__); import app")
+    assert r.returncode == 1 and "No module named 'app'" in r.stderr, r.stderr
+    assert r.stdout.startswith(str(env_dir / "lib")), r.stdout
+    (user / "app").mkdir()
+    (user / "app" / "__init__.py").write_text("WHOSE = 'mine'\n")
+    r = run(str(py), "-c", "import orepack_lab.main, app; print(app.WHOSE)")
+    assert r.returncode == 0 and r.stdout.strip() == "mine", r.stderr
+    top = zipfile.ZipFile(wheel).read("orepack-0.1.0.dist-info/top_level.txt").decode().split()
+    assert sorted(top) == ["orepack", "orepack_lab"]
 
     r = run(orepack, "--version")
     assert r.returncode == 0 and r.stdout.strip() == "orepack 0.1.0"
