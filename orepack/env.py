@@ -13,14 +13,13 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+from . import ENV_ID
 from .ores import Library
 from .reward import RewardConfig
 from .types import Observation, StepInfo, engine_info, engine_observation, make_placement
 from .vector import PackEngine
 
 __all__ = ["OrePackEnv", "ENV_ID"]
-
-ENV_ID = "orepack/OrePack-v0"
 
 
 class OrePackEnv(gym.Env):

@@ -168,13 +168,14 @@ def clipped_step(
         out: the network's output on the minibatch (``logits``, ``value``), under ``mask``.
         new_logp, old_logp: log-probabilities of the taken actions now and when they were
             sampled (PPO: pi_old; MWRL: pi_behaviour).
-        adv: the advantages (normalised per minibatch when ``cfg.norm_adv``).
+        adv: the advantages (normalised per minibatch when ``cfg.norm_adv`` and the
+            minibatch has more than one: a single advantage has no spread).
         target: what the value is fitted to (PPO: the GAE returns; MWRL: the reward).
 
     Returns:
         The log's loss columns.
     """
-    if cfg.norm_adv:
+    if cfg.norm_adv and len(adv) > 1:
         adv = (adv - adv.mean()) / (adv.std() + 1e-8)
     ratio = (new_logp - old_logp).exp()
     pg = -torch.min(ratio * adv, ratio.clamp(1 - cfg.clip, 1 + cfg.clip) * adv).mean()
@@ -361,13 +362,18 @@ class RunLog:
                 TextColumn,
                 TimeRemainingColumn,
             )
+            from rich.table import Column
 
+            # fits 80 columns: a long name is cut, the counter and the ETA never are
             self._bar = Progress(
-                TextColumn(f"[bold]{name}"),
-                BarColumn(),
-                MofNCompleteColumn(),
-                TextColumn("{task.fields[stats]}"),
-                TimeRemainingColumn(),
+                TextColumn(
+                    f"[bold]{name}",
+                    table_column=Column(max_width=22, no_wrap=True, overflow="ellipsis"),
+                ),
+                BarColumn(bar_width=10),
+                MofNCompleteColumn(table_column=Column(no_wrap=True)),
+                TextColumn("{task.fields[stats]}", table_column=Column(no_wrap=True)),
+                TimeRemainingColumn(table_column=Column(no_wrap=True)),
             )
             self._bar.start()
             self._task = self._bar.add_task(name, total=total, stats="")
@@ -400,9 +406,8 @@ class RunLog:
         self._f.flush()
         if self._bar is not None:
             stats = (
-                f"{sps:6.0f} steps/s  r {row.get('mean_reward', 0):+.3f}  "
-                f"PD {row.get('mean_pd', float('nan')):.3f}  "
-                f"danger {row.get('dangerous_rate', 0):.3f}"
+                f"{sps:5.0f}/s r{row.get('mean_reward', 0):+.2f} "
+                f"PD {row.get('mean_pd', float('nan')):.2f}"
             )
             self._bar.update(self._task, completed=step, stats=stats)
         return row
