@@ -1,6 +1,13 @@
-"""What the trainers share: the base config and the setup of a run, devices and seeds, GAE, episode statistics, the run log (rich
-progress bar + CSV + learning-curve PNG) and the periodic greedy evaluation (the network input
-and the rollout are in :mod:`orepack.rollout`)."""
+"""What the trainers share: the base config and the setup of a run (seeding, the network and
+its optimizer, what a run tracks), devices and seeds, the clipped actor-critic step of PPO and
+MWRL, GAE, episode statistics, the run log (rich progress bar + CSV + learning-curve PNG) and
+the periodic greedy evaluation (the network input and the rollout are in
+:mod:`orepack.rollout`).
+
+Why this file is long: it is the one home of everything the trainers (:mod:`.ppo`,
+:mod:`.mwrl`, :mod:`.dqn`) have in common, so that each of them reads top to bottom as its own
+algorithm; every part here is a short function or class, and splitting them into more
+files would only scatter the trainers' imports."""
 
 from __future__ import annotations
 
