@@ -126,8 +126,8 @@ def test_train_two_workers_cli(cluster, tmp_path, capsys):
             "S-5-1", "--steps", "96", "--seed", "1", "--device", "cpu"]  # fmt: skip
     assert cli.main([*argv, "--out", str(tmp_path), "--ray", "--workers", "2"]) == 0
     rows = list(csv.DictReader((tmp_path / "mwrl-library1-op1s.csv").open()))
-    # 16 bins split 8 + 8, 16 steps per iteration: 256 env steps per iteration, as locally
-    assert int(rows[-1]["step"]) == 256 and (tmp_path / "mwrl-library1-op1s.json").exists()
+    # 16 bins split 8 + 8 (256 env steps per iteration, as locally), trimmed to exactly --steps
+    assert int(rows[-1]["step"]) == 96 and (tmp_path / "mwrl-library1-op1s.json").exists()
     assert cli.main([*argv, "--out", str(tmp_path), "--ray", "--workers", "3"]) == 2
     assert "must divide" in capsys.readouterr().err
 
