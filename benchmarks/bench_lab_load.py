@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -37,12 +36,9 @@ from pathlib import Path
 import httpx
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.labproc import free_port, lab_cmd  # noqa: E402
 
 
 def start_lab(
@@ -52,18 +48,7 @@ def start_lab(
     port, vport = free_port(), free_port()
     t0 = time.perf_counter()
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "orepack.cli",
-            "lab",
-            "--port",
-            str(port),
-            "--viser-port",
-            str(vport),
-            "--data-dir",
-            data,
-        ],
+        lab_cmd(port, vport, data),
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

@@ -6,7 +6,6 @@ here; schemathesis and a hypothesis fuzz cover the rest."""
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +22,7 @@ from hypothesis import strategies as st
 from orepack.ores import parse_bin
 from orepack_lab.main import create_app
 from orepack_lab.settings import LabSettings
+from tests.labproc import free_port
 
 A = {"X-Orepack-Client": "client-hostile-a"}
 
@@ -265,18 +265,12 @@ def _ids(client) -> dict[str, str]:
 
 
 # ---------------------------------------------------------------------------- schemathesis
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def live_lab(tmp_path_factory):
     """The lab served by uvicorn on 127.0.0.1 (a free port) in a thread of this process."""
     import uvicorn
 
-    port = _free_port()
+    port = free_port()
     app = create_app(LabSettings(data_dir=tmp_path_factory.mktemp("st"), viser=False, port=port))
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error"))
     t = threading.Thread(target=server.run, daemon=True)

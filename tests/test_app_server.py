@@ -7,7 +7,6 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -18,14 +17,9 @@ from fastapi.testclient import TestClient
 from orepack_lab.lab import Lab, LabStartupError
 from orepack_lab.main import create_app, start_view
 from orepack_lab.settings import LabSettings
+from tests.labproc import free_port, lab_cmd
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def port_is_free(port: int) -> bool:
@@ -36,21 +30,6 @@ def port_is_free(port: int) -> bool:
             return True
         except OSError:
             return False
-
-
-def lab_cmd(port: int, viser_port: int, data: Path) -> list[str]:
-    return [
-        sys.executable,
-        "-m",
-        "orepack.cli",
-        "lab",
-        "--port",
-        str(port),
-        "--viser-port",
-        str(viser_port),
-        "--data-dir",
-        str(data),
-    ]
 
 
 def wait_until(fn, timeout: float = 90.0) -> bool:

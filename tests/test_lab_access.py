@@ -264,24 +264,11 @@ def test_data_dir_is_the_users_data_folder_wherever_the_lab_starts(tmp_path, mon
 
 
 def test_startup_lines_say_where_and_print_the_token_url(tmp_path):
-    from tests.test_app_server import free_port
+    from tests.labproc import free_port, lab_cmd
 
     port = free_port()
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "orepack.cli",
-            "lab",
-            "--port",
-            str(port),
-            "--viser-port",
-            str(free_port()),
-            "--data-dir",
-            str(tmp_path / "d"),
-            "--token",
-            "printed-token-1",
-        ],
+        lab_cmd(port, free_port(), tmp_path / "d", "--token", "printed-token-1"),
         cwd=ROOT,
         env=os.environ | {"OREPACK_LAB_VISER": "false", "PYTHONUNBUFFERED": "1"},
         stdout=subprocess.DEVNULL,
