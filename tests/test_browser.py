@@ -7,15 +7,15 @@ from __future__ import annotations
 import io
 import os
 import signal
-import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
 import numpy as np
 import pytest
+
+from tests.labproc import free_port, lab_cmd
 
 pytestmark = pytest.mark.browser
 
@@ -31,32 +31,12 @@ ARGS = [
 ]
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture(scope="module")
-def lab(tmp_path_factory):
-    """A real ``orepack lab`` on free loopback ports; stopped (and its ports freed) at the end."""
-    if not Path(CHROMIUM).exists():
-        pytest.skip("no Chromium at /usr/bin/chromium")
-    data = tmp_path_factory.mktemp("lab")
+def _serve_lab(data: Path, *extra: str):
+    """Run ``orepack lab`` (no simulator) on free loopback ports until it answers; yield its
+    addresses, then stop it with SIGINT (killed after 30 s) so its ports are freed."""
     port, vport = free_port(), free_port()
     proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "orepack.cli",
-            "lab",
-            "--port",
-            str(port),
-            "--viser-port",
-            str(vport),
-            "--data-dir",
-            str(data),
-        ],
+        lab_cmd(port, vport, data, *extra),
         cwd=ROOT,
         env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
         stdout=subprocess.PIPE,
@@ -80,6 +60,14 @@ def lab(tmp_path_factory):
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.communicate()
+
+
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """A real ``orepack lab`` on free loopback ports; stopped (and its ports freed) at the end."""
+    if not Path(CHROMIUM).exists():
+        pytest.skip("no Chromium at /usr/bin/chromium")
+    yield from _serve_lab(tmp_path_factory.mktemp("lab"))
 
 
 @pytest.fixture(scope="module")
@@ -358,33 +346,9 @@ def token_lab(tmp_path_factory):
     """A lab started with --token (as it is off loopback), on free loopback ports."""
     if not Path(CHROMIUM).exists():
         pytest.skip("no Chromium at /usr/bin/chromium")
-    data = tmp_path_factory.mktemp("tlab")
-    port, vport = free_port(), free_port()
     token = "browser-token-0123456789"
-    cmd = [sys.executable, "-m", "orepack.cli", "lab", "--port", str(port)]
-    cmd += ["--viser-port", str(vport), "--data-dir", str(data), "--token", token]
-    proc = subprocess.Popen(
-        cmd,
-        cwd=ROOT,
-        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    base = f"http://127.0.0.1:{port}"
-    end = time.monotonic() + 120
-    while time.monotonic() < end and proc.poll() is None:
-        try:
-            if httpx.get(base + "/api/health").status_code == 200:
-                break
-        except httpx.HTTPError:
-            time.sleep(0.2)
-    yield {"base": base, "viser": f"http://127.0.0.1:{vport}", "token": token}
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
+    for lab in _serve_lab(tmp_path_factory.mktemp("tlab"), "--token", token):
+        yield lab | {"token": token}
 
 
 @pytest.mark.slow  # a second lab with Viser: about 30 s on two busy cores
