@@ -161,11 +161,7 @@ class Access:
                 if val[:7].lower() == "bearer ":
                     out["bearer"] = val[7:].strip()
             elif k == b"cookie":
-                c = SimpleCookie()
-                try:
-                    c.load(v.decode("latin-1"))
-                except Exception:
-                    continue
+                c = _cookies(v)
                 out["cookies"] += [m.value for n, m in c.items() if n.startswith(TOKEN_COOKIE)]
             elif k == b"host":
                 out["host"] = v.decode("latin-1")
@@ -175,6 +171,16 @@ class Access:
             if k == TOKEN_QUERY:
                 out["query"] = v
         return out
+
+
+def _cookies(header: bytes) -> SimpleCookie:
+    """The cookies of one ``Cookie`` header (none when it does not parse)."""
+    c = SimpleCookie()
+    try:
+        c.load(header.decode("latin-1"))
+    except Exception:
+        return SimpleCookie()
+    return c
 
 
 @functools.cache
@@ -269,19 +275,8 @@ class AccessMiddleware:
                 rest = parse_qsl(qs, keep_blank_values=True)
                 rest = [(k, v) for k, v in rest if k != TOKEN_QUERY]
                 loc = scope["path"] + ("?" + urlencode(rest) if rest else "")
-                await send(
-                    {
-                        "type": "http.response.start",
-                        "status": 303,
-                        "headers": [
-                            (b"location", loc.encode("latin-1", "replace")),
-                            (b"set-cookie", cookie),
-                            (b"content-length", b"0"),
-                            (b"cache-control", b"no-store"),
-                        ],
-                    }
-                )
-                await send({"type": "http.response.body", "body": b""})
+                headers = [(b"location", loc.encode("latin-1", "replace")), (b"set-cookie", cookie)]
+                await _respond(send, 303, headers + [(b"cache-control", b"no-store")], b"")
                 return
 
             async def send_with_cookie(message: Message) -> None:
@@ -333,19 +328,9 @@ async def _deny(scope: Scope, send: Send, status: int, detail: str) -> None:
         return
     if status == 401 and scope.get("method") in ("GET", "HEAD") and _wants_html(scope):
         body = _LOGIN.format(path=html.escape(scope["path"], quote=True)).encode()
-        await send(
-            {
-                "type": "http.response.start",
-                "status": 401,
-                "headers": [
-                    (b"content-type", b"text/html; charset=utf-8"),
-                    (b"content-length", str(len(body)).encode()),
-                    (b"www-authenticate", b"Bearer"),
-                    (b"cache-control", b"no-store"),
-                ],
-            }
-        )
-        await send({"type": "http.response.body", "body": body})
+        headers = [(b"content-type", b"text/html; charset=utf-8")]
+        headers += [(b"www-authenticate", b"Bearer"), (b"cache-control", b"no-store")]
+        await _respond(send, 401, headers, body)
         return
     extra = [(b"www-authenticate", b"Bearer")] if status == 401 else []
     await _refuse(send, status, detail, extra)
@@ -437,12 +422,7 @@ class ClientIdMiddleware:
             if k == CLIENT_HEADER and _ID.match(v.decode("latin-1")):
                 cid = v.decode("latin-1")
             elif k == b"cookie" and cid is None:
-                c = SimpleCookie()
-                try:
-                    c.load(v.decode("latin-1"))
-                except Exception:
-                    continue
-                m = c.get(CLIENT_COOKIE)
+                m = _cookies(v).get(CLIENT_COOKIE)
                 if m is not None and _ID.match(m.value):
                     cid = m.value
         if cid is None:
@@ -530,17 +510,14 @@ class BodyLimitMiddleware:
 async def _refuse(
     send: Send, status: int, detail: str, extra: list[tuple[bytes, bytes]] | None = None
 ) -> None:
-    body = json.dumps({"detail": detail}).encode()
-    await send(
-        {
-            "type": "http.response.start",
-            "status": status,
-            "headers": [
-                (b"content-type", b"application/json"),
-                (b"content-length", str(len(body)).encode()),
-                (b"connection", b"close"),
-                *(extra or []),
-            ],
-        }
-    )
+    headers = [(b"content-type", b"application/json"), (b"connection", b"close"), *(extra or [])]
+    await _respond(send, status, headers, json.dumps({"detail": detail}).encode())
+
+
+async def _respond(
+    send: Send, status: int, headers: list[tuple[bytes, bytes]], body: bytes
+) -> None:
+    """Answer with ``body`` (its Content-Length added to ``headers``)."""
+    headers = [*headers, (b"content-length", str(len(body)).encode())]
+    await send({"type": "http.response.start", "status": status, "headers": headers})
     await send({"type": "http.response.body", "body": body})
