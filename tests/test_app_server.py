@@ -18,6 +18,7 @@ from orepack_lab.lab import Lab, LabStartupError
 from orepack_lab.main import create_app, start_view
 from orepack_lab.settings import LabSettings
 from tests.labproc import free_port, lab_cmd
+from tests.test_app import play_game
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -149,20 +150,9 @@ def test_finished_game_survives_a_crash(tmp_path):
         with httpx.Client(
             base_url=base, headers={"X-Orepack-Client": "crash-test-01"}, timeout=30
         ) as c:
-            g = c.post(
-                "/api/games",
-                json={"instance": "S-5-2", "policy": "bottom-left", "seed": 4, "player": "crash"},
-            ).json()
-            for _ in range(300):
-                if g["done"]:
-                    break
-                h = g["human"]
-                W = h["bin_size"][1]
-                a = h["mask"].index(True)
-                g = c.post(
-                    f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W}
-                ).json()
-            assert g["done"]
+            g = play_game(
+                c, headers=c.headers, instance="S-5-2", policy="bottom-left", seed=4, player="crash"
+            )
             for i in range(5):  # acknowledged ores survive too, with their owner
                 r = c.post("/api/ores", json={"name": f"crash-{i}", "rows": ["11", "01"]})
                 assert r.status_code == 201
