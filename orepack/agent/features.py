@@ -8,8 +8,6 @@ loop over actions:
 
 * :func:`expand`: the feasible candidates of B bins (optionally only the top-K by edges in
   contact), their after-states ``(C, L, W)`` and the ore's cells ``(C, L, W)``;
-* :func:`contact_maps`: edges in contact with walls/occupied cells of every position of every
-  rotation, one 2-D correlation of the occupancy (walls included) with the ore's edge kernels;
 * :func:`next_ore_terms`: per candidate, the best contact (edges) of each possible next ore on
   the after-state over its landing-row placements (0 when it fits nowhere), whether it fits,
   and a "fits here" map (the share of the next ores' rotations that fit at each cell).
@@ -29,7 +27,7 @@ import torch.nn.functional as F
 from ..nfm import KernelBank, place_batched
 from ..reward import placement_terms
 
-__all__ = ["OreBank", "Candidates", "expand", "contact_maps", "next_ore_terms", "bl_key"]
+__all__ = ["OreBank", "Candidates", "expand", "next_ore_terms", "bl_key"]
 
 
 class OreBank:
@@ -92,17 +90,6 @@ def bl_key(k: torch.Tensor, x: torch.Tensor, y: torch.Tensor, W: int) -> torch.T
     """Bottom-left tie-break key (larger = deeper row, then smaller column, then smaller k),
     the same order as :meth:`orepack.policies.heuristics.OreScorer.bottom_left_key`."""
     return x.long() * (4 * W) + (W - 1 - y.long()) * 4 + (3 - k.long())
-
-
-def contact_maps(bins: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
-    """``(C, L, W)`` bins, ``(K, s+2, s+2)`` edge kernels -> ``(C, K, L, W)`` edges in contact
-    with walls or occupied cells when the kernel's box has its upper-left corner at (x, y)
-    (meaningful where the placement is feasible)."""
-    C, L, W = bins.shape
-    s2 = edges.shape[-1]
-    wall = F.pad(bins.float()[:, None], (1, s2 - 1, 1, s2 - 1), value=1.0)
-    out = F.conv2d(wall, edges[:, None].float())
-    return out[:, :, :L, :W]
 
 
 @dataclass
