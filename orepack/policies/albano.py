@@ -428,13 +428,11 @@ class AlbanoSequencePolicy(SequencePolicy):
         return hist[0], float(waste[0])
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
-        mask = np.asarray(obs["action_mask"]).astype(bool)
-        board = self.board_of(obs).astype(np.float32)
-        W = board.shape[1]
-        acts = np.flatnonzero(mask)
+        board, acts, window = self.turn(obs, info)
         if len(acts) == 0:
             return decision(obs, info, 0)
-        window = self.oracle.window(info, self.horizon)
+        board = board.astype(np.float32)
+        W = board.shape[1]
         hist, waste = self.plan(board, window)
         self.last_plan = hist
         if not hist or hist[0][0] != window[0]:

@@ -436,13 +436,11 @@ class ToledoSequencePolicy(SequencePolicy):
             raise OrepackError("toledo-seq: horizon must be at least 1 and the time limit > 0")
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
-        mask = np.asarray(obs["action_mask"]).astype(bool)
-        board = self.board_of(obs).astype(np.uint8)
-        W = board.shape[1]
-        acts = np.flatnonzero(mask)
+        board, acts, window = self.turn(obs, info)
         if len(acts) == 0:
             return decision(obs, info, 0)
-        window = self.oracle.window(info, self.horizon)
+        board = board.astype(np.uint8)
+        W = board.shape[1]
         land = landing_rows(board, self.pool[window[0]].matrix)
         force = [(int(a // W), int(land[a // W, a % W]), int(a % W)) for a in acts]
         plan, _ = self.albano.plan(board, window)

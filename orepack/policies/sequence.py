@@ -101,6 +101,8 @@ class SequencePolicy(InstancePolicy):
     :class:`StreamOracle` (``self.oracle``), reset with the episode seed or given a fixed
     sequence."""
 
+    horizon: int  # ores each decision plans (set by the subclass)
+
     def __init__(self, *where: Any, **kw: Any):
         super().__init__(*where, **kw)
         self.oracle = StreamOracle([o.id for o in self.pool])
@@ -121,3 +123,15 @@ class SequencePolicy(InstancePolicy):
                 f"policy {self.name!r} was built for a {self.bin[0]}x{self.bin[1]} bin, not {L}x{W}"
             )
         return board
+
+    def turn(
+        self, obs: dict[str, np.ndarray], info: dict[str, Any]
+    ) -> tuple[np.ndarray, np.ndarray, list[int]]:
+        """A decision's bin (:meth:`board_of`), feasible actions and the oracle's window of
+        ``self.horizon`` ores (the window is empty, and not asked for, when no action is
+        feasible)."""
+        board = self.board_of(obs)
+        acts = np.flatnonzero(np.asarray(obs["action_mask"]).astype(bool))
+        if len(acts) == 0:
+            return board, acts, []
+        return board, acts, self.oracle.window(info, self.horizon)
