@@ -24,10 +24,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import KernelBank, place_batched
+from ..nfm import KernelBank, landing_np, place_batched
 from ..reward import placement_terms
 
-__all__ = ["OreBank", "Candidates", "expand", "next_ore_terms", "bl_key"]
+__all__ = ["OreBank", "Candidates", "expand", "next_ore_terms", "bl_key", "observed"]
 
 
 class OreBank:
@@ -84,6 +84,19 @@ class OreBank:
         i = self._add(m)
         self._build()
         return i
+
+
+def observed(
+    obs: dict[str, np.ndarray], info: dict, bank: OreBank
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One env observation as a batch of one for :func:`expand`: the bin ``(1, L, W)``, its
+    landing rows ``(1, 4, W)`` (from the observation's NFM), the current ore's bank index
+    ``(1,)`` and the action mask ``(1, 4W)``."""
+    bins = torch.as_tensor(np.asarray(obs["bin"], dtype=np.float32))[None]
+    landing = torch.from_numpy(landing_np(np.asarray(obs["nfm"])))[None]
+    ore = torch.tensor([bank.index(info["ore_matrix"])])
+    mask = torch.from_numpy(np.asarray(obs["action_mask"]).astype(bool))[None]
+    return bins, landing, ore, mask
 
 
 def bl_key(k: torch.Tensor, x: torch.Tensor, y: torch.Tensor, W: int) -> torch.Tensor:

@@ -22,12 +22,12 @@ import numpy as np
 import torch
 
 from ..errors import OrepackError
-from ..nfm import landing_from_counts, landing_np, mask_from_landing, overlap_counts
+from ..nfm import landing_from_counts, mask_from_landing, overlap_counts
 from ..ores import Library
 from ..policies.base import Decision, decision
 from ..policies.search import pool_bank
 from .checkpoint import load_agent
-from .features import OreBank
+from .features import OreBank, observed
 from .net import AfterStateNet, build_inputs
 
 __all__ = ["AgentPolicy", "make_agent", "DEFAULT_AGENT", "search_values"]
@@ -119,14 +119,10 @@ class AgentPolicy:
             return Decision(action=0, probabilities=probs, scores=scores)
         with torch.inference_mode():
             L, W = np.asarray(obs["bin"]).shape
-            bins = torch.as_tensor(np.asarray(obs["bin"], dtype=np.float32))[None]
-            landing = torch.from_numpy(landing_np(np.asarray(obs["nfm"])))[None]
-            ore = torch.tensor([self.bank.index(info["ore_matrix"])])
+            bins, landing, ore, m = observed(obs, info, self.bank)
             nm = info.get("next_ore_matrix") if self.mode == "op2s" else None
             nxt = torch.tensor([self.bank.index(nm) if nm is not None else -1])
-            inp = build_inputs(
-                bins, self.bank, ore, nxt, landing, torch.from_numpy(mask)[None], self.net.cfg.top_k
-            )
+            inp = build_inputs(bins, self.bank, ore, nxt, landing, m, self.net.cfg.top_k)
             c = inp.cand
             logits, value = self.net(inp.maps, inp.feats, c.env, 1)
             p = torch.softmax(logits, dim=0)

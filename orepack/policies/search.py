@@ -22,8 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent.features import OreBank, expand, next_ore_terms
-from ..nfm import landing_np
+from ..agent.features import OreBank, expand, next_ore_terms, observed
 from ..ores import Library, resolve_instance
 from .base import Decision, decision
 
@@ -66,10 +65,8 @@ class _ContactSearch:
         if not mask.any():
             return Decision(action=0, scores=scores)  # no current ore: nothing to place
         with torch.inference_mode():
-            bins = torch.as_tensor(np.asarray(obs["bin"], dtype=np.float32))[None]
-            landing = torch.from_numpy(landing_np(np.asarray(obs["nfm"])))[None]
-            ore = torch.tensor([self.bank.index(info["ore_matrix"])])
-            c = expand(bins, self.bank, ore, landing, torch.from_numpy(mask)[None], self.top_k)
+            bins, landing, ore, m = observed(obs, info, self.bank)
+            c = expand(bins, self.bank, ore, landing, m, self.top_k)
             total = c.edges + self.next_term(c.after, info)
             tie = c.bl.double() / float(4 * W * bins.shape[1] + 1)
         s = total.double().numpy() + 1e-6 * tie.numpy()
