@@ -80,6 +80,10 @@ def test_albano_seq_plans_the_window_in_order():
         board[x : x + h, y : y + w] += r
     d = pol.decide(obs, info)
     assert obs["action_mask"][d.action]
+    # no feasible action: action 0, and the plan of the last decision is kept
+    last = pol.last_plan
+    none = dict(obs, action_mask=np.zeros_like(obs["action_mask"]))
+    assert pol.decide(none, info).action == 0 and pol.last_plan is last
 
 
 def test_sequence_policy_plays_a_fixed_sequence():
