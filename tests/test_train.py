@@ -107,7 +107,7 @@ def test_smoke_run_writes_checkpoint_log_and_curve(tmp_path, algo, mode, extra):
     meta = json.loads((tmp_path / "run.json").read_text())
     assert meta["algo"] == algo and meta["env"]["mode"] == mode and meta["env"]["bin"] == [20, 20]
     assert meta["env"]["library"] == "library1" and len(meta["env"]["library_hash"]) == 16
-    assert meta["steps"] >= 64
+    assert meta["steps"] == 64  # stops at exactly --steps
     ev = meta["evaluation"]["instances"]
     assert set(ev) >= {"S-5-1", "S-20-1"}  # every library-1 instance
     assert all(v["dangerous_rate"] == 0.0 for v in ev.values())  # masked learners
@@ -116,6 +116,21 @@ def test_smoke_run_writes_checkpoint_log_and_curve(tmp_path, algo, mode, extra):
     assert json.loads(json.dumps(res["meta"])) == {
         k: v for k, v in meta.items() if k in res["meta"]
     }
+
+
+@pytest.mark.parametrize(
+    "algo,mode,extra",
+    [
+        ("mwrl", "op1s", dict(collect_steps=4, batch_size=16, pool_size=64, updates_per_iter=1)),
+        ("ppo", "op2s", dict(num_steps=8, num_minibatches=2, update_epochs=1)),
+    ],
+)
+def test_last_batch_trimmed_to_exactly_steps(tmp_path, algo, mode, extra):
+    # 50 is no multiple of the 16 (MWRL) or 32 (PPO) env steps of one iteration
+    kw = dict(steps=50, seed=0, device="cpu", out=tmp_path, name="run", eval_episodes=0)
+    res = train(algo, mode, "library1", "S-5-1", num_envs=4, **kw, **extra)
+    rows = list(csv.DictReader((tmp_path / "run.csv").open()))
+    assert res["meta"]["steps"] == 50 and int(rows[-1]["step"]) == 50
 
 
 def test_same_seed_same_weights(tmp_path):
