@@ -155,9 +155,7 @@ def train_mwrl(
         it += 1
         # ------------------------------------------------------------ collect with pi_theta
         r = collector.collect(net, gen)
-        take = min(
-            r.steps, cfg.total_steps - step
-        )  # the last batch is trimmed: stop at total_steps
+        take = min(r.steps, cfg.total_steps - step)  # the last batch is trimmed: stop there
         for s in range(0, take, cfg.pool_size):  # into the FIFO pool, oldest first
             n = min(cfg.pool_size, take - s)
             idx = (write + torch.arange(n, device=dev)) % cfg.pool_size
@@ -180,11 +178,11 @@ def train_mwrl(
                 out_ = net(ob, ob["action_mask"])  # the stored mask, re-applied
                 logp_all = torch.log_softmax(out_.logits, -1)
                 new_logp = logp_all.gather(1, p_action[b][:, None])[:, 0]
-                r = p_reward[b]
-                adv = r - out_.value.detach()  # Eq. 16: one-step advantage
+                rew = p_reward[b]
+                adv = rew - out_.value.detach()  # Eq. 16: one-step advantage
                 # Eq. 14 with pi_behaviour's log-probabilities; Eq. 15: V fitted to r
                 losses = clipped_step(
-                    cfg, net, opt, out_, ob["action_mask"], new_logp, p_logp[b], adv, r
+                    cfg, net, opt, out_, ob["action_mask"], new_logp, p_logp[b], adv, rew
                 )
 
         # ------------------------------------------------------------ log
