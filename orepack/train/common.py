@@ -33,6 +33,7 @@ __all__ = [
     "ActorCriticConfig",
     "setup",
     "seed_run",
+    "training_engine",
     "learner",
     "run_log",
     "NO_LOSSES",
@@ -117,11 +118,19 @@ def setup(cfg: TrainConfig) -> tuple[torch.device, torch.Generator, NetConfig, P
         engine)``.
     """
     dev, gen, net_cfg = seed_run(cfg)
+    return dev, gen, net_cfg, training_engine(cfg, dev)
+
+
+def training_engine(cfg: TrainConfig, dev: torch.device, envs=None) -> PackEngine:
+    """The batched engine of the run's envs ``envs`` (default: all ``cfg.num_envs``), env
+    ``i`` reset on its training stream ``training_stream_seeds(cfg.seed, cfg.num_envs)[i]``."""
+    envs = range(cfg.num_envs) if envs is None else envs
     engine = PackEngine(
-        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, cfg.num_envs, device=dev
+        cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
     )
-    engine.reset(training_stream_seeds(cfg.seed, cfg.num_envs))
-    return dev, gen, net_cfg, engine
+    seeds = training_stream_seeds(cfg.seed, cfg.num_envs)
+    engine.reset([seeds[i] for i in envs])
+    return engine
 
 
 def seed_run(cfg: TrainConfig) -> tuple[torch.device, torch.Generator, NetConfig]:

@@ -21,7 +21,6 @@ import torch
 
 from ..nn import ActorCritic, NetConfig
 from ..rollout import engine_obs
-from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import (
     NO_LOSSES,
@@ -31,7 +30,7 @@ from .common import (
     learner,
     run_log,
     seed_run,
-    training_stream_seeds,
+    training_engine,
 )
 from .report import finish_run
 
@@ -80,13 +79,8 @@ class MWRLCollector:
     """
 
     def __init__(self, cfg: MWRLConfig, net_cfg: NetConfig, dev: torch.device, envs=None):
-        envs = range(cfg.num_envs) if envs is None else envs
         self.use_nfm, self.steps_per_iter, self.dev = net_cfg.use_nfm, cfg.collect_steps, dev
-        self.engine = PackEngine(
-            cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
-        )
-        seeds = training_stream_seeds(cfg.seed, cfg.num_envs)
-        self.engine.reset([seeds[i] for i in envs])
+        self.engine = training_engine(cfg, dev, envs)
         self.obs = engine_obs(self.engine, self.use_nfm)
 
     @torch.no_grad()

@@ -15,7 +15,6 @@ import torch
 
 from ..nn import ActorCritic, NetConfig
 from ..rollout import engine_obs
-from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import (
     NO_LOSSES,
@@ -26,7 +25,7 @@ from .common import (
     learner,
     run_log,
     seed_run,
-    training_stream_seeds,
+    training_engine,
 )
 from .report import finish_run
 
@@ -81,15 +80,10 @@ class PPORollouts:
     """
 
     def __init__(self, cfg: PPOConfig, net_cfg: NetConfig, dev: torch.device, envs=None):
-        envs = range(cfg.num_envs) if envs is None else envs
         self.use_nfm = net_cfg.use_nfm
-        self.engine = PackEngine(
-            cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
-        )
-        seeds = training_stream_seeds(cfg.seed, cfg.num_envs)
-        self.engine.reset([seeds[i] for i in envs])
+        self.engine = training_engine(cfg, dev, envs)
         self.obs = engine_obs(self.engine, self.use_nfm)
-        self.T, self.B, self.dev = cfg.num_steps, len(envs), dev
+        self.T, self.B, self.dev = cfg.num_steps, self.engine.B, dev
         self.store = ObsStore(self.T * self.B, self.obs, dev)  # holds the masks too
 
     @torch.no_grad()
