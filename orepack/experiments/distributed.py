@@ -15,6 +15,7 @@ Decision times (a measurement at batch 1) are left to that final local pass.
 
 from __future__ import annotations
 
+import functools
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -46,6 +47,17 @@ class _Pending(dict):
 
     def __missing__(self, key: str) -> Any:
         return 0
+
+
+def _as_task(fn: Callable) -> Any:
+    """``fn`` as a Ray task with ``TASK_RETRIES`` retries, made once (Ray then ships the
+    function once, not once per cell)."""
+    return _remote(fn, TASK_RETRIES)
+
+
+@functools.cache
+def _remote(fn: Callable, retries: int) -> Any:
+    return require_ray().remote(num_cpus=1, max_retries=retries)(fn)
 
 
 def _cell_task(compute: Callable[[], dict]) -> dict:
@@ -92,8 +104,7 @@ class RayHarness(Harness):
             return value
         what = str(self.cell_path(key))
         if what not in self._submitted:
-            ray = require_ray()
-            ref = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_cell_task).remote(compute)
+            ref = _as_task(_cell_task).remote(compute)
             self._submit(what, ref, lambda v, key=key: self.write_cell(key, v))
         return _Pending()
 
@@ -102,11 +113,8 @@ class RayHarness(Harness):
         if (self.models / f"{name}.json").exists():
             return super().checkpoint(algo, mode, library, net)
         if name not in self._submitted:
-            ray = require_ray()
             self.say(f"training {name} for {self.p.train_steps[library]} steps on Ray ...")
-            ref = ray.remote(num_cpus=1, max_retries=TASK_RETRIES)(_train_task).remote(
-                self, algo, mode, library, net
-            )
+            ref = _as_task(_train_task).remote(self, algo, mode, library, net)
             self._submit(name, ref, self._write_model)
         raise _NotYet(name)
 
