@@ -21,7 +21,6 @@ import torch
 
 from ..nn import ActorCritic, NetConfig
 from ..rollout import engine_obs
-from ..vector import PackEngine
 from .buffers import ObsStore
 from .common import (
     NO_LOSSES,
@@ -31,7 +30,7 @@ from .common import (
     learner,
     run_log,
     seed_run,
-    training_stream_seeds,
+    training_engine,
 )
 from .report import finish_run
 
@@ -80,13 +79,8 @@ class MWRLCollector:
     """
 
     def __init__(self, cfg: MWRLConfig, net_cfg: NetConfig, dev: torch.device, envs=None):
-        envs = range(cfg.num_envs) if envs is None else envs
         self.use_nfm, self.steps_per_iter, self.dev = net_cfg.use_nfm, cfg.collect_steps, dev
-        self.engine = PackEngine(
-            cfg.library, cfg.instance, cfg.bin, cfg.mode, cfg.reward, len(envs), device=dev
-        )
-        seeds = training_stream_seeds(cfg.seed, cfg.num_envs)
-        self.engine.reset([seeds[i] for i in envs])
+        self.engine = training_engine(cfg, dev, envs)
         self.obs = engine_obs(self.engine, self.use_nfm)
 
     @torch.no_grad()
@@ -155,9 +149,7 @@ def train_mwrl(
         it += 1
         # ------------------------------------------------------------ collect with pi_theta
         r = collector.collect(net, gen)
-        take = min(
-            r.steps, cfg.total_steps - step
-        )  # the last batch is trimmed: stop at total_steps
+        take = min(r.steps, cfg.total_steps - step)  # the last batch is trimmed: stop there
         for s in range(0, take, cfg.pool_size):  # into the FIFO pool, oldest first
             n = min(cfg.pool_size, take - s)
             idx = (write + torch.arange(n, device=dev)) % cfg.pool_size
@@ -180,11 +172,11 @@ def train_mwrl(
                 out_ = net(ob, ob["action_mask"])  # the stored mask, re-applied
                 logp_all = torch.log_softmax(out_.logits, -1)
                 new_logp = logp_all.gather(1, p_action[b][:, None])[:, 0]
-                r = p_reward[b]
-                adv = r - out_.value.detach()  # Eq. 16: one-step advantage
+                rew = p_reward[b]
+                adv = rew - out_.value.detach()  # Eq. 16: one-step advantage
                 # Eq. 14 with pi_behaviour's log-probabilities; Eq. 15: V fitted to r
                 losses = clipped_step(
-                    cfg, net, opt, out_, ob["action_mask"], new_logp, p_logp[b], adv, r
+                    cfg, net, opt, out_, ob["action_mask"], new_logp, p_logp[b], adv, rew
                 )
 
         # ------------------------------------------------------------ log
