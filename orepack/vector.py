@@ -181,17 +181,22 @@ class PackEngine:
 
     def action_masks(self) -> torch.Tensor:
         """``(B, 4W)`` bool mask of the current ores."""
+        return self._mask(self.landing())
+
+    def _mask(self, land: torch.Tensor) -> torch.Tensor:
+        """The action mask from the current ores' landing rows (computed once per state)."""
         uniq = self.bank.unique[self.cur.clamp(min=0)] & (self.cur >= 0)[:, None]
-        return mask_from_landing(self.landing(), uniq)
+        return mask_from_landing(land, uniq)
 
     def observe(self) -> dict[str, torch.Tensor]:
         """Observation tensors: ``bin (B,L,W)``, ``nfm (B,4,L,W)``, ``action_mask (B,4W)``, and
         ``next_nfm (B,4,L,W)`` in OP-2s (all ones when no next ore is known)."""
         areas = self.bank.areas
+        c = self._ore_counts(self.cur)  # one gather for both the NFM and the mask
         obs = {
             "bin": self.bins,
-            "nfm": self._ore_counts(self.cur) / areas[self.cur.clamp(min=0)][:, None, None, None],
-            "action_mask": self.action_masks(),
+            "nfm": c / areas[self.cur.clamp(min=0)][:, None, None, None],
+            "action_mask": self._mask(landing_from_counts(c)),
         }
         if self.mode == "op2s":
             c = self._ore_counts(self.nxt)
@@ -210,11 +215,11 @@ class PackEngine:
         B, W = self.B, self.W
         a = actions.to(self.device).long()
         active = ~self.done
-        mask = self.action_masks()
+        land = self.landing()
+        mask = self._mask(land)
         valid = mask[torch.arange(B, device=self.device), a.clamp(0, 4 * W - 1)]
         valid = valid & (a >= 0) & (a < 4 * W) & active
         k, y = a.clamp(0, 4 * W - 1) // W, a.clamp(0, 4 * W - 1) % W
-        land = self.landing()
         x = land[torch.arange(B, device=self.device), k, y]
         reward = torch.zeros(B, device=self.device)
         if valid.any():
