@@ -519,24 +519,16 @@ def _draw_ore_debug(
     # marker axes: x (columns) red-ish, y (rows) blue-ish, each one marker side long
     S = info["marker_mm"]
     o, ax, ay = px(np.array([[0.0, 0.0], [S, 0.0], [0.0, S]]))
-    cv2.arrowedLine(
-        out,
-        tuple(np.round(o).astype(int)),
-        tuple(np.round(ax).astype(int)),
-        (60, 60, 255),
-        lw + 1,
-        cv2.LINE_AA,
-        tipLength=0.15,
-    )
-    cv2.arrowedLine(
-        out,
-        tuple(np.round(o).astype(int)),
-        tuple(np.round(ay).astype(int)),
-        (255, 120, 60),
-        lw + 1,
-        cv2.LINE_AA,
-        tipLength=0.15,
-    )
+    for end, colour in ((ax, (60, 60, 255)), (ay, (255, 120, 60))):
+        cv2.arrowedLine(
+            out,
+            tuple(np.round(o).astype(int)),
+            tuple(np.round(end).astype(int)),
+            colour,
+            lw + 1,
+            cv2.LINE_AA,
+            tipLength=0.15,
+        )
     text = (
         f"ore {h}x{w} cells @ {u:g} mm, {int(matrix.sum())} occupied, "
         f"t={info['threshold']:g}, {info['px_per_mm']:.2f} px/mm"

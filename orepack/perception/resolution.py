@@ -151,34 +151,13 @@ def plot_resolution_study(
     units = np.array([r["unit_mm"] for r in rows])
     axe = fig.add_subplot(gs[1, : (len(shown) + 1) // 2 + 1])
     axe.axhline(0, color="k", lw=0.6)
-    axe.plot(
-        units,
-        [100 * r["area_error"] for r in rows],
-        "o-",
-        color="#d9822b",
-        label="photo, threshold 0.5",
-    )
-    axe.plot(
-        units,
-        [100 * r["exact_area_error"] for r in rows],
-        ":",
-        color="#d9822b",
-        label="exact outline, 0.5",
-    )
-    axe.plot(
-        units,
-        [100 * r["area_error_conservative"] for r in rows],
-        "s-",
-        color="#3b6ea5",
-        label="photo, conservative 0.0",
-    )
-    axe.plot(
-        units,
-        [100 * r["exact_area_error_conservative"] for r in rows],
-        ":",
-        color="#3b6ea5",
-        label="exact outline, 0.0",
-    )
+    for key, style, colour, label in (
+        ("area_error", "o-", "#d9822b", "photo, threshold 0.5"),
+        ("exact_area_error", ":", "#d9822b", "exact outline, 0.5"),
+        ("area_error_conservative", "s-", "#3b6ea5", "photo, conservative 0.0"),
+        ("exact_area_error_conservative", ":", "#3b6ea5", "exact outline, 0.0"),
+    ):
+        axe.plot(units, [100 * r[key] for r in rows], style, color=colour, label=label)
     axe.set_xlabel("unit standard length (mm per cell)")
     axe.set_ylabel("area error of the matrix (%)")
     axe.legend(fontsize=8)
