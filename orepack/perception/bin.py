@@ -794,18 +794,10 @@ def _draw_bin_debug(img, corners, Hm, matrix, L, W, n, info) -> np.ndarray:
                     overlay, np.round(px(cell) * 16).astype(np.int32), (0, 0, 255), cv2.LINE_AA, 4
                 )
     cv2.addWeighted(overlay, 0.3, out, 0.7, 0, dst=out)
-    for i in range(L + 1):
-        a, b = px(np.array([[0, i * n], [W * n, i * n]], float))
-        cv2.line(
-            out,
-            tuple(np.round(a).astype(int)),
-            tuple(np.round(b).astype(int)),
-            (0, 220, 255),
-            lw,
-            cv2.LINE_AA,
-        )
-    for j in range(W + 1):
-        a, b = px(np.array([[j * n, 0], [j * n, L * n]], float))
+    grid = [[[0, i * n], [W * n, i * n]] for i in range(L + 1)]  # rows, then columns
+    grid += [[[j * n, 0], [j * n, L * n]] for j in range(W + 1)]
+    for seg in grid:
+        a, b = px(np.array(seg, float))
         cv2.line(
             out,
             tuple(np.round(a).astype(int)),
