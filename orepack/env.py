@@ -85,15 +85,10 @@ class OrePackEnv(gym.Env):
     def step(self, action):
         a = int(np.asarray(action).reshape(-1)[0])
         e = self.engine
-        ore = e.ore(int(e.cur[0]))
-        before = (
-            make_placement(ore.matrix, a, e.landing()[0].numpy())
-            if ore is not None and 0 <= a < 4 * e.W
-            else None
-        )
+        ore = e.ore(int(e.cur[0]))  # the ore played (valid: it exists and ``a`` is in range)
         res = e.step(torch.tensor([a]))
         valid = bool(res.valid[0])
-        placement = before if valid else None
+        placement = make_placement(ore.matrix, a, res.landing[0].numpy()) if valid else None
         self._last = {
             "valid": valid,
             "landing": (placement.row, placement.column) if placement else None,

@@ -40,6 +40,7 @@ class StepResult:
     truncated: torch.Tensor  # (B,) bool
     valid: torch.Tensor  # (B,) bool, the action was allowed and an ore was placed
     final_pd: torch.Tensor  # (B,) float32, density when the episode ended (else current)
+    landing: torch.Tensor  # (B, 4, W) landing rows of the ores just played (before the step)
 
 
 class PackEngine:
@@ -257,7 +258,7 @@ class PackEngine:
             self.history[i].append((int(self.cur[i]), int(a[i])))
         truncated = active & ~terminated & (self.steps >= self.max_steps)
         self.done |= terminated | truncated
-        return StepResult(reward, terminated, truncated, valid, self.pd())
+        return StepResult(reward, terminated, truncated, valid, self.pd(), land)
 
     # ------------------------------------------------------------------ helpers
     def ore(self, j: int) -> Ore | None:
