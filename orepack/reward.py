@@ -180,6 +180,8 @@ def placement_terms(
     k: torch.Tensor,
     x: torch.Tensor,
     y: torch.Tensor,
+    *,
+    paper: bool = True,
 ) -> dict[str, torch.Tensor]:
     """Reward terms of candidate placements (A candidates per bin).
 
@@ -188,9 +190,12 @@ def placement_terms(
         bank: kernel bank of the pool; ``ore`` ``(B,)`` long indexes it.
         k, x, y: ``(B, A)`` long rotation, row and column of each candidate (a feasible
             placement; entries with ``x < 0`` give meaningless values the caller masks).
+        paper: also the :data:`PAPER_TERMS` (False: the :data:`TERMS` alone, all that the
+            ``"ours"`` scheme reads).
 
     Returns:
-        ``{"contact", "gap", "height", "orient"}``, each ``(B, A)`` float.
+        ``{"contact", "gap", "height", "orient"}`` (+ :data:`PAPER_TERMS`), each ``(B, A)``
+        float.
     """
     B, L, W = bins.shape
     s = bank.size
@@ -221,6 +226,8 @@ def placement_terms(
         "height": (xx.float() + h.float()) / L,
         "orient": bank.bottom_fill[ore[:, None], kk],
     }
+    if not paper:
+        return out
     # Eq. 7 as written: window sums over the box (m_ref) and the box grown by one (m_outer)
     ar = torch.arange(s + 2, device=bins.device)
     r_in = ar[None, None, :] < (h + 2)[..., None]  # (B, A, s+2): rows x-1 .. x+h

@@ -226,7 +226,13 @@ class PackEngine:
         if valid.any():
             vi = valid.nonzero()[:, 0]
             terms = placement_terms(
-                self.bins[vi], self.bank, self.cur[vi], k[vi, None], x[vi, None], y[vi, None]
+                self.bins[vi],
+                self.bank,
+                self.cur[vi],
+                k[vi, None],
+                x[vi, None],
+                y[vi, None],
+                paper=self.reward_cfg.scheme == "paper",  # "ours" reads none of Eq. 7's terms
             )
             area = self.bank.areas[self.cur[vi]][:, None]
             reward[vi] = combine(terms, self.reward_cfg, area, self.L * self.W)[:, 0]

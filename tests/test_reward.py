@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from orepack.nfm import KernelBank
-from orepack.reward import RewardConfig, combine, placement_terms
+from orepack.reward import PAPER_TERMS, TERMS, RewardConfig, combine, placement_terms
 
 
 def terms_at(M, ore, k, x, y):
@@ -173,3 +173,25 @@ def test_paper_reward_ranks_like_its_terms_in_the_env():
         assert r == pytest.approx(want, abs=1e-5)
         if term or trunc:
             break
+
+
+def test_paper_false_gives_the_ours_terms_alone_and_the_same_values():
+    rng = np.random.default_rng(0)
+    M = (rng.random((6, 5)) < 0.3).astype(np.float32)
+    bank = KernelBank.build([np.array([[1, 1], [1, 0]], np.uint8)])
+    args = (
+        torch.tensor(M)[None],
+        bank,
+        torch.tensor([0]),
+        torch.tensor([[0, 1, 2]]),
+        torch.tensor([[4, 3, 2]]),
+        torch.tensor([[0, 2, 3]]),
+    )
+    full, ours = placement_terms(*args), placement_terms(*args, paper=False)
+    assert set(ours) == set(TERMS) and set(full) == set(TERMS) | set(PAPER_TERMS)
+    for n in TERMS:
+        assert torch.equal(ours[n], full[n])
+    area = bank.areas[0].reshape(1, 1)
+    assert torch.equal(
+        combine(ours, RewardConfig(), area, 30), combine(full, RewardConfig(), area, 30)
+    )
