@@ -39,7 +39,7 @@ from .checkpoint import load_agent, save_agent
 from .features import OreBank
 from .net import AfterStateNet, build_inputs, segment_log_softmax
 
-__all__ = ["FinetuneConfig", "finetune_agent", "segment_kl", "ppo_loss"]
+__all__ = ["FinetuneConfig", "finetune_agent", "collect", "make_engines", "ppo_loss", "segment_kl"]
 
 
 @dataclass
@@ -49,9 +49,9 @@ class FinetuneConfig:
     """instances (default: every instance of the library)"""
     envs_per_instance: int = 4
     """bins stepped together per instance"""
-    iterations: int = 20
+    iterations: int = 80
     """rollout + update cycles"""
-    steps_per_iter: int = 32
+    steps_per_iter: int = 64
     """engine steps per rollout (each steps every bin of every instance)"""
     p_known: float = 0.5
     """probability that a state shows the next ore (OP-2s) instead of hiding it (OP-1s)"""
@@ -66,7 +66,7 @@ class FinetuneConfig:
     ent_coef: float = 0.003
     kl_coef: float = 1.0
     """initial weight of KL(π ‖ π_clone)"""
-    kl_decay: float = 0.9
+    kl_decay: float = 0.97
     """the KL weight is multiplied by this after every iteration"""
     value_coef: float = 0.5
     value_warmup: int = 1
@@ -155,6 +155,117 @@ def _gae(rewards, values, next_values, dones, lam):
     return adv
 
 
+def _observe(net, eng, bank, cfg, rng):
+    """The candidates of every bin of ``eng`` (the next ore shown with probability
+    ``p_known``), their logits and after-state values."""
+    known = torch.from_numpy(rng.random(eng.B) < cfg.p_known)
+    nxt = torch.where(known, eng.nxt, torch.full_like(eng.nxt, -1))
+    inp = build_inputs(
+        eng.bins,
+        bank,
+        eng.cur.clamp(min=0),
+        nxt,
+        eng.landing(),
+        eng.action_masks(),
+        net.cfg.top_k,
+    )
+    logits, value = net(inp.maps, inp.feats, inp.cand.env, eng.B)
+    return inp, logits, value
+
+
+def collect(net: AfterStateNet, ref: AfterStateNet, engines, cfg: FinetuneConfig, rng):
+    """One rollout of ``cfg.steps_per_iter`` engine steps, actions sampled from ``net``.
+
+    Returns ``(rollout, advantages, value targets, final PDs of the episodes that ended,
+    env steps)``: GAE(λ) advantages (γ = 1, not normalised) and the after-state value
+    targets (λ-return minus the step's reward), both ``x10``."""
+    total_steps = 0
+    ro = _Rollout()
+    traj: dict[tuple[int, int], list[int]] = {}  # (engine, bin) -> rollout indices
+    next_v: dict[int, float] = {}
+    pds = []
+    with torch.no_grad():
+        for _ in range(cfg.steps_per_iter):
+            for ei, (eng, bank) in enumerate(engines):
+                active = ~eng.done
+                inp, logits, value = _observe(net, eng, bank, cfg, rng)
+                c = inp.cand
+                ref_logits, _ = ref(inp.maps, inp.feats, c.env, eng.B)
+                logp = segment_log_softmax(logits, c.env, eng.B)
+                ref_lp = segment_log_softmax(ref_logits, c.env, eng.B)
+                sv = _state_values(logits, value, inp.area, c.env, eng.B)
+                starts = (torch.cumsum(c.count, 0) - c.count).tolist()
+                counts = c.count.tolist()
+                actions = torch.zeros(eng.B, dtype=torch.long)
+                rows = {}
+                for b in range(eng.B):
+                    if not active[b] or counts[b] == 0:
+                        continue
+                    s, n = starts[b], counts[b]
+                    pick = int(torch.multinomial(logp[s : s + n].exp(), 1))
+                    actions[b] = c.action[s + pick]
+                    i = len(ro)
+                    ro.maps.append(inp.maps[s : s + n].clone())
+                    ro.feats.append(inp.feats[s : s + n].clone())
+                    ro.count.append(n)
+                    ro.chosen.append(pick)
+                    ro.old_lp.append(float(logp[s + pick]))
+                    ro.ref_lp.append(ref_lp[s : s + n].clone())
+                    ro.value.append(float(sv[b]))
+                    ro.reward.append(10 * float(inp.area[s + pick]))
+                    ro.done_after.append(False)
+                    prev = traj.setdefault((ei, b), [])
+                    if prev and not ro.done_after[prev[-1]]:
+                        next_v[prev[-1]] = float(sv[b])
+                    prev.append(i)
+                    rows[b] = i
+                res = eng.step(actions)
+                total_steps += int(active.sum())
+                for b in (res.terminated | res.truncated).nonzero()[:, 0].tolist():
+                    pds.append(float(res.final_pd[b]))
+                    if b in rows:
+                        ro.done_after[rows[b]] = True
+                eng.reset_done()
+        # bootstrap the unfinished trajectories from the state they reached
+        for ei, (eng, bank) in enumerate(engines):
+            inp, logits, value = _observe(net, eng, bank, cfg, rng)
+            sv = _state_values(logits, value, inp.area, inp.cand.env, eng.B)
+            for b in range(eng.B):
+                idx = traj.get((ei, b), [])
+                if idx and not ro.done_after[idx[-1]]:
+                    next_v[idx[-1]] = float(sv[b])
+    N = len(ro)
+    adv = np.zeros(N, np.float32)
+    for seq in traj.values():  # each bin's steps in order; GAE restarts at episode ends
+        adv[seq] = _gae(
+            [ro.reward[i] for i in seq],
+            [ro.value[i] for i in seq],
+            [next_v.get(i, 0.0) for i in seq],
+            [ro.done_after[i] for i in seq],
+            cfg.lam,
+        )
+    ret = adv + np.array(ro.value, np.float32)
+    vt = torch.from_numpy(ret - np.array(ro.reward, np.float32))  # after-state target
+    return ro, adv, vt, pds, total_steps
+
+
+def make_engines(cfg: FinetuneConfig) -> list[tuple[PackEngine, OreBank]]:
+    """One engine per instance (``envs_per_instance`` bins, seeds apart from the evaluation
+    seeds) with the kernel bank of its pool."""
+    lib = load_library(cfg.library)
+    insts = list(
+        cfg.instances or [i.id for i in load_instances().values() if i.library == lib.name]
+    )
+    engines = []
+    for j, iid in enumerate(insts):
+        e = PackEngine(lib, iid, None, "op2s", num_envs=cfg.envs_per_instance)
+        e.reset(seeds=[20_000 * (cfg.seed + 1) + 100 * j + b for b in range(e.B)])
+        engines.append((e, OreBank([o.matrix for o in e.pool])))
+    if len({(e.L, e.W) for e, _ in engines}) > 1:
+        raise OrepackError("all instances must share one bin size")
+    return engines
+
+
 def finetune_agent(
     cfg: FinetuneConfig,
     init: str | Path | AfterStateNet,
@@ -173,100 +284,16 @@ def finetune_agent(
     ref = copy.deepcopy(net).eval()
     for p in ref.parameters():
         p.requires_grad_(False)
-    lib = load_library(cfg.library)
-    insts = list(
-        cfg.instances or [i.id for i in load_instances().values() if i.library == lib.name]
-    )
-    engines = []
-    for j, iid in enumerate(insts):
-        e = PackEngine(lib, iid, None, "op2s", num_envs=cfg.envs_per_instance)
-        e.reset(seeds=[20_000 * (cfg.seed + 1) + 100 * j + b for b in range(e.B)])
-        engines.append((e, OreBank([o.matrix for o in e.pool])))
-    L, W = engines[0][0].L, engines[0][0].W
-    if any((e.L, e.W) != (L, W) for e, _ in engines):
-        raise OrepackError("all instances must share one bin size")
-    top_k = net.cfg.top_k
+    engines = make_engines(cfg)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     t0, c0 = time.time(), time.thread_time()
     history, total_steps = [], 0
 
-    def observe(eng, bank):
-        known = torch.from_numpy(rng.random(eng.B) < cfg.p_known)
-        nxt = torch.where(known, eng.nxt, torch.full_like(eng.nxt, -1))
-        inp = build_inputs(
-            eng.bins, bank, eng.cur.clamp(min=0), nxt, eng.landing(), eng.action_masks(), top_k
-        )
-        logits, value = net(inp.maps, inp.feats, inp.cand.env, eng.B)
-        return inp, logits, value
-
     for it in range(cfg.iterations):
         net.eval()
-        ro = _Rollout()
-        traj: dict[tuple[int, int], list[int]] = {}  # (engine, bin) -> rollout indices
-        next_v: dict[int, float] = {}
-        pds = []
-        with torch.no_grad():
-            for _ in range(cfg.steps_per_iter):
-                for ei, (eng, bank) in enumerate(engines):
-                    active = ~eng.done
-                    inp, logits, value = observe(eng, bank)
-                    c = inp.cand
-                    ref_logits, _ = ref(inp.maps, inp.feats, c.env, eng.B)
-                    logp = segment_log_softmax(logits, c.env, eng.B)
-                    ref_lp = segment_log_softmax(ref_logits, c.env, eng.B)
-                    sv = _state_values(logits, value, inp.area, c.env, eng.B)
-                    starts = (torch.cumsum(c.count, 0) - c.count).tolist()
-                    counts = c.count.tolist()
-                    actions = torch.zeros(eng.B, dtype=torch.long)
-                    rows = {}
-                    for b in range(eng.B):
-                        if not active[b] or counts[b] == 0:
-                            continue
-                        s, n = starts[b], counts[b]
-                        pick = int(torch.multinomial(logp[s : s + n].exp(), 1))
-                        actions[b] = c.action[s + pick]
-                        i = len(ro)
-                        ro.maps.append(inp.maps[s : s + n].clone())
-                        ro.feats.append(inp.feats[s : s + n].clone())
-                        ro.count.append(n)
-                        ro.chosen.append(pick)
-                        ro.old_lp.append(float(logp[s + pick]))
-                        ro.ref_lp.append(ref_lp[s : s + n].clone())
-                        ro.value.append(float(sv[b]))
-                        ro.reward.append(10 * float(inp.area[s + pick]))
-                        ro.done_after.append(False)
-                        prev = traj.setdefault((ei, b), [])
-                        if prev and not ro.done_after[prev[-1]]:
-                            next_v[prev[-1]] = float(sv[b])
-                        prev.append(i)
-                        rows[b] = i
-                    res = eng.step(actions)
-                    total_steps += int(active.sum())
-                    for b in (res.terminated | res.truncated).nonzero()[:, 0].tolist():
-                        pds.append(float(res.final_pd[b]))
-                        if b in rows:
-                            ro.done_after[rows[b]] = True
-                    eng.reset_done()
-            # bootstrap the unfinished trajectories from the state they reached
-            for ei, (eng, bank) in enumerate(engines):
-                inp, logits, value = observe(eng, bank)
-                sv = _state_values(logits, value, inp.area, inp.cand.env, eng.B)
-                for b in range(eng.B):
-                    idx = traj.get((ei, b), [])
-                    if idx and not ro.done_after[idx[-1]]:
-                        next_v[idx[-1]] = float(sv[b])
+        ro, adv, vt, pds, n_steps = collect(net, ref, engines, cfg, rng)
+        total_steps += n_steps
         N = len(ro)
-        adv = np.zeros(N, np.float32)
-        for seq in traj.values():  # each bin's steps in order; GAE restarts at episode ends
-            adv[seq] = _gae(
-                [ro.reward[i] for i in seq],
-                [ro.value[i] for i in seq],
-                [next_v.get(i, 0.0) for i in seq],
-                [ro.done_after[i] for i in seq],
-                cfg.lam,
-            )
-        ret = adv + np.array(ro.value, np.float32)
-        vt = torch.from_numpy(ret - np.array(ro.reward, np.float32))  # after-state target
         a = torch.from_numpy(adv)
         a = (a - a.mean()) / (a.std() + 1e-8)
         kl_coef = cfg.kl_coef * cfg.kl_decay**it
