@@ -70,7 +70,8 @@ class FinetuneConfig:
     """the KL weight is multiplied by this after every iteration"""
     value_coef: float = 0.5
     value_warmup: int = 1
-    """first iterations that fit only the value head (the policy term is off)"""
+    """first iterations without the policy-gradient and entropy terms (the value fit and the
+    KL term, which holds the shared trunk at the clone, stay on)"""
     seed: int = 0
 
     def to_json(self) -> dict:
@@ -96,9 +97,9 @@ def ppo_loss(
     ent = -torch.zeros(n).index_add_(0, mb["env"], logp.exp() * logp).mean()
     kl = segment_kl(logp, mb["ref_lp"], mb["env"], n).mean()
     v_loss = ((value[mb["chosen"]] - mb["vt"]) ** 2).mean()
-    loss = cfg.value_coef * v_loss
+    loss = cfg.value_coef * v_loss + kl_coef * kl
     if policy_on:
-        loss = loss + pg - cfg.ent_coef * ent + kl_coef * kl
+        loss = loss + pg - cfg.ent_coef * ent
     parts = {
         "pg": pg.item(),
         "entropy": ent.item(),
