@@ -64,6 +64,8 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def _cmd_train(a: argparse.Namespace) -> int:
+    if a.finetune and a.algo != "agent":
+        raise OrepackError("--finetune is for --algo agent only")
     if a.algo == "agent":
         from .agent.train import cli_train_agent
 
@@ -282,6 +284,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--out", required=True, help="run folder (created)")
     sp.add_argument("--init", default=None, help="start from this checkpoint (fine-tuning)")
+    sp.add_argument(
+        "--finetune",
+        action="store_true",
+        help="agent only: PPO fine-tune on PD of --init (default: the embedded agent) for "
+        "--steps env steps instead of cloning (docs/agent.md)",
+    )
     sp.add_argument(
         "--no-eval",
         dest="eval",

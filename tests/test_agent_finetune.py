@@ -84,3 +84,11 @@ def test_cli_bad_init(tmp_path, capsys):
     assert main(["--init", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error:") and len(err.strip().splitlines()) == 1
+
+
+def test_train_cli_finetune_is_agent_only(tmp_path, capsys):
+    from orepack.cli import main as cli_main
+
+    argv = ["train", "--algo", "ppo", "--mode", "op1s", "--library", "library1", "--finetune"]
+    assert cli_main(argv + ["--steps", "10", "--out", str(tmp_path)]) == 2
+    assert "--finetune is for --algo agent only" in capsys.readouterr().err

@@ -353,6 +353,30 @@ def finetune_agent(
     return {"net": net, "ref": ref, "meta": meta, "paths": paths, "log": history}
 
 
+def cli_finetune_agent(args) -> int:
+    """``orepack train --algo agent --finetune [--init CKPT] --library L [--instance I] --steps N
+    --seed S --out DIR``: the default recipe (:class:`FinetuneConfig`) for about N env steps
+    (whole iterations) from CKPT (default: the embedded agent); writes
+    ``DIR/agent-LIBRARY-ft.json`` + ``.safetensors``."""
+    from .policy import DEFAULT_AGENT
+
+    if args.bin:
+        raise OrepackError("--finetune plays each instance's own bin; drop --bin")
+    lib = load_library(args.library)
+    insts = (args.instance,) if args.instance else None
+    base = FinetuneConfig(library=args.library, instances=insts, seed=args.seed)
+    n_bins = len(make_engines(base)) * base.envs_per_instance
+    iters = max(1, round(args.steps / (base.steps_per_iter * n_bins)))
+    cfg = FinetuneConfig(library=args.library, instances=insts, seed=args.seed, iterations=iters)
+    out = Path(args.out) / f"agent-{lib.name}-ft"
+    r = finetune_agent(cfg, args.init or DEFAULT_AGENT, out=out, log=lambda s: print(s, flush=True))
+    ft = r["meta"]["finetune"]
+    print(f"fine-tuned agent for {ft['steps']} steps in {ft['wall_time_s']:.0f} s")
+    for p in r["paths"]:
+        print(f"  wrote {p}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m orepack.agent.finetune --init CKPT --out runs/agent/NAME [--seed S]
     [--iterations N] ...``: fine-tune CKPT with PPO, write ``NAME.json`` + ``.safetensors``."""

@@ -253,10 +253,15 @@ def train_agent(
 
 def cli_train_agent(args) -> int:
     """``orepack train --algo agent --library L [--instance I] [--bin LxW] --steps N --seed S
-    --out DIR [--init CKPT]``: the default recipe (:class:`AgentTrainConfig`) with the env
+    --out DIR [--init CKPT] [--finetune]``: the default recipe (:class:`AgentTrainConfig`) with the env
     steps spread over its rounds (``--mode`` is ignored: one agent plays both modes);
-    writes ``DIR/agent-LIBRARY.json`` + ``.safetensors``."""
+    writes ``DIR/agent-LIBRARY.json`` + ``.safetensors``. ``--finetune``: PPO fine-tuning of
+    ``--init`` instead (:func:`orepack.agent.finetune.cli_finetune_agent`)."""
     torch.set_num_threads(1)
+    if getattr(args, "finetune", False):
+        from .finetune import cli_finetune_agent
+
+        return cli_finetune_agent(args)
     insts = (args.instance,) if args.instance else None
     base = AgentTrainConfig()
     n_inst = (
