@@ -49,7 +49,7 @@ class FinetuneConfig:
     """instances (default: every instance of the library)"""
     envs_per_instance: int = 4
     """bins stepped together per instance"""
-    iterations: int = 80
+    iterations: int = 40
     """rollout + update cycles"""
     steps_per_iter: int = 64
     """engine steps per rollout (each steps every bin of every instance)"""
@@ -72,6 +72,8 @@ class FinetuneConfig:
     value_warmup: int = 1
     """first iterations without the policy-gradient and entropy terms (the value fit and the
     KL term, which holds the shared trunk at the clone, stay on)"""
+    save_every: int = 10
+    """write the checkpoint every N iterations too (0: only at the end)"""
     seed: int = 0
 
     def to_json(self) -> dict:
@@ -267,6 +269,26 @@ def make_engines(cfg: FinetuneConfig) -> list[tuple[PackEngine, OreBank]]:
     return engines
 
 
+def _meta(cfg, init, meta0, history, total_steps, t0, c0) -> dict:
+    keep = {
+        k: v
+        for k, v in meta0.items()
+        if k not in ("format", "version", "algo", "network", "tensors")
+    }
+    return {
+        **keep,
+        "finetune": {
+            "config": cfg.to_json(),
+            "init": str(init) if not isinstance(init, AfterStateNet) else None,
+            "iterations_done": len(history),
+            "steps": total_steps,
+            "wall_time_s": time.time() - t0,
+            "cpu_time_s": time.thread_time() - c0,
+            "history": history,
+        },
+    }
+
+
 def finetune_agent(
     cfg: FinetuneConfig,
     init: str | Path | AfterStateNet,
@@ -332,23 +354,11 @@ def finetune_agent(
             f"v_loss {mean.get('v_loss', 0):.3f}, clip {mean.get('clipfrac', 0):.3f}, "
             f"{row['cpu_s']:.0f} cpu s"
         )
+        if out and cfg.save_every and (it + 1) % cfg.save_every == 0 and it + 1 < cfg.iterations:
+            net.eval()  # a run stopped early leaves its latest weights
+            save_agent(out, net, _meta(cfg, init, meta0, history, total_steps, t0, c0))
     net.eval()
-    keep = {
-        k: v
-        for k, v in meta0.items()
-        if k not in ("format", "version", "algo", "network", "tensors")
-    }
-    meta = {
-        **keep,
-        "finetune": {
-            "config": cfg.to_json(),
-            "init": str(init) if not isinstance(init, AfterStateNet) else None,
-            "steps": total_steps,
-            "wall_time_s": time.time() - t0,
-            "cpu_time_s": time.thread_time() - c0,
-            "history": history,
-        },
-    }
+    meta = _meta(cfg, init, meta0, history, total_steps, t0, c0)
     paths = save_agent(out, net, meta) if out else None
     return {"net": net, "ref": ref, "meta": meta, "paths": paths, "log": history}
 
