@@ -173,6 +173,23 @@ def _windows(maps: torch.Tensor, x: torch.Tensor, y: torch.Tensor, s: int) -> to
     return w.permute(0, 1, 4, 2, 3)
 
 
+def contact_edges(
+    bins: torch.Tensor,
+    bank: KernelBank,
+    ore: torch.Tensor,
+    k: torch.Tensor,
+    x: torch.Tensor,
+    y: torch.Tensor,
+) -> torch.Tensor:
+    """Edges in contact (ore edges touching a wall or an occupied cell) of candidate
+    placements, ``(B, A)``: :func:`placement_terms`' ``contact`` times the perimeter, alone
+    (a single window per candidate, for ranking many candidates cheaply)."""
+    s = bank.size
+    wall = F.pad(bins.float()[:, None], (1, s + 1, 1, s + 1), value=1.0)
+    win = _windows(wall, x.clamp(min=0), y, s + 2)[:, :, 0]
+    return (win * bank.edges[ore[:, None], k]).sum(dim=(-1, -2))
+
+
 def placement_terms(
     bins: torch.Tensor,
     bank: KernelBank,

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from orepack.agent.features import OreBank, expand, next_ore_terms
+from orepack.agent.features import OreBank, after_terms, expand, next_ore_terms, observed
 from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
 from orepack.nfm import landing_rows, place
@@ -44,8 +44,10 @@ def best_next(bin_: np.ndarray, ore: np.ndarray) -> int:
     return best
 
 
-def played_state(instance: str, steps: int, mode: str = "op2s", seed: int = 3):
-    env = OrePackEnv("library1", instance, mode=mode)
+def played_state(
+    instance: str, steps: int, mode: str = "op2s", seed: int = 3, library: str = "library1"
+):
+    env = OrePackEnv(library, instance, mode=mode)
     obs, info = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     for _ in range(steps):
@@ -109,6 +111,33 @@ def test_next_ore_terms_zero_when_nothing_fits():
     best, fits, fitmap = next_ore_terms(full, kern, owner, 1)
     assert not fits[0, 0] and best[0, 0] == 0 and fitmap[0].sum() == 0
     assert fits[1, 0] and best[1, 0] == 12  # walls on two sides, ores on two sides
+
+
+@pytest.mark.parametrize(
+    "library, instance, steps, top_k",
+    [("library1", "S-20-1", 9, None), ("library1", "S-5-3", 14, 12), ("library2", "E1", 6, 12)],
+)
+def test_after_terms_equal_the_from_scratch_terms(library, instance, steps, top_k):
+    """The incremental terms (bin correlated once + pair maps in a window per candidate) are
+    the from-scratch correlation of every after-state, for the pool and for a single ore, on
+    the direct-convolution path (library 1) and the FFT path (library 2's big ores)."""
+    env, obs, info = played_state(instance, steps, library=library)
+    bank = OreBank([o.matrix for o in env.pool])
+    bins, land, ore, mask = observed(obs, info, bank)
+    c = expand(bins, bank, ore, land, mask, top_k)
+    assert len(c) > 1
+    pool = tuple(bank.pool)
+    t = after_terms(bins, c, bank, pool)
+    best, fits, fitmap = next_ore_terms(c.after, bank.pool_kernels, bank.pool_owner, len(pool))
+    assert torch.equal(t.best, best) and torch.equal(t.fits, fits)
+    torch.testing.assert_close(t.fitmap(), fitmap)
+    for j in (0, len(pool) - 1):  # one ore alone: the same as its column of the pool's
+        kern, owner = bank.rotations([j])
+        kb, kf, km = next_ore_terms(c.after, kern, owner, 1)
+        one = after_terms(bins, c, bank, (j,))
+        assert torch.equal(one.best[:, 0], kb[:, 0]) and torch.equal(t.best[:, j], kb[:, 0])
+        torch.testing.assert_close(t.fitmap(j), km)
+        assert torch.equal(after_terms(bins, c, bank, (j,), maps=False).fits, one.fits)
 
 
 def test_expand_top_k_and_after_states():

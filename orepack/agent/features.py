@@ -25,9 +25,19 @@ import torch
 import torch.nn.functional as F
 
 from ..nfm import KernelBank, landing_np, place_batched
-from ..reward import placement_terms
+from ..reward import contact_edges, placement_terms
 
-__all__ = ["OreBank", "Candidates", "expand", "next_ore_terms", "bl_key", "observed"]
+__all__ = [
+    "OreBank",
+    "Candidates",
+    "expand",
+    "after_terms",
+    "next_ore_terms",
+    "bl_key",
+    "observed",
+]
+
+_CROSS = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
 
 
 class OreBank:
@@ -62,19 +72,69 @@ class OreBank:
         n = len(self._mats)
         self.kernels = self.bank.kernels  # (N, 4, s, s)
         self.edges = self.bank.edges  # (N, 4, s+2, s+2)
+        # caches keyed by ore indices: valid until the bank is rebuilt (its size s may change)
+        self._rot: dict[tuple[int, ...], tuple[torch.Tensor, torch.Tensor]] = {}
+        self._spectra: dict[tuple, torch.Tensor] = {}
+        self._pairs: dict[tuple, torch.Tensor] = {}
         self.pool_kernels, self.pool_owner = self.rotations(self.pool)
         self.n = n
 
-    def rotations(self, ores: list[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    def rotations(self, ores: list[int] | tuple[int, ...]) -> tuple[torch.Tensor, torch.Tensor]:
         """The distinct rotations of ``ores`` ``(K, s, s)`` and the position in ``ores`` of
-        the ore each belongs to ``(K,)``."""
-        pos, kern = [], []
-        for i, j in enumerate(ores):
-            for k in range(4):
-                if bool(self.bank.unique[j, k]):
-                    pos.append(i)
-                    kern.append(self.kernels[j, k])
-        return torch.stack(kern), torch.tensor(pos, dtype=torch.long)
+        the ore each belongs to ``(K,)`` (cached)."""
+        key = tuple(int(j) for j in ores)
+        if key not in self._rot:
+            pos, kern = [], []
+            for i, j in enumerate(key):
+                for k in range(4):
+                    if bool(self.bank.unique[j, k]):
+                        pos.append(i)
+                        kern.append(self.kernels[j, k])
+            self._rot[key] = torch.stack(kern), torch.tensor(pos, dtype=torch.long)
+        return self._rot[key]
+
+    def spectrum(self, ores: tuple[int, ...], Hp: int, Wp: int) -> torch.Tensor:
+        """The conjugate real FFT ``(K, Hp, Wp//2+1)`` of the rotations of ``ores`` (cached),
+        for :func:`correlate`."""
+        key = (ores, Hp, Wp)
+        if key not in self._spectra:
+            if len(self._spectra) > 64:
+                self._spectra.clear()
+            kern, _ = self.rotations(ores)
+            self._spectra[key] = torch.fft.rfft2(kern, s=(Hp, Wp)).conj()
+        return self._spectra[key]
+
+    def pair_maps(self, ores: tuple[int, ...], placed: torch.Tensor) -> torch.Tensor:
+        """What placing rotation k of an ore adds to the counts of the next ores ``ores``:
+        ``(N, 4, P*P, 2, K)`` over the bank's N ores (filled for the ``placed`` bank indices),
+        with ``P = 2s+1``;
+        ``[o, k, i, 0]`` the overlap counts and ``[o, k, i, 1]`` the contact counts of the K
+        rotations of ``ores`` with their corner at offset ``(i // P - s, i % P - s)`` from the
+        placed ore's corner (computed once per placed ore, cached).
+
+        Both counts are linear in the bin (the contact plane is the occupied-4-neighbour count
+        of the bin padded with walls, and a placement only adds cells), so the counts on an
+        after-state are the bin's counts plus these maps, shifted to the placement.
+        """
+        table, done = self._pairs.get(ores, (None, None))
+        if table is None:
+            s = self.kernels.shape[-1]
+            K = self.rotations(ores)[0].shape[0]
+            table = torch.zeros(len(self._mats), 4, (2 * s + 1) ** 2, 2, K)
+            done = torch.zeros(len(self._mats), dtype=torch.bool)
+            self._pairs[ores] = table, done
+        todo = placed[~done[placed]].unique()
+        if len(todo):
+            s = self.kernels.shape[-1]
+            kern, _ = self.rotations(ores)
+            ore = self.kernels[todo].flatten(0, 1)[:, None]  # (T*4, 1, s, s)
+            over = F.conv2d(F.pad(ore, (s, s, s, s)), kern[:, None])  # (T*4, K, 2s+1, 2s+1)
+            occ = F.conv2d(F.pad(ore, (2, 2, 2, 2)), _CROSS)  # rows -1..s of the ore box
+            cont = F.conv2d(F.pad(occ, (s - 1,) * 4), kern[:, None])
+            m = torch.stack([over, cont], dim=2).flatten(3).permute(0, 3, 2, 1)  # (T*4, P*P, 2, K)
+            table[todo] = m.reshape(len(todo), 4, *m.shape[1:])
+            done[todo] = True
+        return table
 
     def index(self, m: np.ndarray) -> int:
         """Index of an ore matrix in the bank (added, and the bank rebuilt, if unknown)."""
@@ -149,22 +209,28 @@ def expand(
     k_all = torch.arange(4).repeat_interleave(W)[None].expand(B, A)
     y_all = torch.arange(W).repeat(4)[None].expand(B, A)
     x_all = landing.reshape(B, A)
-    terms = placement_terms(b, bank.bank, ore, k_all, x_all, y_all)
-    per = bank.bank.perimeters[ore[:, None], k_all]
-    edges = torch.round(terms["contact"] * per)
+    edges = torch.round(contact_edges(b, bank.bank, ore, k_all, x_all, y_all))
     bl = bl_key(k_all, x_all.clamp(min=0), y_all, W)
-    score = torch.where(mask, edges * (4 * W * L + 1) + bl, torch.full_like(edges, -1.0))
     if top_k is not None and top_k < A:
-        top = score.topk(top_k, dim=1).indices  # (B, K)
-        keep = torch.zeros_like(mask)
-        keep.scatter_(1, top, True)
-        sel = keep & mask
+        score = torch.where(mask, edges * (4 * W * L + 1) + bl, torch.full_like(edges, -1.0))
+        top = score.topk(top_k, dim=1).indices.sort(dim=1).values  # (B, K) in action order
     else:
-        sel = mask
-    env, act = sel.nonzero(as_tuple=True)
+        top = torch.arange(A)[None].expand(B, A)
+    env, j = mask.gather(1, top).nonzero(as_tuple=True)  # the feasible ones, as mask.nonzero
+    act = top[env, j]
     k, y = act // W, act % W
-    x = landing.reshape(B, A)[env, act]
+    x = x_all[env, act]
     ore_c = ore[env]
+    # the other terms only for the candidates kept
+    terms = placement_terms(
+        b,
+        bank.bank,
+        ore,
+        k_all.gather(1, top),
+        x_all.gather(1, top),
+        y_all.gather(1, top),
+        paper=False,
+    )
     kern = bank.kernels[ore_c]  # (C, 4, s, s)
     base = b[env]
     after = place_batched(base, kern, k, x, y)
@@ -176,17 +242,14 @@ def expand(
         x=x,
         y=y,
         edges=edges[env, act],
-        holes=torch.round(terms["gap"][env, act] * area),
-        height=terms["height"][env, act],
+        holes=torch.round(terms["gap"][env, j] * area),
+        height=terms["height"][env, j],
         after=after,
         cells=after - base,
         ore=ore_c,
         bl=bl[env, act],
-        count=sel.sum(dim=1),
+        count=torch.bincount(env, minlength=B),
     )
-
-
-_FFT_CACHE: dict[tuple, torch.Tensor] = {}
 
 
 def _fft_size(n: int) -> int:
@@ -202,26 +265,52 @@ def _fft_size(n: int) -> int:
         m += 1
 
 
-def correlate(planes: torch.Tensor, kernels: torch.Tensor, L: int, W: int) -> torch.Tensor:
+def correlate(
+    planes: torch.Tensor, kernels: torch.Tensor, L: int, W: int, spectrum=None
+) -> torch.Tensor:
     """``(P, 1, L+s-1, W+s-1)`` planes correlated with ``(K, s, s)`` kernels -> ``(P, K, L, W)``.
 
     A direct 2-D convolution for small kernels; for kernels of 8x8 and more (library 2's ores
-    are up to 20x20) through real FFTs of the padded plane, the kernels' transforms cached
-    (several times faster; float32 error far below the 0.5 that decides "fits").
+    are up to 20x20) through real FFTs of the padded plane (several times faster; float32 error
+    far below the 0.5 that decides "fits"). ``spectrum(Hp, Wp)``, when given, returns the
+    kernels' cached transform (:meth:`OreBank.spectrum`).
     """
     s = kernels.shape[-1]
     if s < 8:
         return F.conv2d(planes, kernels[:, None])
     Hp, Wp = (_fft_size(n) for n in planes.shape[-2:])
-    key = (kernels.data_ptr(), tuple(kernels.shape), Hp, Wp)
-    kf = _FFT_CACHE.get(key)
-    if kf is None:
-        if len(_FFT_CACHE) > 64:
-            _FFT_CACHE.clear()
-        kf = _FFT_CACHE[key] = torch.fft.rfft2(kernels, s=(Hp, Wp)).conj()
+    kf = spectrum(Hp, Wp) if spectrum else torch.fft.rfft2(kernels, s=(Hp, Wp)).conj()
     pf = torch.fft.rfft2(planes[:, 0], s=(Hp, Wp))  # zero-padded: no wrap-around below L, W
     out = torch.fft.irfft2(pf[:, None] * kf[None], s=(Hp, Wp))
     return out[:, :, :L, :W]
+
+
+def _planes(bins: torch.Tensor, s: int) -> torch.Tensor:
+    """``(B, L, W)`` bins -> ``(2B, 1, L+s-1, W+s-1)``: the bins padded with walls (overlap
+    plane), then their occupied-4-neighbour counts (walls count; contact plane)."""
+    a = bins.float()[:, None]
+    occn = F.conv2d(F.pad(a, (1, 1, 1, 1), value=1.0), _CROSS)
+    return torch.cat(
+        [F.pad(a, (0, s - 1, 0, s - 1), value=1.0), F.pad(occn, (0, s - 1, 0, s - 1))], dim=0
+    )
+
+
+def _best_contacts(
+    over: torch.Tensor, cont: torch.Tensor, owner: torch.Tensor, n: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Overlap and contact counts ``(c, K, L, W)`` of K rotations -> the best contact of each
+    of the n ores over its landing-row placements ``(c, n)`` (0 when it fits nowhere), whether
+    it fits ``(c, n)``, and the fit map ``(c, K, L, W)`` bool."""
+    c, K, L, _ = over.shape
+    rows = torch.arange(L).view(L, 1)
+    fit = over < 0.5
+    land = torch.where(fit, rows, -1).amax(dim=-2)  # (c, K, W)
+    e = cont.gather(2, land.clamp(min=0)[:, :, None, :]).squeeze(2)
+    e = torch.where(land >= 0, e, torch.full_like(e, -1.0)).amax(dim=2)  # (c, K)
+    best = torch.full((c, n), -1.0).scatter_reduce(
+        1, owner[None].expand(c, K), e, reduce="amax", include_self=True
+    )
+    return best.clamp(min=0).round(), best >= 0, fit
 
 
 def next_ore_terms(
@@ -231,7 +320,9 @@ def next_ore_terms(
     n: int,
     chunk: int = 256,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Best contact of each of n possible next ores on each after-state.
+    """Best contact of each of n possible next ores on each after-state, from scratch (one
+    correlation per after-state; :func:`after_terms` gets the same from the bin before the
+    placement, incrementally).
 
     Args:
         after: ``(C, L, W)`` after-states.
@@ -253,29 +344,132 @@ def next_ore_terms(
     if C == 0:
         z = torch.zeros(0, n)
         return z, z.bool(), torch.zeros(0, L, W)
-    cross = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
-    rows = torch.arange(L).view(L, 1)
-    w = kernels[:, None].float()
     outs = []
     for i in range(0, C, chunk):
-        a = after[i : i + chunk].float()[:, None]
+        a = after[i : i + chunk]
         c = a.shape[0]
-        occn = F.conv2d(F.pad(a, (1, 1, 1, 1), value=1.0), cross)
-        planes = torch.cat(
-            [F.pad(a, (0, s - 1, 0, s - 1), value=1.0), F.pad(occn, (0, s - 1, 0, s - 1))], dim=0
+        out = correlate(_planes(a, s), kernels.float(), L, W)  # (2c, K, L, W)
+        best, fits, fit = _best_contacts(out[:c], out[c:], owner, n)
+        outs.append((best, fits, fit.float().sum(dim=1) / K))
+    return tuple(torch.cat([o[j] for o in outs]) for j in range(3))
+
+
+@dataclass
+class AfterTerms:
+    """The next ores' terms on C after-states (:func:`after_terms`)."""
+
+    best: torch.Tensor  # (C, n) best edges in contact (0 when the ore fits nowhere)
+    fits: torch.Tensor  # (C, n) bool
+    fit_count: torch.Tensor  # (C, n, L, W) rotations of each ore that fit at each cell
+    rotations: torch.Tensor  # (n,) distinct rotations of each ore
+
+    def fitmap(self, j: int | None = None) -> torch.Tensor:
+        """``(C, L, W)`` share of the rotations (of ore position ``j``, or of all) that fit."""
+        if j is None:
+            return self.fit_count.sum(dim=1) / self.rotations.sum()
+        return self.fit_count[:, j] / self.rotations[j]
+
+
+def _rev_cummax(v: torch.Tensor, dim: int) -> torch.Tensor:
+    return torch.flip(torch.cummax(torch.flip(v, [dim]), dim).values, [dim])
+
+
+def after_terms(
+    bins: torch.Tensor,
+    c: Candidates,
+    bank: OreBank,
+    ores: tuple[int, ...],
+    maps: bool = True,
+    chunk: int = 256,
+) -> AfterTerms:
+    """:func:`next_ore_terms` of the next ores ``ores`` (bank indices) on the after-states of
+    candidates ``c`` of ``bins (B, L, W)``, computed incrementally. Equal to
+    :func:`next_ore_terms` on ``c.after`` (tested), at a fraction of its cost.
+
+    The overlap and contact counts of each bin are correlated once. A placement changes them
+    only in a ``(2s+1)^2`` window around its corner, by its ore's pair maps
+    (:meth:`OreBank.pair_maps`), so per candidate only that window is computed; outside it the
+    bin's values hold, and each column's landing row and contact come from per-bin prefix /
+    suffix maxima (deepest fitting row below / above the window, best column left / right of
+    it). ``maps=False`` skips the per-cell fit counts (the search baselines need only ``best``
+    and ``fits``; ``fit_count`` is then empty).
+    """
+    B, L, W = bins.shape
+    n = len(ores)
+    kern, owner = bank.rotations(ores)
+    K, s = kern.shape[0], kern.shape[-1]
+    rots = torch.zeros(n).index_add_(0, owner, torch.ones(K))
+    C = len(c)
+    if C == 0:
+        z = torch.zeros(0, n)
+        return AfterTerms(z, z.bool(), torch.zeros(0, n, L, W), rots)
+    out = correlate(_planes(bins, s), kern, L, W, lambda h, w: bank.spectrum(ores, h, w))
+    # channel-last (B, L, W, K): a window gathers whole K-vectors per cell
+    over_b, cont_b = out[:B].permute(0, 2, 3, 1), out[B:].permute(0, 2, 3, 1)
+    rows = torch.arange(L).view(1, L, 1, 1)
+    f = torch.where(over_b < 0.5, rows, -1)  # (B, L, W, K) the row where it fits, else -1
+    neg = torch.full((B, 1, W, K), -1, dtype=f.dtype)
+    below = torch.cat([_rev_cummax(f, 1), neg], dim=1)  # [t]: deepest fitting row >= t
+    above = torch.cat([neg, torch.cummax(f, 1).values], dim=1)  # [t]: deepest fitting row < t
+    land_b = below[:, 0]  # (B, W, K)
+    e_b = cont_b.gather(1, land_b.clamp(min=0)[:, None]).squeeze(1)
+    e_b = torch.where(land_b >= 0, e_b, -1.0)
+    negc = torch.full((B, 1, K), -1.0)
+    left = torch.cat([negc, torch.cummax(e_b, 1).values], dim=1)  # [t]: best column < t
+    right = torch.cat([_rev_cummax(e_b, 1), negc], dim=1)  # [t]: best column >= t
+    P = 2 * s + 1
+    Wq = W + 2 * s
+    ar = torch.arange(P)
+    win = (ar[:, None] * Wq + ar[None, :]).flatten()  # window cell (i, j) in the padded map
+    # the bin's counts padded by s (outside the bin: overlap, so nothing fits there)
+    pad_over = F.pad(out[:B], (s, s, s, s), value=1.0).permute(0, 2, 3, 1).reshape(B, -1, K)
+    pad_cont = F.pad(out[B:], (s, s, s, s)).permute(0, 2, 3, 1).reshape(B, -1, K)
+    pairs = bank.pair_maps(ores, c.ore.unique())  # (N, 4, P*P, 2, K)
+    kk = torch.arange(K).view(1, 1, K)
+    if maps:
+        onehot = F.one_hot(owner, n).float()  # (K, n): sums the rotations of each ore
+        fc_b = ((f >= 0).float() @ onehot).permute(0, 3, 1, 2).contiguous()  # (B, n, L, W)
+        fc_pad = F.pad(fc_b, (s, s, s, s)).flatten(2)  # (B, n, (L+2s)(W+2s))
+    outs = []
+    for i0 in range(0, C, chunk):
+        sl = slice(i0, i0 + chunk)
+        env, x, y, o, k = c.env[sl], c.x[sl], c.y[sl], c.ore[sl], c.k[sl]
+        cc = len(env)
+        e1 = env.view(cc, 1)
+        idx = (x * Wq + y)[:, None] + win[None]  # (cc, P*P)
+        # the after-state's overlap counts in the window (the contact counts are read only at
+        # the landing rows, below)
+        w = (pad_over[e1, idx] + pairs[o, k, :, 0]).view(cc, P, P, K)
+        x0 = (x - s).view(cc, 1, 1)  # the window's first row in the bin
+        Y = y[:, None] - s + ar[None]  # (cc, P) the window's columns in the bin
+        Yc = Y.clamp(0, W - 1)
+        fit_w = w < 0.5  # (cc, P, P, K)
+        X = (x0 + ar.view(1, P, 1)).view(cc, P, 1, 1)
+        land_w = torch.where(fit_w, X, -1).amax(dim=1)  # (cc, P cols, K)
+        lo = below[e1, (x + s + 1).clamp(max=L).view(cc, 1), Yc]  # deepest fit below it
+        hi = above[e1, (x - s).clamp(min=0).view(cc, 1), Yc]  # deepest fit above it
+        in_w = (lo < 0) & (land_w >= 0)
+        land = torch.where(lo >= 0, lo, torch.where(land_w >= 0, land_w, hi))  # (cc, P, K)
+        cell = (land_w - x0).clamp(0, P - 1) * P + ar.view(1, P, 1)  # window cell at land_w
+        e_w = pad_cont[env.view(cc, 1, 1), idx.gather(1, cell.flatten(1)).view(cc, P, K), kk]
+        e_w = e_w + pairs[o.view(cc, 1, 1), k.view(cc, 1, 1), cell, 1, kk]
+        e_o = cont_b[env.view(cc, 1, 1), land.clamp(min=0), Yc[:, :, None], kk]
+        e = torch.where(in_w, e_w, e_o)
+        ok = (land >= 0) & ((Y >= 0) & (Y < W))[:, :, None]
+        e = torch.where(ok, e, -1.0).amax(dim=1)  # (cc, K) best over the window's columns
+        lft = left[env, (y - s).clamp(min=0)]  # (cc, K) best column left of the window
+        rgt = right[env, (y + s + 1).clamp(max=W)]  # and right of it
+        e = torch.maximum(e, torch.maximum(lft, rgt))
+        best = torch.full((cc, n), -1.0).scatter_reduce(
+            1, owner[None].expand(cc, K), e, reduce="amax", include_self=True
         )
-        out = correlate(planes, w[:, 0], L, W)  # (2c, K, L, W)
-        fit = out[:c] < 0.5
-        land = torch.where(fit, rows, -1).amax(dim=-2)  # (c, K, W)
-        e = out[c:].gather(2, land.clamp(min=0)[:, :, None, :]).squeeze(2)
-        e = torch.where(land >= 0, e, torch.full_like(e, -1.0)).amax(dim=2)  # (c, K)
-        best = torch.full((c, n), -1.0).scatter_reduce(
-            1, owner[None].expand(c, K), e, reduce="amax", include_self=True
-        )
-        fits = best >= 0
-        outs.append((best.clamp(min=0).round(), fits, fit.float().sum(dim=1) / K))
-    return (
-        torch.cat([o[0] for o in outs]),
-        torch.cat([o[1] for o in outs]),
-        torch.cat([o[2] for o in outs]),
-    )
+        if maps:
+            cnt_w = fit_w.reshape(cc, -1, K).float() @ onehot  # (cc, P*P, n)
+            fc = fc_pad[env].scatter(2, idx[:, None].expand(cc, n, P * P), cnt_w.transpose(1, 2))
+            fc = fc.view(cc, n, L + 2 * s, Wq)[..., s : s + L, s : s + W]
+        else:
+            fc = torch.zeros(cc, n, 0, 0)
+        outs.append((best.clamp(min=0).round(), best >= 0, fc))
+    if len(outs) == 1:
+        return AfterTerms(*outs[0], rots)
+    return AfterTerms(*(torch.cat([o[j] for o in outs]) for j in range(3)), rots)

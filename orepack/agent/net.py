@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .features import Candidates, OreBank, expand, next_ore_terms
+from .features import Candidates, OreBank, after_terms, expand
 
 __all__ = ["AgentConfig", "AfterStateNet", "Inputs", "build_inputs", "N_FEATS", "N_MAPS"]
 
@@ -89,7 +89,9 @@ def build_inputs(
     B, L, W = bins.shape
     c = expand(bins, bank, ore, landing, mask, top_k)
     C = len(c)
-    best, fits, fmap = next_ore_terms(c.after, bank.pool_kernels, bank.pool_owner, len(bank.pool))
+    pool = tuple(bank.pool)
+    t = after_terms(bins, c, bank, pool)
+    best, fits = t.best, t.fits
     pool_best = best.mean(dim=1) if C else torch.zeros(0)
     pool_fit = fits.float().mean(dim=1) if C else torch.zeros(0)
     nxt_c = nxt[c.env]
@@ -99,9 +101,13 @@ def build_inputs(
     kmap = torch.zeros(C, L, W)
     for j in torch.unique(nxt_c[known]).tolist():
         ki = (nxt_c == j).nonzero()[:, 0]
-        kern, owner = bank.rotations([j])
-        kb, kf, km = next_ore_terms(c.after[ki], kern, owner, 1)
-        kbest[ki], kfit[ki], kmap[ki] = kb[:, 0], kf[:, 0].float(), km
+        if j < len(pool):  # a pool ore: its terms are among the pool's
+            kb, kf, km = best[ki, j], fits[ki, j], t.fitmap(j)[ki]
+        else:  # an ore outside the pool, shown by a caller
+            tj = after_terms(bins, c, bank, (j,))
+            kb, kf, km = tj.best[ki, 0], tj.fits[ki, 0], tj.fitmap(0)[ki]
+        kbest[ki], kfit[ki], kmap[ki] = kb, kf.float(), km
+    fmap = t.fitmap()
     kn = known.float()
     score = c.edges + torch.where(known, kbest, pool_best)
     per = bank.bank.perimeters[c.ore, c.k]

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent.features import OreBank, expand, next_ore_terms, observed
+from ..agent.features import Candidates, OreBank, after_terms, expand, observed
 from ..ores import Library, resolve_instance
 from .base import Decision, decision
 
@@ -55,7 +55,8 @@ class _ContactSearch:
     def reset(self, seed: int | None = None) -> None:
         pass
 
-    def next_term(self, after: torch.Tensor, info: dict[str, Any]) -> torch.Tensor:
+    def next_term(self, bins: torch.Tensor, c: Candidates, info: dict[str, Any]) -> torch.Tensor:
+        """The next-ore term of each candidate ``c`` of ``bins``."""
         raise NotImplementedError
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
@@ -67,7 +68,7 @@ class _ContactSearch:
         with torch.inference_mode():
             bins, landing, ore, m = observed(obs, info, self.bank)
             c = expand(bins, self.bank, ore, landing, m, self.top_k)
-            total = c.edges + self.next_term(c.after, info)
+            total = c.edges + self.next_term(bins, c, info)
             tie = c.bl.double() / float(4 * W * bins.shape[1] + 1)
         s = total.double().numpy() + 1e-6 * tie.numpy()
         scores[c.action.numpy()] = s
@@ -80,13 +81,11 @@ class LookaheadContact(_ContactSearch):
     name = "lookahead-contact"
     modes = ("op2s",)
 
-    def next_term(self, after, info):
+    def next_term(self, bins, c, info):
         nxt = info.get("next_ore_matrix")
         if nxt is None:
-            return torch.zeros(after.shape[0])
-        kern, owner = self.bank.rotations([self.bank.index(nxt)])
-        best, _, _ = next_ore_terms(after, kern, owner, 1)
-        return best[:, 0]
+            return torch.zeros(len(c))
+        return after_terms(bins, c, self.bank, (self.bank.index(nxt),), maps=False).best[:, 0]
 
 
 class ExpectimaxContact(_ContactSearch):
@@ -96,10 +95,8 @@ class ExpectimaxContact(_ContactSearch):
     name = "expectimax-contact"
     top_k = 12
 
-    def next_term(self, after, info):
-        b = self.bank
-        best, _, _ = next_ore_terms(after, b.pool_kernels, b.pool_owner, len(b.pool))
-        return best.mean(dim=1)
+    def next_term(self, bins, c, info):
+        return after_terms(bins, c, self.bank, tuple(self.bank.pool), maps=False).best.mean(dim=1)
 
 
 POLICIES = {"lookahead-contact": LookaheadContact, "expectimax-contact": ExpectimaxContact}
