@@ -104,25 +104,30 @@ class OreBank:
             self._spectra[key] = torch.fft.rfft2(kern, s=(Hp, Wp)).conj()
         return self._spectra[key]
 
-    def pair_maps(self, ores: tuple[int, ...], placed: torch.Tensor) -> torch.Tensor:
+    def pair_maps(
+        self, ores: tuple[int, ...], placed: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """What placing rotation k of an ore adds to the counts of the next ores ``ores``:
-        ``(N, 4, P*P, 2, K)`` over the bank's N ores (filled for the ``placed`` bank indices),
-        with ``P = 2s+1``;
-        ``[o, k, i, 0]`` the overlap counts and ``[o, k, i, 1]`` the contact counts of the K
-        rotations of ``ores`` with their corner at offset ``(i // P - s, i % P - s)`` from the
-        placed ore's corner (computed once per placed ore, cached).
+        two tables ``(N, 4, P*P, K)`` over the bank's N ores (filled for the ``placed`` bank
+        indices), with ``P = 2s+1``: ``over[o, k, i]`` the overlap counts and ``cont[o, k, i]``
+        the contact counts of the K rotations of ``ores`` with their corner at offset
+        ``(i // P - s, i % P - s)`` from the placed ore's corner (computed once per placed ore,
+        cached).
 
         Both counts are linear in the bin (the contact plane is the occupied-4-neighbour count
         of the bin padded with walls, and a placement only adds cells), so the counts on an
         after-state are the bin's counts plus these maps, shifted to the placement.
         """
-        table, done = self._pairs.get(ores, (None, None))
-        if table is None:
+        if ores not in self._pairs:
             s = self.kernels.shape[-1]
             K = self.rotations(ores)[0].shape[0]
-            table = torch.zeros(len(self._mats), 4, (2 * s + 1) ** 2, 2, K)
-            done = torch.zeros(len(self._mats), dtype=torch.bool)
-            self._pairs[ores] = table, done
+            shape = (len(self._mats), 4, (2 * s + 1) ** 2, K)
+            self._pairs[ores] = (
+                torch.zeros(shape),
+                torch.zeros(shape),
+                torch.zeros(len(self._mats), dtype=torch.bool),
+            )
+        over_t, cont_t, done = self._pairs[ores]
         todo = placed[~done[placed]].unique()
         if len(todo):
             s = self.kernels.shape[-1]
@@ -131,10 +136,10 @@ class OreBank:
             over = F.conv2d(F.pad(ore, (s, s, s, s)), kern[:, None])  # (T*4, K, 2s+1, 2s+1)
             occ = F.conv2d(F.pad(ore, (2, 2, 2, 2)), _CROSS)  # rows -1..s of the ore box
             cont = F.conv2d(F.pad(occ, (s - 1,) * 4), kern[:, None])
-            m = torch.stack([over, cont], dim=2).flatten(3).permute(0, 3, 2, 1)  # (T*4, P*P, 2, K)
-            table[todo] = m.reshape(len(todo), 4, *m.shape[1:])
+            for t, m in ((over_t, over), (cont_t, cont)):
+                t[todo] = m.flatten(2).transpose(1, 2).reshape(len(todo), 4, -1, m.shape[1])
             done[todo] = True
-        return table
+        return over_t, cont_t
 
     def index(self, m: np.ndarray) -> int:
         """Index of an ore matrix in the bank (added, and the bank rebuilt, if unknown)."""
@@ -388,10 +393,10 @@ def after_terms(
 
     The overlap and contact counts of each bin are correlated once. A placement changes them
     only in a ``(2s+1)^2`` window around its corner, by its ore's pair maps
-    (:meth:`OreBank.pair_maps`), so per candidate only that window is computed; outside it the
-    bin's values hold, and each column's landing row and contact come from per-bin prefix /
-    suffix maxima (deepest fitting row below / above the window, best column left / right of
-    it). ``maps=False`` skips the per-cell fit counts (the search baselines need only ``best``
+    (:meth:`OreBank.pair_maps`), so per candidate only that window's overlap counts are
+    computed; outside it the bin's values hold: each window column's deepest fitting row below
+    the window is the bin's, the one above it a per-bin prefix maximum, and the best column
+    left / right of the window a per-bin prefix / suffix maximum of the bin's contacts. ``maps=False`` skips the per-cell fit counts (the search baselines need only ``best``
     and ``fits``; ``fit_count`` is then empty).
     """
     B, L, W = bins.shape
@@ -408,53 +413,54 @@ def after_terms(
     over_b, cont_b = out[:B].permute(0, 2, 3, 1), out[B:].permute(0, 2, 3, 1)
     rows = torch.arange(L).view(1, L, 1, 1)
     f = torch.where(over_b < 0.5, rows, -1)  # (B, L, W, K) the row where it fits, else -1
+    land_b = f.amax(dim=1)  # (B, W, K) deepest fitting row (>= t iff any fits at or below t)
     neg = torch.full((B, 1, W, K), -1, dtype=f.dtype)
-    below = torch.cat([_rev_cummax(f, 1), neg], dim=1)  # [t]: deepest fitting row >= t
     above = torch.cat([neg, torch.cummax(f, 1).values], dim=1)  # [t]: deepest fitting row < t
-    land_b = below[:, 0]  # (B, W, K)
     e_b = cont_b.gather(1, land_b.clamp(min=0)[:, None]).squeeze(1)
     e_b = torch.where(land_b >= 0, e_b, -1.0)
     negc = torch.full((B, 1, K), -1.0)
     left = torch.cat([negc, torch.cummax(e_b, 1).values], dim=1)  # [t]: best column < t
     right = torch.cat([_rev_cummax(e_b, 1), negc], dim=1)  # [t]: best column >= t
     P = 2 * s + 1
-    Wq = W + 2 * s
     ar = torch.arange(P)
-    win = (ar[:, None] * Wq + ar[None, :]).flatten()  # window cell (i, j) in the padded map
-    # the bin's counts padded by s (outside the bin: overlap, so nothing fits there)
-    pad_over = F.pad(out[:B], (s, s, s, s), value=1.0).permute(0, 2, 3, 1).reshape(B, -1, K)
-    pad_cont = F.pad(out[B:], (s, s, s, s)).permute(0, 2, 3, 1).reshape(B, -1, K)
-    pairs = bank.pair_maps(ores, c.ore.unique())  # (N, 4, P*P, 2, K)
+    # the bin's overlap counts per cell, + a sink cell (index L*W) that never fits: the window
+    # cells outside the bin read it
+    ob = torch.cat([over_b.reshape(B, L * W, K), torch.ones(B, 1, K)], dim=1)
+    pair_over, pair_cont = bank.pair_maps(ores, c.ore.unique())  # (N, 4, P*P, K) each
     kk = torch.arange(K).view(1, 1, K)
+    rank16 = torch.arange(1, P + 1, dtype=torch.int16).view(1, P, 1, 1)
     if maps:
         onehot = F.one_hot(owner, n).float()  # (K, n): sums the rotations of each ore
-        fc_b = ((f >= 0).float() @ onehot).permute(0, 3, 1, 2).contiguous()  # (B, n, L, W)
-        fc_pad = F.pad(fc_b, (s, s, s, s)).flatten(2)  # (B, n, (L+2s)(W+2s))
+        fc_b = ((f >= 0).float() @ onehot).permute(0, 3, 1, 2).reshape(B, n, L * W)
+        fc_b = torch.cat([fc_b, torch.zeros(B, n, 1)], dim=2)  # + a sink for outside cells
     outs = []
     for i0 in range(0, C, chunk):
         sl = slice(i0, i0 + chunk)
         env, x, y, o, k = c.env[sl], c.x[sl], c.y[sl], c.ore[sl], c.k[sl]
         cc = len(env)
         e1 = env.view(cc, 1)
-        idx = (x * Wq + y)[:, None] + win[None]  # (cc, P*P)
+        x0 = (x - s).view(cc, 1, 1)  # the window's first row in the bin
+        Xw = (x0.view(cc, 1) + ar[None]).view(cc, P, 1)  # window rows / columns in the bin
+        Y = y[:, None] - s + ar[None]  # (cc, P)
+        Yc = Y.clamp(0, W - 1)
+        inb = (Xw >= 0) & (Xw < L) & ((Y >= 0) & (Y < W)).view(cc, 1, P)
+        cell_b = torch.where(inb, Xw * W + Y.view(cc, 1, P), L * W).view(cc, P * P)
         # the after-state's overlap counts in the window (the contact counts are read only at
         # the landing rows, below)
-        w = (pad_over[e1, idx] + pairs[o, k, :, 0]).view(cc, P, P, K)
-        x0 = (x - s).view(cc, 1, 1)  # the window's first row in the bin
-        Y = y[:, None] - s + ar[None]  # (cc, P) the window's columns in the bin
-        Yc = Y.clamp(0, W - 1)
+        w = (ob[e1, cell_b] + pair_over[o, k]).view(cc, P, P, K)
         fit_w = w < 0.5  # (cc, P, P, K)
-        X = (x0 + ar.view(1, P, 1)).view(cc, P, 1, 1)
-        land_w = torch.where(fit_w, X, -1).amax(dim=1)  # (cc, P cols, K)
-        lo = below[e1, (x + s + 1).clamp(max=L).view(cc, 1), Yc]  # deepest fit below it
+        # deepest fitting window row of each column: 1 + its index (0: none), in int16
+        deep = (fit_w.to(torch.int16) * rank16).amax(dim=1)  # (cc, P cols, K)
+        land_w = torch.where(deep > 0, x0 + deep - 1, -1)
+        lo = land_b[e1, Yc]  # deepest fit below the window, if it is below the window
+        lo = torch.where(lo > (x + s).view(cc, 1, 1), lo, -1)
         hi = above[e1, (x - s).clamp(min=0).view(cc, 1), Yc]  # deepest fit above it
         in_w = (lo < 0) & (land_w >= 0)
         land = torch.where(lo >= 0, lo, torch.where(land_w >= 0, land_w, hi))  # (cc, P, K)
+        # the contact at the landing row: the bin's, + the placed ore's when it is in the window
+        e = cont_b[env.view(cc, 1, 1), land.clamp(min=0), Yc[:, :, None], kk]
         cell = (land_w - x0).clamp(0, P - 1) * P + ar.view(1, P, 1)  # window cell at land_w
-        e_w = pad_cont[env.view(cc, 1, 1), idx.gather(1, cell.flatten(1)).view(cc, P, K), kk]
-        e_w = e_w + pairs[o.view(cc, 1, 1), k.view(cc, 1, 1), cell, 1, kk]
-        e_o = cont_b[env.view(cc, 1, 1), land.clamp(min=0), Yc[:, :, None], kk]
-        e = torch.where(in_w, e_w, e_o)
+        e = e + torch.where(in_w, pair_cont[o.view(cc, 1, 1), k.view(cc, 1, 1), cell, kk], 0.0)
         ok = (land >= 0) & ((Y >= 0) & (Y < W))[:, :, None]
         e = torch.where(ok, e, -1.0).amax(dim=1)  # (cc, K) best over the window's columns
         lft = left[env, (y - s).clamp(min=0)]  # (cc, K) best column left of the window
@@ -465,8 +471,8 @@ def after_terms(
         )
         if maps:
             cnt_w = fit_w.reshape(cc, -1, K).float() @ onehot  # (cc, P*P, n)
-            fc = fc_pad[env].scatter(2, idx[:, None].expand(cc, n, P * P), cnt_w.transpose(1, 2))
-            fc = fc.view(cc, n, L + 2 * s, Wq)[..., s : s + L, s : s + W]
+            fc = fc_b[env].scatter(2, cell_b[:, None].expand(cc, n, P * P), cnt_w.transpose(1, 2))
+            fc = fc[:, :, : L * W].view(cc, n, L, W)
         else:
             fc = torch.zeros(cc, n, 0, 0)
         outs.append((best.clamp(min=0).round(), best >= 0, fc))
