@@ -35,7 +35,10 @@ from orepack.policies import make_policy  # noqa: E402
 
 def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     """``NAME@MODE[:key=value,...]`` -> (name, mode, options); options: ``search=N``,
-    ``ckpt=PATH`` (an agent checkpoint instead of the embedded one)."""
+    ``kind=rollout|value`` (the search kind), ``m=M`` (rollouts per candidate), ``h=H``
+    (rollout horizon; default to the end), ``base=greedy-contact|lookahead-contact`` (the
+    rollouts' base policy), ``ckpt=PATH`` (an agent checkpoint instead of
+    the embedded one)."""
     name, _, rest = spec.partition("@")
     mode, _, opt = (rest or "op1s").partition(":")
     opts = dict(kv.split("=", 1) for kv in opt.split(",") if "=" in kv)
@@ -55,6 +58,10 @@ def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: 
             mode=mode,
             search=int(opts.get("search", 0)),
             checkpoint=opts.get("ckpt"),
+            search_kind=opts.get("kind", "rollout"),
+            rollouts=int(opts.get("m", 16)),
+            horizon=int(opts["h"]) if "h" in opts else None,
+            base=opts.get("base", "greedy-contact"),
         )
     else:
         pol = make_policy(name, library=library, mode=mode, bin=env_bin, instance=instance)

@@ -29,8 +29,11 @@ from ..policies.search import pool_bank
 from .checkpoint import load_agent
 from .features import OreBank, observed
 from .net import AfterStateNet, build_inputs
+from .rollouts import BASES, Rollouts, sample_streams
 
 __all__ = ["AgentPolicy", "make_agent", "DEFAULT_AGENT", "search_values"]
+
+SEARCH_KINDS = ("rollout", "value")
 
 DEFAULT_AGENT = Path(__file__).resolve().parent.parent / "models" / "agent-library1.json"
 
@@ -98,17 +101,35 @@ class AgentPolicy:
         search: int = 0,
         leaf_k: int = 4,
         name: str = "agent",
+        search_kind: str = "rollout",
+        rollouts: int = 16,
+        horizon: int | None = None,
+        base: str = "greedy-contact",
     ):
         if mode not in ("op1s", "op2s"):
             raise OrepackError(f"mode must be op1s or op2s, not {mode!r}")
         if search < 0:
             raise OrepackError(f"search must be >= 0, not {search}")
+        if search_kind not in SEARCH_KINDS:
+            raise OrepackError(
+                f"search kind must be one of {', '.join(SEARCH_KINDS)}, not {search_kind!r}"
+            )
+        if rollouts < 1:
+            raise OrepackError(f"rollouts must be >= 1, not {rollouts}")
+        if horizon is not None and horizon < 1:
+            raise OrepackError(f"horizon must be >= 1 (or None: to the end), not {horizon}")
         self.net, self.bank, self.mode, self.search, self.leaf_k = net, bank, mode, search, leaf_k
-        self.name = name if not search else f"{name} (search {search})"
+        self.search_kind, self.rollouts, self.horizon = search_kind, rollouts, horizon
+        self.name = name if not search else f"{name} (search {search}, {search_kind})"
         self.notes: list[str] = []
+        if base not in BASES:
+            raise OrepackError(f"rollout base must be one of {', '.join(BASES)}, not {base!r}")
+        self._roll = Rollouts(bank, base) if search and search_kind == "rollout" else None
+        self._rng = np.random.default_rng(0)
 
     def reset(self, seed: int | None = None) -> None:
-        pass
+        # the sampled futures of rollout search: reproducible per episode seed
+        self._rng = np.random.default_rng([0 if seed is None else seed, 0x5EA])
 
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
         mask = np.asarray(obs["action_mask"]).astype(bool)
@@ -131,7 +152,14 @@ class AgentPolicy:
             scores[act] = logits.numpy()
             best = int(torch.argmax(logits))
             extra: dict[str, Any] = {}
-            if self.search and len(c) > 1:
+            if self.search and len(c) > 1 and self.search_kind == "rollout":
+                top = torch.topk(logits, min(self.search, len(c))).indices
+                q = self._rollout_values(c.after[top], int(nxt[0]))
+                best = int(top[int(torch.argmax(q))])
+                extra["search_q"] = {
+                    int(c.action[t]): float(v) for t, v in zip(top, q, strict=True)
+                }
+            elif self.search and len(c) > 1:
                 top = torch.topk(logits, min(self.search, len(c))).indices
                 q = search_values(
                     self.net,
@@ -153,6 +181,19 @@ class AgentPolicy:
         )
 
 
+    def _rollout_values(self, after: torch.Tensor, next_ore: int) -> torch.Tensor:
+        """Mean final PD of each after-state ``(N, L, W)`` over ``self.rollouts`` sampled ore
+        futures, the same futures for every candidate (the known next ore first in OP-2s)."""
+        N, L, W = after.shape
+        M = self.rollouts
+        areas = self.bank.bank.areas[self.bank.pool]
+        T = 2 * int(np.ceil(L * W / float(areas.min()))) + 64
+        first = next_ore if 0 <= next_ore < len(self.bank.pool) else -1
+        streams = sample_streams(self._rng, len(self.bank.pool), M, T, first)
+        pd = self._roll.run(after.repeat_interleave(M, dim=0), streams.repeat(N, 1), self.horizon)
+        return pd.reshape(N, M).mean(dim=1)
+
+
 def make_agent(
     library: str | Library | None = None,
     instance: str | None = None,
@@ -161,6 +202,10 @@ def make_agent(
     search: int = 0,
     checkpoint: str | Path | None = None,
     notice=None,
+    search_kind: str = "rollout",
+    rollouts: int = 16,
+    horizon: int | None = None,
+    base: str = "greedy-contact",
 ) -> AgentPolicy:
     """The agent for a library/instance (its pool feeds the OP-1s chance terms).
 
@@ -173,7 +218,16 @@ def make_agent(
             f"no embedded agent at {path}; train one with: orepack train --algo agent --mode op1s --library library1 --steps 9600 --out runs/agent"
         )
     net, meta = load_agent(path)
-    pol = AgentPolicy(net, pool_bank(library, instance), mode=mode, search=search)
+    pol = AgentPolicy(
+        net,
+        pool_bank(library, instance),
+        mode=mode,
+        search=search,
+        search_kind=search_kind,
+        rollouts=rollouts,
+        horizon=horizon,
+        base=base,
+    )
     tb = meta.get("env", {}).get("bin")
     if bin is not None and tb and list(bin) != list(tb):
         pol.notes.append(f"agent was trained on {tb[0]}x{tb[1]} bins, playing {bin[0]}x{bin[1]}")
