@@ -61,17 +61,21 @@ def test_one_set_of_weights_plays_any_bin_size(library, instance, bin):
     assert logits.shape == value.shape == (len(inp.cand),) and torch.isfinite(logits).all()
 
 
-def _policy(mode="op1s", search=0, instance="S-5-3"):
+def _policy(mode="op1s", search=0, instance="S-5-3", **kw):
     torch.manual_seed(1)
     net = AfterStateNet(AgentConfig(channels=4, hidden=16, top_k=8)).eval()
     from orepack.policies.search import pool_bank
 
-    return AgentPolicy(net, pool_bank("library1", instance), mode=mode, search=search)
+    return AgentPolicy(net, pool_bank("library1", instance), mode=mode, search=search, **kw)
 
 
-@pytest.mark.parametrize("mode,search", [("op1s", 0), ("op2s", 0), ("op1s", 3), ("op2s", 2)])
-def test_never_picks_an_infeasible_action(mode, search):
-    pol = _policy(mode, search)
+@pytest.mark.parametrize(
+    "mode,search,kind",
+    [("op1s", 0, "rollout"), ("op2s", 0, "rollout"), ("op1s", 3, "value"), ("op2s", 2, "value")]
+    + [("op1s", 3, "rollout"), ("op2s", 2, "rollout")],
+)
+def test_never_picks_an_infeasible_action(mode, search, kind):
+    pol = _policy(mode, search, search_kind=kind, rollouts=2, horizon=6)
     env = OrePackEnv("library1", "S-5-3", mode=mode)
     obs, info = env.reset(seed=11)
     for _ in range(12):
@@ -86,8 +90,8 @@ def test_never_picks_an_infeasible_action(mode, search):
             break
 
 
-def test_search_matches_brute_force_expectimax_and_never_lowers_q():
-    pol = _policy("op1s", search=4, instance="S-5-1")
+def test_value_search_matches_brute_force_expectimax_and_never_lowers_q():
+    pol = _policy("op1s", search=4, instance="S-5-1", search_kind="value")
     env = OrePackEnv("library1", "S-5-1", mode="op1s")
     obs, info = env.reset(seed=4)
     for _ in range(6):

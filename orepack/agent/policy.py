@@ -181,13 +181,18 @@ class AgentPolicy:
         )
 
 
+    def stream_length(self, L: int, W: int) -> int:
+        """Ores drawn per sampled future: enough to fill the bin twice with the pool's
+        smallest ore, + 64 set aside."""
+        areas = self.bank.bank.areas[self.bank.pool]
+        return 2 * int(np.ceil(L * W / float(areas.min()))) + 64
+
     def _rollout_values(self, after: torch.Tensor, next_ore: int) -> torch.Tensor:
         """Mean final PD of each after-state ``(N, L, W)`` over ``self.rollouts`` sampled ore
         futures, the same futures for every candidate (the known next ore first in OP-2s)."""
         N, L, W = after.shape
         M = self.rollouts
-        areas = self.bank.bank.areas[self.bank.pool]
-        T = 2 * int(np.ceil(L * W / float(areas.min()))) + 64
+        T = self.stream_length(L, W)
         first = next_ore if 0 <= next_ore < len(self.bank.pool) else -1
         streams = sample_streams(self._rng, len(self.bank.pool), M, T, first)
         pd = self._roll.run(after.repeat_interleave(M, dim=0), streams.repeat(N, 1), self.horizon)

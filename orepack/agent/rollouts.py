@@ -28,8 +28,26 @@ __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
 _CROSS = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
 
 
+def correlate_by_ore(planes: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor):
+    """``(C, P, L+s-1, W+s-1)`` planes, each correlated with the 4 rotations of its own ore:
+    ``ore (C,)`` indexes ``kernels (N, 4, s, s)`` -> ``(C, P, 4, L, W)``. One shared
+    convolution per distinct ore (faster on CPU than a grouped one per candidate)."""
+    C, P, Hp, Wp = planes.shape
+    s = kernels.shape[-1]
+    out = torch.empty(C, P, 4, Hp - s + 1, Wp - s + 1)
+    for u in torch.unique(ore).tolist():
+        sel = (ore == u).nonzero()[:, 0]
+        x = planes[sel].reshape(len(sel) * P, 1, Hp, Wp)
+        out[sel] = F.conv2d(x, kernels[u][:, None].float()).reshape(len(sel), P, 4, *out.shape[3:])
+    return out
+
+
 def contact_keys(
-    bins: torch.Tensor, kernels: torch.Tensor, landing: torch.Tensor, mask: torch.Tensor
+    bins: torch.Tensor,
+    ore: torch.Tensor,
+    kernels: torch.Tensor,
+    landing: torch.Tensor,
+    mask: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Edges in contact ``(B, 4W)`` of every landing-row placement of each bin's ore, and
     greedy-contact's sort key (edges, then bottom-left; -1 where masked).
@@ -39,15 +57,21 @@ def contact_keys(
     map with the ore's rotations gives them at every position.
 
     Args:
-        bins: ``(B, L, W)``; kernels: ``(B, 4, s, s)`` each bin's ore rotations;
-            landing ``(B, 4, W)``; mask ``(B, 4W)``.
+        bins: ``(B, L, W)``; ore ``(B,)``: each bin's ore, an index of ``kernels (N, 4, s,
+            s)``; landing ``(B, 4, W)``; mask ``(B, 4W)``.
     """
-    B, L, W = bins.shape
     s = kernels.shape[-1]
     occn = F.conv2d(F.pad(bins.float()[:, None], (1, 1, 1, 1), value=1.0), _CROSS)
-    plane = F.pad(occn, (0, s - 1, 0, s - 1)).reshape(1, B, L + s - 1, W + s - 1)
-    contact = F.conv2d(plane, kernels.reshape(B * 4, 1, s, s).float(), groups=B)
-    contact = contact.reshape(B, 4, L, W)
+    contact = correlate_by_ore(F.pad(occn, (0, s - 1, 0, s - 1)), ore, kernels)[:, 0]
+    return keys_from_contact(contact, landing, mask)
+
+
+def keys_from_contact(
+    contact: torch.Tensor, landing: torch.Tensor, mask: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`contact_keys` from the contact maps ``(B, 4, L, W)`` (the neighbour-count map
+    correlated with the ore's rotations)."""
+    B, _, L, W = contact.shape
     x = landing.clamp(min=0)
     edges = contact.gather(2, x[:, :, None, :]).squeeze(2).round().reshape(B, 4 * W).double()
     k = torch.arange(4).repeat_interleave(W)[None].expand(B, 4 * W)
@@ -57,26 +81,32 @@ def contact_keys(
 
 
 def greedy_contact_actions(
-    bins: torch.Tensor, kernels: torch.Tensor, landing: torch.Tensor, mask: torch.Tensor
+    bins: torch.Tensor,
+    ore: torch.Tensor,
+    kernels: torch.Tensor,
+    landing: torch.Tensor,
+    mask: torch.Tensor,
 ) -> torch.Tensor:
     """greedy-contact's action for each of B bins: the most edges in contact, ties
     bottom-left (the order of :class:`orepack.policies.heuristics.GreedyContact`); the
     arguments as :func:`contact_keys` (at least one feasible action per bin)."""
-    return contact_keys(bins, kernels, landing, mask)[1].argmax(dim=1)
+    return contact_keys(bins, ore, kernels, landing, mask)[1].argmax(dim=1)
 
 
-def next_best_edges(after: torch.Tensor, kernels: torch.Tensor, unique: torch.Tensor):
-    """Best edges in contact ``(C,)`` of each after-state's own next ore (``kernels (C, 4,
-    s, s)``, ``unique (C, 4)``) over its landing-row placements, 0 where it fits nowhere."""
+def next_best_edges(
+    after: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor, unique: torch.Tensor
+) -> torch.Tensor:
+    """Best edges in contact ``(C,)`` of each after-state's own next ore (``ore (C,)``
+    indexes ``kernels (N, 4, s, s)``; ``unique (C, 4)``: its distinct rotations, all False
+    for none) over its landing-row placements, 0 where it fits nowhere."""
     C, L, W = after.shape
     s = kernels.shape[-1]
     a = after.float()[:, None]
     occn = F.conv2d(F.pad(a, (1, 1, 1, 1), value=1.0), _CROSS)
     planes = torch.cat(
         [F.pad(a, (0, s - 1, 0, s - 1), value=1.0), F.pad(occn, (0, s - 1, 0, s - 1))], dim=1
-    ).reshape(1, 2 * C, L + s - 1, W + s - 1)
-    w = kernels.float()[:, None].expand(C, 2, 4, s, s).reshape(C * 8, 1, s, s)
-    out = F.conv2d(planes, w, groups=2 * C).reshape(C, 2, 4, L, W)
+    )
+    out = correlate_by_ore(planes, ore, kernels)
     rows = torch.arange(L).view(L, 1)
     land = torch.where(out[:, 0] < 0.5, rows, -1).amax(dim=-2)  # (C, 4, W)
     ok = (land >= 0) & unique[:, :, None]
@@ -87,26 +117,29 @@ def next_best_edges(after: torch.Tensor, kernels: torch.Tensor, unique: torch.Te
 
 def lookahead_contact_actions(
     bins: torch.Tensor,
+    ore: torch.Tensor,
     kernels: torch.Tensor,
     landing: torch.Tensor,
     mask: torch.Tensor,
-    next_kernels: torch.Tensor,
+    nxt: torch.Tensor,
     next_unique: torch.Tensor,
     top_k: int = 8,
 ) -> torch.Tensor:
     """lookahead-contact's action for each of B bins over its top-K placements by edges:
-    edges now + the best edges of the bin's next ore on the after-state, ties bottom-left.
-    ``next_unique`` all False: no next ore (the term is 0)."""
+    edges now + the best edges of the bin's next ore (``nxt (B,)``, an index of
+    ``kernels``) on the after-state, ties bottom-left. ``next_unique (B, 4)`` all False for a
+    bin: no next ore (the term is 0)."""
     B, L, W = bins.shape
-    edges, key = contact_keys(bins, kernels, landing, mask)
+    edges, key = contact_keys(bins, ore, kernels, landing, mask)
     K = min(top_k, 4 * W)
     top = key.topk(K, dim=1).indices  # (B, K)
     bi, kk = (key.gather(1, top) >= 0).nonzero(as_tuple=True)
     a = top[bi, kk]
     k, y = a // W, a % W
     x = landing[bi, k, y]
-    after = place_batched(bins[bi].float(), kernels[bi], k, x, y)
-    total = edges[bi, a] + next_best_edges(after, next_kernels[bi], next_unique[bi]).double()
+    after = place_batched(bins[bi].float(), kernels[ore[bi]], k, x, y)
+    nb = next_best_edges(after, nxt[bi], kernels, next_unique[bi])
+    total = edges[bi, a] + nb.double()
     bl = key[bi, a] - edges[bi, a] * (4 * W * L + 1)
     score = torch.full((B, K), -1.0, dtype=torch.float64)
     score[bi, kk] = total * (4 * W * L + 1) + bl
@@ -146,57 +179,76 @@ class Rollouts:
         self.kernels = kb.kernels[self.pool].reshape(self.N * 4, s, s)
         self.unique = kb.unique[self.pool]
 
-    def _counts(self, bins: torch.Tensor) -> torch.Tensor:
-        return overlap_counts(bins, self.kernels, shared=True, exact=False)
+    def _pool_fits(self, bins: torch.Tensor) -> torch.Tensor:
+        """``(n, N)`` bool: pool ore j fits somewhere in bin i."""
+        c = overlap_counts(bins, self.kernels, shared=True, exact=False)
+        return (c < 0.5).reshape(bins.shape[0], self.N, -1).any(dim=2)
 
     def run(
         self, after: torch.Tensor, streams: torch.Tensor, horizon: int | None = None
     ) -> torch.Tensor:
         """Final PDs ``(R,)`` of R playouts from ``after (R, L, W)``, playout ``r`` drawing
         its ores in order from ``streams[r]`` (pool positions ``(R, T)``), for at most
-        ``horizon`` placements (None: to the end; a stream that runs out ends its playout)."""
+        ``horizon`` placements (None: to the end; a stream that runs out ends its playout).
+
+        Each step computes the overlap counts of the current ore only; the whole pool's are
+        computed only for the bins where it fits nowhere (is the episode over, and which ore
+        of the stream fits next).
+        """
         R, L, W = after.shape
         T = streams.shape[1]
         bins = after.float().clone()
         pos = torch.zeros(R, dtype=torch.long)
-        counts = self._counts(bins)
+        placed = torch.zeros(R, dtype=torch.long)
         alive = torch.ones(R, dtype=torch.bool)
-        ar = torch.arange(R)
-        steps = 0
         while True:
-            fits = (counts < 0.5).reshape(R, self.N, -1).any(dim=2)  # (R, N)
-            alive &= fits.any(dim=1)
-            # ores that fit nowhere are set aside: advance to the next one that fits
-            while True:
-                cur = streams[ar, pos.clamp(max=T - 1)]
-                skip = alive & (pos < T) & ~fits[ar, cur]
-                if not skip.any():
-                    break
-                pos += skip.long()
             alive &= pos < T
-            if not alive.any() or (horizon is not None and steps >= horizon):
-                break
+            if horizon is not None:
+                alive &= placed < horizon
             idx = alive.nonzero()[:, 0]
-            j = cur[idx]
-            ch = (4 * j)[:, None] + torch.arange(4)[None]
-            c = torch.round(counts[idx[:, None], ch])  # (n, 4, L, W)
-            land = landing_from_counts(c)
-            mask = mask_from_landing(land, self.unique[j])
+            if not len(idx):
+                break
+            j = streams[idx, pos[idx]]
             ore = self.pool[j]
-            kern = self.kb.kernels[ore]
+            s = self.kb.size
+            b = bins[idx][:, None]
+            planes = [F.pad(b, (0, s - 1, 0, s - 1), value=1.0)]
+            if self.base == "greedy-contact":  # the contact maps in the same pass
+                occn = F.conv2d(F.pad(b, (1, 1, 1, 1), value=1.0), _CROSS)
+                planes.append(F.pad(occn, (0, s - 1, 0, s - 1)))
+            out = correlate_by_ore(torch.cat(planes, dim=1), ore, self.kb.kernels)
+            land = landing_from_counts(torch.round(out[:, 0]))
+            mask = mask_from_landing(land, self.unique[j])
+            ok = mask.any(dim=1)
+            if not bool(ok.all()):  # set the ore aside; the episode ends if nothing fits
+                miss = idx[~ok]
+                fits = self._pool_fits(bins[miss])
+                alive[miss[~fits.any(dim=1)]] = False
+                live = fits.any(dim=1).nonzero()[:, 0]
+                r, f = miss[live], fits[live]
+                p = pos[r] + 1
+                ar = torch.arange(len(r))
+                while True:
+                    stop = (p >= T) | f[ar, streams[r, p.clamp(max=T - 1)]]
+                    if bool(stop.all()):
+                        break
+                    p += (~stop).long()
+                pos[r] = p
+                idx, ore, land, mask, out = idx[ok], ore[ok], land[ok], mask[ok], out[ok]
+                if not len(idx):
+                    continue
             if self.base == "greedy-contact":
-                a = greedy_contact_actions(bins[idx], kern, land, mask)
+                a = keys_from_contact(out[:, 1], land, mask)[1].argmax(dim=1)
             else:
                 p2 = pos[idx] + 1
                 j2 = streams[idx, p2.clamp(max=T - 1)]
                 nu = self.unique[j2] & (p2 < T)[:, None]
                 a = lookahead_contact_actions(
-                    bins[idx], kern, land, mask, self.kb.kernels[self.pool[j2]], nu, self.top_k
+                    bins[idx], ore, self.kb.kernels, land, mask, self.pool[j2], nu, self.top_k
                 )
             k, y = a // W, a % W
             x = land[torch.arange(len(idx)), k, y]
-            bins[idx] = place_batched(bins[idx], kern, k, x, y)
-            counts[idx] = self._counts(bins[idx])
+            bins[idx] = place_batched(bins[idx], self.kb.kernels[ore], k, x, y)
             pos[idx] += 1
-            steps += 1
+            placed[idx] += 1
         return bins.sum(dim=(1, 2)) / (L * W)

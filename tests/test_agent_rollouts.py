@@ -1,0 +1,109 @@
+"""Rollout search of the agent: the batched playouts (greedy-contact and lookahead-contact
+bases, ores set aside, end of episode) against a one-by-one loop over the same ore streams,
+and the search's Q values against those loops on the same sampled futures."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from orepack.agent.net import AfterStateNet, AgentConfig
+from orepack.agent.policy import AgentPolicy
+from orepack.agent.rollouts import Rollouts, sample_streams
+from orepack.env import OrePackEnv
+from orepack.errors import OrepackError
+from orepack.nfm import action_mask, landing_rows, no_fit_matrices, place
+from orepack.policies.heuristics import GreedyContact
+from orepack.policies.search import LookaheadContact, pool_bank
+
+
+def loop_playout(after, stream, mats, base, horizon=None):
+    """The episode rules one ore at a time: an ore that fits nowhere is set aside, the
+    episode ends when no pool ore fits (or the stream runs out, or after ``horizon``)."""
+    b = after.astype(np.uint8).copy()
+    L, W = b.shape
+    pos = placed = 0
+    while pos < len(stream) and (horizon is None or placed < horizon):
+        m = mats[stream[pos]]
+        mk = action_mask(b, m)
+        if not mk.any():
+            if not any(action_mask(b, o).any() for o in mats):
+                break  # nothing of the pool fits: the episode is over
+            pos += 1  # set aside
+            continue
+        obs = {"bin": b, "nfm": no_fit_matrices(b, m), "action_mask": mk}
+        info = {"ore_matrix": m}
+        if pos + 1 < len(stream):
+            info["next_ore_matrix"] = mats[stream[pos + 1]]
+        a = base.decide(obs, info).action
+        k, y = divmod(a, W)
+        b = place(b, m, k, int(landing_rows(b, m)[k, y]), y)
+        pos += 1
+        placed += 1
+    return b.sum() / (L * W)
+
+
+def start_state(instance, seed, steps):
+    env = OrePackEnv("library1", instance, mode="op2s")
+    obs, info = env.reset(seed=seed)
+    gc = GreedyContact()
+    for _ in range(steps):
+        obs, *_, info = env.step(gc.decide(obs, info).action)
+    return env, obs, info
+
+
+@pytest.mark.parametrize(
+    "instance,base,horizon",
+    [("S-5-1", "greedy-contact", None), ("S-5-3", "lookahead-contact", None)]
+    + [("S-10-1", "greedy-contact", 5)],
+)
+def test_batched_playouts_match_a_one_by_one_loop(instance, base, horizon):
+    _, obs, _ = start_state(instance, seed=3, steps=12)
+    bank = pool_bank("library1", instance)
+    mats = [bank._mats[j] for j in bank.pool]
+    W = obs["bin"].shape[1]
+    ref = GreedyContact() if base == "greedy-contact" else LookaheadContact("library1", instance)
+    roll = Rollouts(bank, base, top_k=4 * W)  # all placements: lookahead-contact's own rule
+    streams = sample_streams(np.random.default_rng(5), len(mats), 3, 16)
+    after = torch.from_numpy(obs["bin"]).float()[None].expand(3, -1, -1)
+    got = roll.run(after, streams, horizon)
+    want = [loop_playout(obs["bin"], streams[i].tolist(), mats, ref, horizon) for i in range(3)]
+    np.testing.assert_allclose(got.numpy(), want, atol=1e-6)
+    # a bin where nothing fits ends at once; an ore that fits nowhere is set aside
+    full = torch.ones(1, *obs["bin"].shape)
+    assert float(roll.run(full, streams[:1])[0]) == 1.0
+
+
+def test_rollout_search_q_is_the_mean_playout_on_shared_futures():
+    torch.manual_seed(1)
+    net = AfterStateNet(AgentConfig(channels=4, hidden=16, top_k=8)).eval()
+    inst = "S-5-1"
+    bank = pool_bank("library1", inst)
+    pol = AgentPolicy(net, bank, mode="op2s", search=2, rollouts=2, search_kind="rollout")
+    env, obs, info = start_state(inst, seed=7, steps=30)
+    pol.reset(7)
+    d = pol.decide(obs, info)
+    q = d.extra["search_q"]
+    assert len(q) == 2 and d.action == max(q, key=q.get)
+    L, W = obs["bin"].shape
+    mats = [bank._mats[j] for j in bank.pool]
+    nxt = bank.index(info["next_ore_matrix"])
+    streams = sample_streams(
+        np.random.default_rng([7, 0x5EA]), len(mats), 2, pol.stream_length(L, W), nxt
+    )
+    assert (streams[:, 0] == nxt).all()  # OP-2s: every future starts with the known ore
+    m = info["ore_matrix"]
+    for a, v in q.items():
+        k, y = divmod(a, W)
+        after = place(obs["bin"].astype(np.uint8), m, k, int(landing_rows(obs["bin"], m)[k, y]), y)
+        want = np.mean([loop_playout(after, s.tolist(), mats, GreedyContact()) for s in streams])
+        assert v == pytest.approx(want, abs=1e-6)
+
+
+def test_bad_search_options_are_refused():
+    net = AfterStateNet(AgentConfig(channels=4, hidden=16, top_k=8)).eval()
+    bank = pool_bank("library1", "S-5-1")
+    for kw in ({"search_kind": "mcts"}, {"rollouts": 0}, {"horizon": 0}, {"base": "albano"}):
+        with pytest.raises(OrepackError):
+            AgentPolicy(net, bank, search=2, **kw)
