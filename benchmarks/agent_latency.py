@@ -50,12 +50,20 @@ def main(argv=None) -> int:
     ap.add_argument("--states", type=int, default=60)
     ap.add_argument("--search", type=int, nargs="*", default=[0, 4])
     ap.add_argument("--checkpoint", default=None)
+    ap.add_argument("--kind", default="rollout", help="search kind: rollout or value")
+    ap.add_argument("--rollouts", type=int, default=8, help="sampled futures per candidate")
+    ap.add_argument("--horizon", type=int, default=None, help="rollout horizon (default: end)")
+    ap.add_argument(
+        "--cases", nargs="*", default=None, help="instances to time (default: S-10-1 S-20-1 E2)"
+    )
+    ap.add_argument("--modes", nargs="*", default=["op1s", "op2s"])
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     print("| bin | instance | mode | policy | wall median / p95 ms | CPU median ms |")
     print("|---|---|---|---|---|---|")
-    for lib, inst, b in CASES:
-        for mode in ("op1s", "op2s"):
+    cases = [c for c in CASES if a.cases is None or c[1] in a.cases]
+    for lib, inst, b in cases:
+        for mode in a.modes:
             sts = states(lib, inst, b, mode, a.states)
             pols = [("expectimax-contact" if mode == "op1s" else "lookahead-contact", None)]
             pols += [("agent", s) for s in a.search]
@@ -63,7 +71,17 @@ def main(argv=None) -> int:
                 if name == "agent":
                     from orepack.agent.policy import make_agent
 
-                    pol = make_agent(lib, inst, mode=mode, search=s, checkpoint=a.checkpoint)
+                    pol = make_agent(
+                        lib,
+                        inst,
+                        mode=mode,
+                        search=s,
+                        checkpoint=a.checkpoint,
+                        search_kind=a.kind,
+                        rollouts=a.rollouts,
+                        horizon=a.horizon,
+                    )
+                    pol.reset(0)
                 else:
                     pol = make_policy(name, library=lib, mode=mode, instance=inst)
                 pol.decide(*sts[0])  # warm caches

@@ -59,7 +59,7 @@ def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: 
             search=int(opts.get("search", 0)),
             checkpoint=opts.get("ckpt"),
             search_kind=opts.get("kind", "rollout"),
-            rollouts=int(opts.get("m", 16)),
+            rollouts=int(opts.get("m", 8)),
             horizon=int(opts["h"]) if "h" in opts else None,
             base=opts.get("base", "greedy-contact"),
         )

@@ -246,7 +246,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--search",
         type=int,
         default=0,
-        help="agent only: decision-time expectimax over the top N candidates (0: none)",
+        help="agent only: decision-time rollout search over its top N candidates, each "
+        "played out by greedy-contact on 8 sampled ore futures shared by all (0: none; "
+        "docs/agent.md)",
     )
     _add_ray(sp)
 

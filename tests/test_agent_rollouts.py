@@ -55,7 +55,7 @@ def start_state(instance, seed, steps):
 
 @pytest.mark.parametrize(
     "instance,base,horizon",
-    [("S-5-1", "greedy-contact", None), ("S-5-3", "lookahead-contact", None)]
+    [("S-5-1", "greedy-contact", None), ("S-5-3", "lookahead-contact", 8)]
     + [("S-10-1", "greedy-contact", 5)],
 )
 def test_batched_playouts_match_a_one_by_one_loop(instance, base, horizon):
@@ -80,7 +80,9 @@ def test_rollout_search_q_is_the_mean_playout_on_shared_futures():
     net = AfterStateNet(AgentConfig(channels=4, hidden=16, top_k=8)).eval()
     inst = "S-5-1"
     bank = pool_bank("library1", inst)
-    pol = AgentPolicy(net, bank, mode="op2s", search=2, rollouts=2, search_kind="rollout")
+    pol = AgentPolicy(
+        net, bank, mode="op2s", search=2, rollouts=2, search_kind="rollout", horizon=10
+    )
     env, obs, info = start_state(inst, seed=7, steps=30)
     pol.reset(7)
     d = pol.decide(obs, info)
@@ -97,7 +99,9 @@ def test_rollout_search_q_is_the_mean_playout_on_shared_futures():
     for a, v in q.items():
         k, y = divmod(a, W)
         after = place(obs["bin"].astype(np.uint8), m, k, int(landing_rows(obs["bin"], m)[k, y]), y)
-        want = np.mean([loop_playout(after, s.tolist(), mats, GreedyContact()) for s in streams])
+        want = np.mean(
+            [loop_playout(after, s.tolist(), mats, GreedyContact(), 10) for s in streams]
+        )
         assert v == pytest.approx(want, abs=1e-6)
 
 
@@ -107,3 +111,19 @@ def test_bad_search_options_are_refused():
     for kw in ({"search_kind": "mcts"}, {"rollouts": 0}, {"horizon": 0}, {"base": "albano"}):
         with pytest.raises(OrepackError):
             AgentPolicy(net, bank, search=2, **kw)
+
+
+def test_correlate_by_ore_matches_a_direct_convolution_for_large_ores():
+    import torch.nn.functional as F
+
+    from orepack.agent.rollouts import correlate_by_ore
+
+    g = torch.Generator().manual_seed(0)
+    for s in (3, 9):  # direct path, FFT path
+        kernels = (torch.rand(3, 4, s, s, generator=g) < 0.6).float()
+        planes = (torch.rand(5, 2, 12 + s - 1, 10 + s - 1, generator=g) < 0.4).float()
+        ore = torch.tensor([2, 0, 2, 1, 0])
+        got = correlate_by_ore(planes, ore, kernels)
+        for c in range(5):
+            want = F.conv2d(planes[c][:, None], kernels[ore[c]][:, None])
+            np.testing.assert_allclose(got[c].numpy(), want.numpy(), atol=1e-3)

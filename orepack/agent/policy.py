@@ -102,7 +102,7 @@ class AgentPolicy:
         leaf_k: int = 4,
         name: str = "agent",
         search_kind: str = "rollout",
-        rollouts: int = 16,
+        rollouts: int = 8,
         horizon: int | None = None,
         base: str = "greedy-contact",
     ):
@@ -180,7 +180,6 @@ class AgentPolicy:
             obs, info, int(act[best]), probabilities=probs, value=v, scores=scores, extra=extra
         )
 
-
     def stream_length(self, L: int, W: int) -> int:
         """Ores drawn per sampled future: enough to fill the bin twice with the pool's
         smallest ore, + 64 set aside."""
@@ -208,7 +207,7 @@ def make_agent(
     checkpoint: str | Path | None = None,
     notice=None,
     search_kind: str = "rollout",
-    rollouts: int = 16,
+    rollouts: int = 8,
     horizon: int | None = None,
     base: str = "greedy-contact",
 ) -> AgentPolicy:

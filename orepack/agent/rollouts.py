@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from ..nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
-from .features import OreBank, bl_key
+from .features import OreBank, bl_key, correlate
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
 
@@ -31,14 +31,16 @@ _CROSS = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).vi
 def correlate_by_ore(planes: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor):
     """``(C, P, L+s-1, W+s-1)`` planes, each correlated with the 4 rotations of its own ore:
     ``ore (C,)`` indexes ``kernels (N, 4, s, s)`` -> ``(C, P, 4, L, W)``. One shared
-    convolution per distinct ore (faster on CPU than a grouped one per candidate)."""
+    convolution per distinct ore (faster on CPU than a grouped one per candidate); through
+    FFTs for kernels of 8x8 and more (:func:`orepack.agent.features.correlate`)."""
     C, P, Hp, Wp = planes.shape
     s = kernels.shape[-1]
-    out = torch.empty(C, P, 4, Hp - s + 1, Wp - s + 1)
+    L, W = Hp - s + 1, Wp - s + 1
+    out = torch.empty(C, P, 4, L, W)
     for u in torch.unique(ore).tolist():
         sel = (ore == u).nonzero()[:, 0]
         x = planes[sel].reshape(len(sel) * P, 1, Hp, Wp)
-        out[sel] = F.conv2d(x, kernels[u][:, None].float()).reshape(len(sel), P, 4, *out.shape[3:])
+        out[sel] = correlate(x, kernels[u].float(), L, W).reshape(len(sel), P, 4, L, W)
     return out
 
 

@@ -64,7 +64,8 @@ def make_policy(
         reward: Eq. 7 weights for the reward-based heuristics.
         notice: called with a one-line note (for example which default model was chosen).
         instance: the instance played (the full-information baselines plan for its pool).
-        search: decision-time search over the top-N candidates (the ``agent`` only).
+        search: decision-time rollout search over the top-N candidates (the ``agent``
+            only; docs/agent.md).
 
     Raises:
         OrepackError: unknown name, unusable checkpoint, or a mode the policy cannot play.
