@@ -37,7 +37,8 @@ def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     """``NAME@MODE[:key=value,...]`` -> (name, mode, options); options: ``search=N``,
     ``kind=rollout|value`` (the search kind), ``m=M`` (rollouts per candidate), ``h=H``
     (rollout horizon; default to the end), ``base=greedy-contact|lookahead-contact`` (the
-    rollouts' base policy), ``ckpt=PATH`` (an agent checkpoint instead of
+    rollouts' base policy), ``margin=X`` (rollout search leaves the network's choice only
+    for a mean-PD gain above X), ``ckpt=PATH`` (an agent checkpoint instead of
     the embedded one)."""
     name, _, rest = spec.partition("@")
     mode, _, opt = (rest or "op1s").partition(":")
@@ -62,6 +63,7 @@ def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: 
             rollouts=int(opts.get("m", 8)),
             horizon=int(opts["h"]) if "h" in opts else None,
             base=opts.get("base", "greedy-contact"),
+            margin=float(opts.get("margin", 0.0)),
         )
     else:
         pol = make_policy(name, library=library, mode=mode, bin=env_bin, instance=instance)

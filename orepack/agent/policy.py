@@ -5,12 +5,20 @@ decision-time search.
 (``orepack/models/agent-library1.json``) or ``checkpoint=PATH``. One set of weights plays
 OP-1s and OP-2s (the "next ore known" inputs are zero in OP-1s) on any bin size.
 
-``search=N`` (N > 0): expectimax over the network's top-N candidates. For each candidate c,
-``Q(c) = area(c) + E_next[max_p (area(p) + V(after(c, p)))]``: in OP-2s the next ore is the
-known one; in OP-1s a chance node averages over the pool's ores (an ore that fits nowhere
-contributes ``V(after(c))``, it would be set aside). The next ore's placements p are its top
-``leaf_k`` (4) by edges in contact, ``V`` is the value head (the density still to come,
-with the ore after that unknown). The candidate with the largest Q is played.
+``search=N`` (N > 0): decision-time search over the network's top-N candidates, of one of
+two kinds (``search_kind``):
+
+* ``"rollout"`` (the default): each candidate's after-state is played out to the end of the
+  episode by greedy-contact (:mod:`orepack.agent.rollouts`) on ``rollouts`` (8) sampled ore
+  futures, the same futures for every candidate (in OP-2s each starts with the known next
+  ore); the candidate with the best mean final PD is played (``margin``: only if it beats
+  the network's own choice by more than that). The futures are drawn from a generator
+  seeded by :meth:`AgentPolicy.reset`.
+* ``"value"``: expectimax, ``Q(c) = area(c) + E_next[max_p (area(p) + V(after(c, p)))]``:
+  in OP-2s the next ore is the known one; in OP-1s a chance node averages over the pool's
+  ores (an ore that fits nowhere contributes ``V(after(c))``, it would be set aside). The
+  next ore's placements p are its top ``leaf_k`` (4) by edges in contact, ``V`` is the
+  value head (the density still to come, with the ore after that unknown).
 """
 
 from __future__ import annotations
@@ -105,6 +113,7 @@ class AgentPolicy:
         rollouts: int = 8,
         horizon: int | None = None,
         base: str = "greedy-contact",
+        margin: float = 0.0,
     ):
         if mode not in ("op1s", "op2s"):
             raise OrepackError(f"mode must be op1s or op2s, not {mode!r}")
@@ -120,6 +129,7 @@ class AgentPolicy:
             raise OrepackError(f"horizon must be >= 1 (or None: to the end), not {horizon}")
         self.net, self.bank, self.mode, self.search, self.leaf_k = net, bank, mode, search, leaf_k
         self.search_kind, self.rollouts, self.horizon = search_kind, rollouts, horizon
+        self.margin = float(margin)
         self.name = name if not search else f"{name} (search {search}, {search_kind})"
         self.notes: list[str] = []
         if base not in BASES:
@@ -155,7 +165,9 @@ class AgentPolicy:
             if self.search and len(c) > 1 and self.search_kind == "rollout":
                 top = torch.topk(logits, min(self.search, len(c))).indices
                 q = self._rollout_values(c.after[top], int(nxt[0]))
-                best = int(top[int(torch.argmax(q))])
+                i = int(torch.argmax(q))
+                # leave the network's choice only for a gain larger than the margin
+                best = int(top[i] if q[i] - q[0] > self.margin else top[0])
                 extra["search_q"] = {
                     int(c.action[t]): float(v) for t, v in zip(top, q, strict=True)
                 }
@@ -210,6 +222,7 @@ def make_agent(
     rollouts: int = 8,
     horizon: int | None = None,
     base: str = "greedy-contact",
+    margin: float = 0.0,
 ) -> AgentPolicy:
     """The agent for a library/instance (its pool feeds the OP-1s chance terms).
 
@@ -231,6 +244,7 @@ def make_agent(
         rollouts=rollouts,
         horizon=horizon,
         base=base,
+        margin=margin,
     )
     tb = meta.get("env", {}).get("bin")
     if bin is not None and tb and list(bin) != list(tb):

@@ -8,7 +8,8 @@ ore that fits nowhere is set aside and the next one of the stream comes. All R r
 one batch, so each step is one batched decision of the base policy.
 
 The base policy is greedy-contact (most ore edges in contact with walls or placed ores, ties
-bottom-left), computed for all R bins at once. Common random numbers: candidate ``i`` and
+bottom-left), or lookahead-contact with the playout's own next ore (over the top 8
+placements by edges), computed for all R bins at once. Common random numbers: candidate ``i`` and
 candidate ``j`` are played on the same M streams, so the difference of their mean final PDs
 carries no stream noise beyond what the base policy's reaction to it adds.
 """
