@@ -12,12 +12,25 @@ adding a policy later does not replay the others.
     .venv/bin/python benchmarks/agent_table.py --episodes 100 \\
         --policies greedy-contact@op1s lookahead-contact@op2s expectimax-contact@op1s \\
                    agent@op1s agent@op2s
+
+``--suite NAME`` plays a predefined set of tables instead of ``--library/--instances/--bin``:
+``library1``, ``library2`` (E1-E3), ``generalization`` (E-1, E-2), ``esicup`` (the five
+ESICUP libraries, one row each) and ``bins`` (library 1 at 24x24 and at 30x50, bins the agent
+never trained on). ``--md FILE`` appends each table, with the command, to a Markdown file.
+
+``--results DIR`` (a folder written by ``orepack reproduce``, e.g. ``results``): a policy
+that is a column of ``orepack reproduce`` (greedy-*, the search baselines, ``agent@op1s`` /
+``agent@op2s`` with the embedded model), played at the instance's own bin with the full
+profile's episodes and seeds (``--episodes 100 --seed 10000``), is read from and written to
+that run's cell cache (``DIR/cache/full/cells``, the same keys), so the table and the
+``orepack reproduce`` tables share their episodes and neither plays them twice.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -28,9 +41,49 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from orepack.errors import OrepackError  # noqa: E402
 from orepack.evaluate import evaluate  # noqa: E402
 from orepack.ores import load_instances  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
+
+#: suite -> tables, each (title, bin or None, [(library, instance), ...])
+SUITE_NAMES = ("library1", "library2", "generalization", "esicup", "bins")
+
+
+def suite_tables(name: str) -> list[tuple[str, str | None, list[tuple[str, str]]]]:
+    """The tables of a suite: ``(title, bin "LxW" or None, [(library, instance), ...])``."""
+    insts = load_instances().values()
+
+    def of(pred) -> list[tuple[str, str]]:
+        return [(i.library, i.id) for i in insts if pred(i)]
+
+    lib1 = of(lambda i: i.library == "library1")
+    if name == "library1":
+        return [("library 1 (20x20)", None, lib1)]
+    if name == "library2":
+        return [
+            (
+                "library 2 (E1 40x60, E2 60x60, E3 80x60)",
+                None,
+                of(lambda i: i.library == "library2"),
+            )
+        ]
+    if name == "generalization":
+        return [
+            (
+                "generalization ores (E-1, E-2, 20x20)",
+                None,
+                of(lambda i: i.library == "generalization"),
+            )
+        ]
+    if name == "esicup":
+        return [("ESICUP libraries", None, of(lambda i: i.library.startswith("esicup_")))]
+    if name == "bins":
+        return [
+            ("library 1 at 24x24 (never trained on)", "24x24", lib1),
+            ("library 1 at 30x50 (never trained on)", "30x50", lib1),
+        ]
+    raise OrepackError(f"--suite {name!r}: use one of {', '.join(SUITE_NAMES)}")
 
 
 def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
@@ -61,11 +114,82 @@ def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: 
     return evaluate(pol, library, instance, bin_, mode, episodes, seed)
 
 
+class Shared:
+    """The cell cache of an ``orepack reproduce`` folder (full profile), for the specs that are
+    its columns (see the module doc)."""
+
+    def __init__(self, folder: str):
+        from orepack.experiments import METHODS, PROFILES, Harness
+
+        self.prof = PROFILES["full"]
+        self.h = Harness(self.prof, Path(folder), log=lambda m: None)
+        self.methods = {
+            f"{m.policy or m.key}@{m.mode}": m
+            for m in METHODS
+            if m.kind in ("heuristic", "search", "agent")
+        }
+
+    def cell(self, spec: str, inst: str, bin_: str | None, episodes: int, seed: int):
+        m = self.methods.get(spec)
+        if (
+            m is None
+            or bin_ is not None
+            or (episodes, seed) != (self.prof.episodes, self.prof.seed)
+        ):
+            return None
+        if self.h.episodes_for(m, inst) != episodes:
+            return None
+        return self.h.online_cell(m, "table1", inst)
+
+
+def paired_table(
+    res: dict, rows: list[tuple[str, str]], base: str, specs: list[str]
+) -> tuple[list[str], dict]:
+    """Markdown lines of one table (a row per instance, a mean row weighing instances
+    equally, decision ms) and its JSON form."""
+    head = ["instance", base] + [f"{p} (diff ± CI)" for p in specs]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    table = {}
+    means: dict[str, list[float]] = {s: [] for s in [base, *specs]}
+    diffs: dict[str, list[np.ndarray]] = {s: [] for s in specs}
+    for lib, inst in rows:
+        b = np.array(res[(base, lib, inst)]["pd"])
+        row = [inst, f"{b.mean():.4f}"]
+        means[base].append(b.mean())
+        for s in specs:
+            p = np.array(res[(s, lib, inst)]["pd"])
+            d = (p - b) * 100
+            ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
+            row.append(f"{p.mean():.4f} ({d.mean():+.2f} ± {ci:.2f})")
+            means[s].append(p.mean())
+            diffs[s].append(d)
+            table[f"{s}|{inst}"] = {"pd": p.mean(), "diff": d.mean(), "ci": ci, "n": len(d)}
+        lines.append("| " + " | ".join(row) + " |")
+    if len(rows) > 1:
+        row = ["mean", f"{np.mean(means[base]):.4f}"]
+        for s in specs:
+            # instances weigh equally: the CI of the mean of per-instance means
+            per = np.array([x.mean() for x in diffs[s]])
+            var = np.mean([x.var(ddof=1) / len(x) for x in diffs[s] if len(x) > 1]) / len(per)
+            row.append(f"{np.mean(means[s]):.4f} ({per.mean():+.2f} ± {1.96 * np.sqrt(var):.2f})")
+            table[f"{s}|mean"] = {"pd": np.mean(means[s]), "diff": per.mean()}
+        lines.append("| " + " | ".join(row) + " |")
+
+    def ms(s: str) -> str:
+        v = [res[(s, lib, i)].get("ms") for lib, i in rows]
+        v = [x for x in v if x is not None]
+        return f"{np.median(v):.2f}" if v else "–"
+
+    lines.append("| decision ms (median) | " + " | ".join(ms(s) for s in [base, *specs]) + " |")
+    return lines, table
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--library", default="library1")
     ap.add_argument("--instances", nargs="*", default=None, help="default: all of the library")
     ap.add_argument("--bin", default=None, help="LxW (default: each instance's)")
+    ap.add_argument("--suite", default=None, help=f"one of {', '.join(SUITE_NAMES)}")
     ap.add_argument("--episodes", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--baseline", default="greedy-contact@op1s")
@@ -79,11 +203,29 @@ def main(argv: list[str] | None = None) -> int:
         default=str(ROOT / "runs" / "agent_table" / "cache.json"),
         help="results are written here and read from every *.json beside it",
     )
+    ap.add_argument("--results", default=None, help="share the cells of this reproduce folder")
     ap.add_argument("--json", default=None, help="also write the table as JSON here")
+    ap.add_argument("--md", default=None, help="append the tables (Markdown) to this file")
     ap.add_argument("--no-table", action="store_true", help="only run (and cache) the episodes")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    insts = a.instances or [i.id for i in load_instances().values() if i.library == a.library]
+    try:
+        if a.suite:
+            groups = suite_tables(a.suite)
+        else:
+            known = load_instances()
+            insts = a.instances or [i.id for i in known.values() if i.library == a.library]
+            bad = [i for i in insts if i not in known]
+            if bad:
+                raise OrepackError(f"unknown instance {bad[0]!r}")
+            groups = [(f"{a.library}", a.bin, [(a.library, i) for i in insts])]
+        for sp in [a.baseline, *a.policies]:
+            if "@" in sp and parse_spec(sp)[1] not in ("op1s", "op2s"):
+                raise OrepackError(f"policy {sp!r}: the mode after @ is op1s or op2s")
+        shared = Shared(a.results) if a.results else None
+    except OrepackError as e:
+        print(f"agent_table: {e}", file=sys.stderr)
+        return 2
     cache_p = Path(a.cache)
     cache = {}
     for f in sorted(cache_p.parent.glob("*.json")) if cache_p.parent.exists() else []:
@@ -95,81 +237,76 @@ def main(argv: list[str] | None = None) -> int:
     specs = [a.baseline] + [p for p in a.policies if p != a.baseline]
     if a.no_table:  # run only what was asked (the baseline may be run by another process)
         specs = list(a.policies)
-    res: dict[tuple[str, str], dict] = {}
 
-    def cached(spec: str, inst: str) -> dict | None:
+    def cached(spec: str, lib: str, inst: str, bin_: str | None) -> dict | None:
         """The result for these episodes, or the first ``episodes`` of a longer cached run
         from the same seed (the same ore streams)."""
-        key = f"{spec}|{a.library}|{inst}|{a.bin}|{a.episodes}|{a.seed}"
+        key = f"{spec}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
         if key in cache:
             return cache[key]
         for k, v in cache.items():
-            sp, lib, ins, b, n, sd = k.rsplit("|", 5)
-            if (sp, lib, ins, b, sd) == (spec, a.library, inst, str(a.bin), str(a.seed)):
+            sp, lb, ins, b, n, sd = k.rsplit("|", 5)
+            if (sp, lb, ins, b, sd) == (spec, lib, inst, str(bin_), str(a.seed)):
                 if int(n) >= a.episodes:
                     return {**v, "pd": v["pd"][: a.episodes]}
         return None
 
-    for inst in insts:
-        for spec in specs:
-            key = f"{spec}|{a.library}|{inst}|{a.bin}|{a.episodes}|{a.seed}"
-            hit = cached(spec, inst)
-            if hit is not None:
-                cache[key] = hit
-            else:
-                t = time.time()
-                r = run_one(spec, a.library, inst, a.bin, a.episodes, a.seed)
-                cache[key] = mine[key] = {
-                    "pd": r["pd"],
-                    "ms": r["decision_ms_median"],
-                    "dangerous_rate": r["dangerous_rate"],
-                }
-                cache_p.parent.mkdir(parents=True, exist_ok=True)
-                cache_p.write_text(json.dumps(mine))
-                print(
-                    f"  {spec} {inst}: {np.mean(r['pd']):.4f} ({time.time() - t:.0f} s)",
-                    file=sys.stderr,
-                )
-            res[(spec, inst)] = cache[key]
-    if a.no_table:
-        return 0
-    base = a.baseline
-    head = ["instance", base] + [f"{p} (diff ± CI)" for p in specs[1:]]
-    print(
-        f"library {a.library}, bin {a.bin or 'instance default'}, {a.episodes} paired episodes "
-        f"(seeds {a.seed}-{a.seed + a.episodes - 1}); diff = policy - {base}, in PD points"
-    )
-    print("| " + " | ".join(head) + " |")
-    print("|" + "---|" * len(head))
-    table = {}
-    means = {s: [] for s in specs}
-    diffs = {s: [] for s in specs}
-    for inst in insts:
-        b = np.array(res[(base, inst)]["pd"])
-        row = [inst, f"{b.mean():.4f}"]
-        means[base].append(b.mean())
-        for s in specs[1:]:
-            p = np.array(res[(s, inst)]["pd"])
-            d = (p - b) * 100
-            ci = 1.96 * d.std(ddof=1) / np.sqrt(len(d)) if len(d) > 1 else 0.0
-            row.append(f"{p.mean():.4f} ({d.mean():+.2f} ± {ci:.2f})")
-            means[s].append(p.mean())
-            diffs[s].append(d)
-            table[f"{s}|{inst}"] = {"pd": p.mean(), "diff": d.mean(), "ci": ci}
-        print("| " + " | ".join(row) + " |")
-    row = ["mean", f"{np.mean(means[base]):.4f}"]
-    for s in specs[1:]:
-        d = np.concatenate(diffs[s])
-        # instances weigh equally: the CI of the mean of per-instance means
-        per = np.array([x.mean() for x in diffs[s]])
-        var = np.mean([x.var(ddof=1) / len(x) for x in diffs[s]]) / len(per) if len(d) > 1 else 0
-        row.append(f"{np.mean(means[s]):.4f} ({per.mean():+.2f} ± {1.96 * np.sqrt(var):.2f})")
-    print("| " + " | ".join(row) + " |")
-    ms = ["decision ms (median)", f"{np.median([res[(base, i)]['ms'] for i in insts]):.2f}"]
-    ms += [f"{np.median([res[(s, i)]['ms'] for i in insts]):.2f}" for s in specs[1:]]
-    print("| " + " | ".join(ms) + " |")
-    if a.json:
-        Path(a.json).write_text(json.dumps(table, indent=1))
+    md: list[str] = []
+    tables: dict[str, dict] = {}
+    if a.md:
+        cmd = "python benchmarks/agent_table.py " + " ".join(
+            shlex.quote(x) for x in (argv if argv is not None else sys.argv[1:])
+        )
+        md += ["", f"`{cmd}`", ""]
+    for title, bin_, rows in groups:
+        res: dict[tuple[str, str, str], dict] = {}
+        for lib, inst in rows:
+            for spec in specs:
+                key = f"{spec}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
+                t, c = time.time(), time.process_time()
+                cell = shared.cell(spec, inst, bin_, a.episodes, a.seed) if shared else None
+                if cell is not None:
+                    res[(spec, lib, inst)] = {"pd": cell["pd"]}
+                    continue
+                hit = cached(spec, lib, inst, bin_)
+                if hit is not None:
+                    cache[key] = hit
+                else:
+                    try:
+                        r = run_one(spec, lib, inst, bin_, a.episodes, a.seed)
+                    except OrepackError as e:
+                        print(f"agent_table: {spec} on {inst}: {e}", file=sys.stderr)
+                        return 2
+                    cache[key] = mine[key] = {
+                        "pd": r["pd"],
+                        "ms": r["decision_ms_median"],
+                        "dangerous_rate": r["dangerous_rate"],
+                    }
+                    cache_p.parent.mkdir(parents=True, exist_ok=True)
+                    cache_p.write_text(json.dumps(mine))
+                    print(
+                        f"  {spec} {inst} {bin_ or ''}: {np.mean(r['pd']):.4f} "
+                        f"({time.time() - t:.0f} s wall, {time.process_time() - c:.0f} s CPU)",
+                        file=sys.stderr,
+                    )
+                res[(spec, lib, inst)] = cache[key]
+        if a.no_table:
+            continue
+        head = (
+            f"{title}: bin {bin_ or 'instance default'}, {a.episodes} paired episodes "
+            f"(seeds {a.seed}-{a.seed + a.episodes - 1}); diff = policy - {a.baseline}, "
+            "in PD points"
+        )
+        lines, table = paired_table(res, rows, a.baseline, specs[1:])
+        print(head)
+        print("\n".join(lines))
+        md += [f"### {title}", "", head, "", *lines, ""]
+        tables.update({f"{bin_ or 'default'}|{k}": v for k, v in table.items()})
+    if a.json and not a.no_table:
+        Path(a.json).write_text(json.dumps(tables, indent=1, default=float))
+    if a.md and not a.no_table:
+        with open(a.md, "a") as f:
+            f.write("\n".join(md) + "\n")
     return 0
 
 

@@ -37,11 +37,20 @@ def test_t_quantiles_and_confidence_interval():
 
 
 @pytest.mark.parametrize(
-    "name,mode", [("bottom-left", "op1s"), ("random", "op1s"), ("lookahead", "op2s")]
+    "name,mode",
+    [
+        ("bottom-left", "op1s"),
+        ("random", "op1s"),
+        ("lookahead", "op2s"),
+        ("expectimax-contact", "op1s"),
+        ("agent", "op2s"),
+    ],
 )
 def test_batched_rollout_plays_the_same_episodes_as_evaluate(name, mode):
     ref = evaluate(name, "generalization", "E-1", mode=mode, episodes=2, seed=7)
-    pols = [make_policy(name, library="generalization", mode=mode) for _ in range(2)]
+    pols = [
+        make_policy(name, library="generalization", mode=mode, instance="E-1") for _ in range(2)
+    ]
     for i, p in enumerate(pols):
         p.reset(7 + i)
     run = play(policy_actor(pols), "generalization", "E-1", mode, 2, 7)
@@ -77,6 +86,7 @@ def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):
         assert (out / f"{t}.md").exists()
         for iid, row in data[t].items():
             assert set(row) >= {"toledo", "albano", "mwrl", "greedy-reward"}
+            assert set(row) >= {"lookahead-contact", "agent-op1s"}  # ours, every table
             assert all(0.0 <= v <= 1.0 for v in row.values())
             assert data[t + "_n"][iid]["mwrl"] == 2 and data[t + "_n"][iid]["toledo"] == 1
             assert set(data[t + "_std"][iid]) == set(row)
@@ -95,6 +105,14 @@ def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):
     assert "The paper's values beside ours" in t1 and "| S-5-1 | 0.712 |" in t1
     assert "Albano (sequence)" in t1  # the paper's protocol, beside the offline planners
     assert "no such table" in (out / "table4.md").read_text()
+    # the agent's column says which checkpoint played and where it is zero-shot
+    assert "agent (OP-1s; ours, learned): embedded model agent-library1" in t1
+    assert "zero-shot here" in (out / "table3.md").read_text()
+    assert "zero-shot" not in t1
+    assert set(data["paired"]["agent-op1s - greedy-reward"]) == set(
+        i for t in ex.PROFILES["tiny"].tables.values() for i in t
+    )
+    assert data["decision_ms"]["agent-op1s"] > 0 and data["decision_ms"]["lookahead-contact"] > 0
     for fig in (
         "fig6_learning_curves",
         "fig7_ablation",

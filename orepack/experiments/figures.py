@@ -79,7 +79,7 @@ def write_figures(results: dict, out: Path) -> list[Path]:
         yerr=[ov[k]["ci95"] for k in keys],
         capsize=3,
         color=[
-            {"planner": "tab:gray", "sequence": "tab:olive"}.get(
+            {"planner": "tab:gray", "sequence": "tab:olive", "agent": "tab:green"}.get(
                 next(m for m in METHODS if m.key == k).kind, "tab:blue"
             )
             for k in keys
@@ -89,7 +89,7 @@ def write_figures(results: dict, out: Path) -> list[Path]:
     ax.set_ylabel("average PD, tables 1–3")
     ax.set_title(
         "Fig. 8 — overall average packing density (grey: offline planners, olive: "
-        "knowing the sequence)" + tag
+        "knowing the sequence, green: the after-state agent)" + tag
     )
     plt.setp(ax.get_xticklabels(), rotation=35, ha="right", fontsize=8)
     fig.tight_layout()
@@ -151,6 +151,10 @@ def board_figure(
         "greedy-reward",
         "lookahead",
         "bottom-left",
+        "agent-op1s",
+        "expectimax-contact",
+        "agent-op2s",
+        "lookahead-contact",
     ),
 ) -> Path | None:
     """Fig. 11 (ours): the packed bins of several methods on one instance (the online methods
@@ -195,8 +199,10 @@ def board_figure(
                 r = by_id[oid].rotation(k)
                 board[x : x + r.shape[0], y : y + r.shape[1]][r > 0] = i + 1
         else:
-            if m.kind == "heuristic":
-                pol: Any = make_policy(key, library=lib, mode=m.mode, bin=inst.bin)
+            if m.kind in ("heuristic", "search", "agent"):
+                pol: Any = make_policy(
+                    m.policy or key, library=lib, mode=m.mode, bin=inst.bin, instance=instance
+                )
             elif m.kind == "learned":
                 name = checkpoint_name(m.algo or m.key, m.mode, TRAIN_LIBRARY[table])
                 pol = LearnedPolicy.load(models / f"{name}.json")

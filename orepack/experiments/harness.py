@@ -164,6 +164,24 @@ class Harness:
         path, note = default_checkpoint(algo, library, bin, m.mode)
         return LearnedPolicy.load(path), f"{path.stem}: {note}"
 
+    def shared_policy(
+        self, m: Method, library: str, iid: str, bin: tuple[int, int]
+    ) -> tuple[Any, dict, str | None]:
+        """A search baseline or the agent for ``iid`` (their pool is the instance's), what its
+        cells' cache keys add (the search settings, or the agent's checkpoint and hash) and
+        the note of the tables (the agent's training)."""
+        from ..policies import make_policy
+
+        pol = make_policy(m.policy or m.key, library=library, mode=m.mode, bin=bin, instance=iid)
+        if m.kind == "search":
+            return pol, {"settings": {"top_k": pol.top_k}}, None
+        from ..agent.policy import DEFAULT_AGENT
+
+        note = f"{DEFAULT_AGENT.stem}: trained on library1 20x20 (BC + DAgger, docs/agent.md)"
+        if self.instances[iid].library != "library1" or tuple(bin) != (20, 20):
+            note += ", zero-shot here"
+        return pol, {"checkpoint": DEFAULT_AGENT.name, "hash": _file_hash(DEFAULT_AGENT)}, note
+
     # ------------------------------------------------------------------ cells
     def episodes_for(self, m: Method, iid: str, episodes: int | None = None) -> int:
         """Episodes ``m`` plays on ``iid`` (its cap, if any; 0: not run)."""
@@ -197,6 +215,15 @@ class Harness:
                 return summarize(play_policies(make, lib, iid, m.mode, p.episodes, p.seed))
 
             return self._cached(base, compute)
+        if m.kind in ("search", "agent"):
+            pol, key, note = self.shared_policy(m, lib, iid, inst.bin)
+
+            def compute_shared() -> dict:
+                # stateless (reset does nothing): one object plays every episode of the cell
+                return summarize(play_policies(lambda: pol, lib, iid, m.mode, p.episodes, p.seed))
+
+            cell = self._cached({**base, **key}, compute_shared)
+            return {**cell, "note": note} if note else cell
         if m.kind == "sequence":
             from ..policies import make_policy
 
@@ -279,8 +306,8 @@ class Harness:
 
         inst = self.instances[iid]
         tlib = "library2" if inst.library == "library2" else "library1"
-        if m.kind in ("heuristic", "sequence"):
-            pol: Any = m.key
+        if m.kind in ("heuristic", "sequence", "search", "agent"):
+            pol: Any = m.policy or m.key
         elif m.kind == "learned":
             pol = self.learned_policy(m, tlib)
         elif m.kind == "default":

@@ -120,6 +120,8 @@ PROFILES: dict[str, Profile] = {
             "mwrl",
             "mwrl-default",
             "greedy-reward",
+            "lookahead-contact",
+            "agent-op1s",
             "bottom-left",
         ),
         ablations=("full", "no-both"),
@@ -139,7 +141,9 @@ class Method:
     kind: str
     """'planner' (offline, full information: chooses the ores), 'sequence' (the paper's protocol
     for its exact methods: knows the episode's sequence, packs it in arrival order with a
-    rolling horizon), 'heuristic', 'learned' (trained here) or 'default' (embedded checkpoint)"""
+    rolling horizon), 'heuristic', 'search' (the search baselines over after-states, no
+    training), 'learned' (trained here), 'default' (embedded checkpoint of the paper's
+    methods) or 'agent' (the embedded after-state agent, ours: docs/agent.md)"""
     mode: str = "op1s"
     """the mode it plays"""
     algo: str | None = None
@@ -148,6 +152,9 @@ class Method:
     """network overrides (ablations)"""
     in_paper: bool = False
     """a column of the paper's tables"""
+    policy: str | None = None
+    """the ``make_policy`` name it plays, when not ``key`` (the agent: one policy, two
+    columns, one per mode)"""
 
 
 METHODS: list[Method] = [
@@ -164,9 +171,13 @@ METHODS: list[Method] = [
     Method("mwrl-default", "MWRL default", "default"),
     Method("ppo-default", "PPO default (OP-2s)", "default", "op2s"),
     Method("ppo-op1s-default", "PPO default (OP-1s)", "default", "op1s"),
+    Method("agent-op1s", "agent (OP-1s; ours, learned)", "agent", "op1s", policy="agent"),
+    Method("agent-op2s", "agent (OP-2s; ours, learned)", "agent", "op2s", policy="agent"),
     Method("greedy-reward", "greedy-reward", "heuristic"),
     Method("greedy-contact", "greedy-contact", "heuristic"),
     Method("lookahead", "lookahead (OP-2s)", "heuristic", "op2s"),
+    Method("lookahead-contact", "lookahead-contact (OP-2s)", "search", "op2s"),
+    Method("expectimax-contact", "expectimax-contact (OP-1s)", "search", "op1s"),
     Method("bottom-left", "bottom-left", "heuristic"),
     Method("random", "random", "heuristic"),
 ]
@@ -206,4 +217,14 @@ PAIRS = [
     ("mwrl-default", "greedy-reward"),
     ("ppo-default", "lookahead"),
     ("ppo-op1s-default", "mwrl-default"),
+    ("lookahead-contact", "greedy-contact"),
+    ("expectimax-contact", "greedy-contact"),
+    ("agent-op1s", "greedy-contact"),
+    ("agent-op2s", "greedy-contact"),
+    ("agent-op1s", "greedy-reward"),
+    ("agent-op2s", "greedy-reward"),
+    ("agent-op1s", "expectimax-contact"),
+    ("agent-op2s", "lookahead-contact"),
+    ("agent-op1s", "mwrl-default"),
+    ("agent-op2s", "ppo-default"),
 ]
