@@ -180,7 +180,9 @@ def paired_table(
         v = [x for x in v if x is not None]
         return f"{np.median(v):.2f}" if v else "–"
 
-    lines.append("| decision ms (median) | " + " | ".join(ms(s) for s in [base, *specs]) + " |")
+    times = [ms(s) for s in [base, *specs]]
+    if any(t != "–" for t in times):  # cells shared with reproduce have no decision times
+        lines.append("| decision ms (median) | " + " | ".join(times) + " |")
     return lines, table
 
 
