@@ -309,6 +309,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="the quick profile: the same tables and figures, smoke-test numbers",
     )
     sp.add_argument("--out", default="results", help="output folder")
+    sp.add_argument(
+        "--cached-only",
+        action="store_true",
+        help="compute nothing: the tables and figures from the cells cached so far (the "
+        "missing ones are listed in the tables); earlier decision times are kept, new "
+        "methods' measured",
+    )
     _add_ray(sp)
 
     sp = add(

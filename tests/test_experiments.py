@@ -139,6 +139,28 @@ def test_second_run_reuses_models_and_cells_through_the_cli(tiny_run, monkeypatc
     assert "training " not in capsys.readouterr().err
 
 
+def test_cached_only_computes_nothing_and_lists_the_missing_cells(tiny_run, tmp_path):
+    from dataclasses import replace
+
+    from orepack.experiments.tables import write_tables
+
+    out, _, _ = tiny_run
+    tiny = ex.PROFILES["tiny"]
+    prof = replace(tiny, tables={**tiny.tables, "table1": ["S-5-1", "S-5-2"]})
+    before = sorted((out / "cache").rglob("*.json"))
+    res = ex.Harness(prof, out, log=lambda m: None, cached_only=True).run()
+    assert sorted((out / "cache").rglob("*.json")) == before  # nothing computed
+    assert res["table1"]["S-5-2"] == {} and res["table1"]["S-5-1"]
+    assert "S-5-2" in res["missing"]["agent-op1s"] and "S-5-2" in res["missing"]["toledo"]
+    assert res["ablation"] == {}  # a variant is whole or left out
+    # decision times: kept from the folder's results.json (all its methods have one)
+    assert res["decision_ms"] == json.loads((out / "results.json").read_text())["decision_ms"]
+    write_tables(res, tmp_path)
+    t1 = (tmp_path / "table1.md").read_text()
+    assert "agent (OP-1s; ours, learned): not computed yet on S-5-2" in t1
+    assert "(1 of 2)" in t1  # an average over fewer instances says so
+
+
 def test_cli_refuses_bad_profile_and_bad_out(tmp_path, monkeypatch, capsys):
     monkeypatch.setenv("OREPACK_REPRO_PROFILE", "bogus")
     assert main(["reproduce", "--out", str(tmp_path)]) == 2

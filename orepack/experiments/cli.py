@@ -33,6 +33,7 @@ def reproduce(
     log: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
     ray: str | None = None,
+    cached_only: bool = False,
 ) -> dict:
     """Run every experiment of a profile and write ``results.json``, the tables and figures.
 
@@ -44,6 +45,10 @@ def reproduce(
         ray: compute the missing cells and learners as Ray tasks first
             (orepack/experiments/distributed.py): ``local`` (a Ray instance for this call),
             ``auto`` or ``ray://host:port``. The results are those of the local run.
+        cached_only: compute no cell and train no learner: the tables hold the cells cached
+            so far (the missing ones are listed in them and in ``results["missing"]``);
+            the decision times of ``OUT/results.json`` are kept, the methods without one
+            are measured.
 
     Returns:
         The results dictionary (also written to ``OUT/results.json``).
@@ -52,14 +57,14 @@ def reproduce(
     outp = Path(out)
     outp.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    if ray is not None:
+    if ray is not None and not cached_only:
         from ..distributed import ray_session
         from .distributed import prefill
 
         with ray_session(None if ray in ("", "local") else ray):
             prefill(prof, outp, log)
     # torch threads: set once by ``orepack`` (cli.py)
-    results = Harness(prof, outp, log, progress).run()
+    results = Harness(prof, outp, log, progress, cached_only=cached_only).run()
     (outp / "results.json").write_text(json.dumps(_jsonable(results), indent=1) + "\n")
     write_tables(results, outp)
     write_figures(results, outp)
@@ -68,6 +73,7 @@ def reproduce(
         "command": "orepack reproduce"
         + (" --quick" if prof.name == "quick" else "")
         + ("" if ray is None else " --ray" + (f" {ray}" if ray not in ("", "local") else ""))
+        + (" --cached-only" if cached_only else "")
         + f" --out {out}",
         "profile": prof.name,
         "wall_time_s": round(time.perf_counter() - t0, 1),
@@ -142,6 +148,9 @@ def cli_reproduce(args: argparse.Namespace) -> int:
         raise OrepackError(f"--out {out} exists and is not a folder")
     ray = getattr(args, "ray", None)
     ray = None if ray is None else (ray or "local")
+    cached_only = bool(getattr(args, "cached_only", False))
+    if cached_only and ray is not None:
+        raise OrepackError("--cached-only computes nothing: it does not go with --ray")
     if sys.stderr.isatty():  # a live display for people: cells done of all, elapsed, ETA
         from rich.progress import (
             BarColumn,
@@ -168,10 +177,13 @@ def cli_reproduce(args: argparse.Namespace) -> int:
                 log=lambda m: bar.console.print(m, markup=False, highlight=False),
                 progress=lambda i, n: bar.update(task, completed=i, total=n),
                 ray=ray,
+                cached_only=cached_only,
             )
     else:  # a log: each line says how far the run is
         state = _LogProgress()
-        res = reproduce(name, out, log=state.log, progress=state.update, ray=ray)
+        res = reproduce(
+            name, out, log=state.log, progress=state.update, ray=ray, cached_only=cached_only
+        )
     print(
         f"wrote {out}/results.json, tables and figures ({name} profile, "
         f"{res['run']['wall_time_s']:.0f} s)"

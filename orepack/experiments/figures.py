@@ -54,7 +54,7 @@ def write_figures(results: dict, out: Path) -> list[Path]:
     fig.tight_layout()
     written.append(_save(fig, out / "fig6_learning_curves.png", plt))
     # Fig. 7: ablation
-    ab = results["ablation_cells"]
+    ab = results["ablation_cells"] or {"(not cached)": {"mean": 0.0, "ci95": 0.0}}
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.bar(
         list(ab),

@@ -32,7 +32,12 @@ from .profiles import (
 from .rollouts import play_network, play_policies
 from .statistics import ci95, plan_cell, summarize
 
-__all__ = ["Harness", "checkpoint_name"]
+__all__ = ["Harness", "checkpoint_name", "Missing"]
+
+
+class Missing(Exception):
+    """A cell (or learner) that is not cached, in a run that computes nothing
+    (``cached_only``)."""
 
 
 def checkpoint_name(algo: str, mode: str, library: str, net: dict | None = None) -> str:
@@ -51,8 +56,11 @@ class Harness:
         out: Path,
         log: Callable[[str], None] | None = None,
         progress: Callable[[int, int], None] | None = None,
+        cached_only: bool = False,
     ):
         self.p = profile
+        self.cached_only = cached_only  # build the tables from cached cells, compute none
+        self.missing: dict[str, list[str]] = {}  # method -> instances not cached (cached_only)
         self.progress = progress  # (cells done, cells in all) after each cell
         self._done = self._total = 0
         self.out = Path(out)
@@ -69,6 +77,8 @@ class Harness:
     # ------------------------------------------------------------------ cache
     def _cached(self, key: dict, compute: Callable[[], dict]) -> dict:
         value = self.read_cell(key)
+        if value is None and self.cached_only:
+            raise Missing(key.get("method", key.get("what", "cell")))
         if value is None:
             value = compute()
             self.write_cell(key, value)
@@ -128,6 +138,8 @@ class Harness:
         """The learner trained here (cached): ``OUT/models/PROFILE/NAME.json``."""
         name = checkpoint_name(algo, mode, library, net)
         path = self.models / f"{name}.json"
+        if not path.exists() and self.cached_only:
+            raise Missing(name)
         if not path.exists():
             self.log(f"training {name} for {self.p.train_steps[library]} steps (seed 0) ...")
             t0 = time.perf_counter()
@@ -358,11 +370,15 @@ class Harness:
                 cells[iid] = {}
                 for m in self.methods:
                     t0 = time.perf_counter()
-                    cell = (
-                        self.planner_cell(m, iid)
-                        if m.kind == "planner"
-                        else self.online_cell(m, table, iid)
-                    )
+                    try:
+                        cell = (
+                            self.planner_cell(m, iid)
+                            if m.kind == "planner"
+                            else self.online_cell(m, table, iid)
+                        )
+                    except Missing:
+                        self.missing.setdefault(m.key, []).append(iid)
+                        cell = None
                     self._tick()
                     if cell is None:
                         continue
@@ -384,9 +400,17 @@ class Harness:
         # dangerous actions (Fig. 9) and the overall average (Fig. 8), over tables 1-3
         results["dangerous"], results["overall"] = self.aggregate(results)
         results["decision_ms"], results["decision_ms_large"] = {}, {}
+        earlier = self.earlier_times() if self.cached_only else ({}, {})
         for m in self.methods:
-            small = self.decision_ms(m, p.timing_instances[0])
-            large = self.decision_ms(m, p.timing_instances[1])
+            try:
+                small = earlier[0].get(m.key)
+                if small is None:
+                    small = self.decision_ms(m, p.timing_instances[0])
+                large = earlier[1].get(m.key)
+                if large is None:
+                    large = self.decision_ms(m, p.timing_instances[1])
+            except Missing:  # cached_only: a learner that was never trained
+                small = large = None
             self._tick()
             if m.kind == "planner":
                 # a planner decides a whole instance at once: its time per instance
@@ -400,8 +424,20 @@ class Harness:
         results["training"] = self.train_log_unique()
         results["unavailable"] = self.unavailable
         results["skipped"] = self.skipped
+        results["missing"] = self.missing
         results["wall_time_s"] = round(time.perf_counter() - t_start, 1)
         return results
+
+    def earlier_times(self) -> tuple[dict, dict]:
+        """The decision times of ``OUT/results.json`` (a ``cached_only`` run keeps them and
+        measures only the methods that have none)."""
+        try:
+            old = json.loads((self.out / "results.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            return {}, {}
+        if old.get("profile", {}).get("name") != self.p.name:
+            return {}, {}
+        return old.get("decision_ms", {}), old.get("decision_ms_large", {})
 
     def ablation(self) -> tuple[dict, dict]:
         mw = next(m for m in METHODS if m.key == "mwrl")
@@ -410,25 +446,11 @@ class Harness:
         for variant, net in ABLATIONS.items():
             if self.p.ablations is not None and variant not in self.p.ablations:
                 continue
-            pol = self.learned_policy(mw, "library1", net or None)
-            per = {}
-            for iid in iids:
-                key = {
-                    "what": "online",
-                    "method": f"mwrl-{variant}",
-                    "instance": iid,
-                    "episodes": self.p.episodes,
-                    "seed": self.p.seed,
-                    "mode": "op1s",
-                    "hash": _file_hash(pol.ckpt.path),
-                }
-                per[iid] = self._cached(
-                    key,
-                    lambda iid=iid, pol=pol: summarize(
-                        play_network(pol, "library1", iid, "op1s", self.p.episodes, self.p.seed)
-                    ),
-                )
-                self._tick()
+            try:
+                per = self._ablation_cells(mw, variant, net, iids)
+            except Missing:  # cached_only: a variant is shown whole or not at all
+                self.missing.setdefault(f"mwrl-{variant}", []).extend(iids)
+                continue
             means = [c["mean"] for c in per.values()]
             # the CI of an average of independent cell means: sqrt(sum ci_i^2) / n
             ci = math.sqrt(sum(c["ci95"] ** 2 for c in per.values())) / len(per)
@@ -442,6 +464,31 @@ class Harness:
             }
             self.log(f"ablation {variant:>12}: {values[variant]:.4f} ± {ci:.4f}")
         return values, cells
+
+    def _ablation_cells(
+        self, mw: Method, variant: str, net: dict, iids: list[str]
+    ) -> dict[str, dict]:
+        """The cells of one ablation variant on table 1's instances."""
+        pol = self.learned_policy(mw, "library1", net or None)
+        per = {}
+        for iid in iids:
+            key = {
+                "what": "online",
+                "method": f"mwrl-{variant}",
+                "instance": iid,
+                "episodes": self.p.episodes,
+                "seed": self.p.seed,
+                "mode": "op1s",
+                "hash": _file_hash(pol.ckpt.path),
+            }
+            per[iid] = self._cached(
+                key,
+                lambda iid=iid, pol=pol: summarize(
+                    play_network(pol, "library1", iid, "op1s", self.p.episodes, self.p.seed)
+                ),
+            )
+            self._tick()
+        return per
 
     def aggregate(self, results: dict) -> tuple[dict, dict]:
         dangerous, overall = {}, {}

@@ -192,8 +192,16 @@ def write_tables(results: dict, out: Path) -> list[Path]:
                 )
                 + " |"
             )
-        means = {k: np.mean([row[k]["mean"] for row in cells.values() if k in row]) for k in keys}
-        lines.append("| *average* | " + " | ".join(f"{means[k]:.3f}" for k in keys) + " |")
+        means = {k: [row[k]["mean"] for row in cells.values() if k in row] for k in keys}
+        lines.append(
+            "| *average* | "
+            + " | ".join(
+                f"{np.mean(means[k]):.3f}"
+                + ("" if len(means[k]) == len(cells) else f" ({len(means[k])} of {len(cells)})")
+                for k in keys
+            )
+            + " |"
+        )
         lines.append("")
         lines.append(
             "Columns of the paper: "
@@ -220,6 +228,13 @@ def write_tables(results: dict, out: Path) -> list[Path]:
                 )
         for k, why in results.get("unavailable", {}).items():
             lines.append(f"- {labels[k]}: not available ({why}).")
+        for k, iids in results.get("missing", {}).items():
+            here = [i for i in iids if i in cells]
+            if here and k in labels:
+                lines.append(
+                    f"- {labels[k]}: not computed yet on {', '.join(here)} (this run was "
+                    "`--cached-only`: tables from the cells cached so far; `–`)."
+                )
         lines += paper_beside(t, cells, p["episodes"])
         lines.append(paper)
         path = out / f"{t}.md"
@@ -227,13 +242,16 @@ def write_tables(results: dict, out: Path) -> list[Path]:
         written.append(path)
     # ablation
     ab = results["ablation_cells"]
+    iids = list(next(iter(ab.values()))["per_instance"]) if ab else []
     lines = [
         "# Fig. 7 — ablation (MWRL, OP-1s, library 1, same training budget)",
         smoke,
         "Mean PD over table 1's instances (each the mean of the seeded episodes) ± 95% CI.\n",
-        "| variant | mean PD | " + " | ".join(next(iter(ab.values()))["per_instance"]) + " |",
-        "|---|---|" + "---|" * len(next(iter(ab.values()))["per_instance"]),
+        "| variant | mean PD | " + " | ".join(iids) + " |",
+        "|---|---|" + "---|" * len(iids),
     ]
+    if not ab:
+        lines.append("\nNo variant has all its cells cached (a `--cached-only` run).")
     for v, c in ab.items():
         lines.append(
             f"| {v} | {c['mean']:.3f} ± {c['ci95']:.3f} | "
