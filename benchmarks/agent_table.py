@@ -24,6 +24,8 @@ that is a column of ``orepack reproduce`` (greedy-*, the search baselines, ``age
 profile's episodes and seeds (``--episodes 100 --seed 10000``), is read from and written to
 that run's cell cache (``DIR/cache/full/cells``, the same keys), so the table and the
 ``orepack reproduce`` tables share their episodes and neither plays them twice.
+``--cached-only`` plays nothing: the tables hold the rows whose every policy is cached (from
+either cache); the others are listed under the table.
 """
 
 from __future__ import annotations
@@ -118,11 +120,11 @@ class Shared:
     """The cell cache of an ``orepack reproduce`` folder (full profile), for the specs that are
     its columns (see the module doc)."""
 
-    def __init__(self, folder: str):
+    def __init__(self, folder: str, cached_only: bool = False):
         from orepack.experiments import METHODS, PROFILES, Harness
 
         self.prof = PROFILES["full"]
-        self.h = Harness(self.prof, Path(folder), log=lambda m: None)
+        self.h = Harness(self.prof, Path(folder), log=lambda m: None, cached_only=cached_only)
         self.methods = {
             f"{m.policy or m.key}@{m.mode}": m
             for m in METHODS
@@ -139,7 +141,12 @@ class Shared:
             return None
         if self.h.episodes_for(m, inst) != episodes:
             return None
-        return self.h.online_cell(m, "table1", inst)
+        from orepack.experiments.harness import Missing
+
+        try:
+            return self.h.online_cell(m, "table1", inst)
+        except Missing:
+            return None
 
 
 def paired_table(
@@ -209,6 +216,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="also write the table as JSON here")
     ap.add_argument("--md", default=None, help="append the tables (Markdown) to this file")
     ap.add_argument("--no-table", action="store_true", help="only run (and cache) the episodes")
+    ap.add_argument(
+        "--cached-only",
+        action="store_true",
+        help="play nothing: a row with a policy not cached yet is left out (and listed)",
+    )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
@@ -224,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
         for sp in [a.baseline, *a.policies]:
             if "@" in sp and parse_spec(sp)[1] not in ("op1s", "op2s"):
                 raise OrepackError(f"policy {sp!r}: the mode after @ is op1s or op2s")
-        shared = Shared(a.results) if a.results else None
+        shared = Shared(a.results, a.cached_only) if a.results else None
     except OrepackError as e:
         print(f"agent_table: {e}", file=sys.stderr)
         return 2
@@ -262,7 +274,8 @@ def main(argv: list[str] | None = None) -> int:
         md += ["", f"`{cmd}`", ""]
     for title, bin_, rows in groups:
         res: dict[tuple[str, str, str], dict] = {}
-        for lib, inst in rows:
+        left_out: list[str] = []
+        for lib, inst in list(rows):
             for spec in specs:
                 key = f"{spec}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
                 t, c = time.time(), time.process_time()
@@ -273,6 +286,9 @@ def main(argv: list[str] | None = None) -> int:
                 hit = cached(spec, lib, inst, bin_)
                 if hit is not None:
                     cache[key] = hit
+                elif a.cached_only:
+                    left_out.append(inst)
+                    break
                 else:
                     try:
                         r = run_one(spec, lib, inst, bin_, a.episodes, a.seed)
@@ -292,7 +308,11 @@ def main(argv: list[str] | None = None) -> int:
                         file=sys.stderr,
                     )
                 res[(spec, lib, inst)] = cache[key]
+        rows = [(lib, i) for lib, i in rows if i not in left_out]
         if a.no_table:
+            continue
+        if not rows:
+            md += [f"### {title}", "", f"Not played yet: {', '.join(left_out)}.", ""]
             continue
         head = (
             f"{title}: bin {bin_ or 'instance default'}, {a.episodes} paired episodes "
@@ -302,6 +322,9 @@ def main(argv: list[str] | None = None) -> int:
         lines, table = paired_table(res, rows, a.baseline, specs[1:])
         print(head)
         print("\n".join(lines))
+        if left_out:
+            lines.append("")
+            lines.append(f"Not played yet (left out): {', '.join(left_out)}.")
         md += [f"### {title}", "", head, "", *lines, ""]
         tables.update({f"{bin_ or 'default'}|{k}": v for k, v in table.items()})
     if a.json and not a.no_table:
