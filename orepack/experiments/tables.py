@@ -299,6 +299,9 @@ def write_tables(results: dict, out: Path) -> list[Path]:
             if m.key in row
         ]
         ov = f"{o['mean']:.3f}" + (" (cells of 1 run: no CI)" if 1 in ns else f" ± {o['ci95']:.3f}")
+        n_all = max(v["instances"] for v in results["overall"].values())
+        if o.get("instances", n_all) < n_all:  # not comparable with the full averages
+            ov += f" (over {o['instances']} of {n_all} instances)"
         lines.append(
             f"| {labels[m.key]} | {ov} | "
             f"{'–' if po is None else f'{po[0]:.3f} ({po[1]} cells)'} | "
