@@ -1,6 +1,11 @@
 """The cached harness of one ``reproduce`` run: resolves the methods, trains (or reuses) the
 learners, computes every cell once (cached by its key under ``OUT/cache/PROFILE/cells/``) and
-assembles ``results.json``."""
+assembles ``results.json``.
+
+Why this file is long: one class holds the run's whole cell logic (every kind of column, the
+planners, the ablation, decision times, the paired differences and the ``cached_only``
+mode), which share its cache, policies and bookkeeping; splitting it would pass that state
+around instead."""
 
 from __future__ import annotations
 
