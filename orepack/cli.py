@@ -64,6 +64,8 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def _cmd_train(a: argparse.Namespace) -> int:
+    if a.finetune and a.algo != "agent":
+        raise OrepackError("--finetune is for --algo agent only")
     if a.algo == "agent":
         from .agent.train import cli_train_agent
 
@@ -246,7 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--search",
         type=int,
         default=0,
-        help="agent only: decision-time expectimax over the top N candidates (0: none)",
+        help="agent only: decision-time rollout search over its top N candidates, each "
+        "played out by greedy-contact on 8 sampled ore futures shared by all (0: none; "
+        "docs/agent.md)",
     )
     _add_ray(sp)
 
@@ -282,6 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--out", required=True, help="run folder (created)")
     sp.add_argument("--init", default=None, help="start from this checkpoint (fine-tuning)")
+    sp.add_argument(
+        "--finetune",
+        action="store_true",
+        help="agent only: PPO fine-tune on PD of --init (default: the embedded agent) for "
+        "--steps env steps instead of cloning (docs/agent.md)",
+    )
     sp.add_argument(
         "--no-eval",
         dest="eval",

@@ -1,0 +1,257 @@
+"""Rollout search for the agent: each candidate after-state is played out on sampled ore
+futures by a cheap batched base policy, the same futures for every candidate.
+
+:class:`Rollouts` is a small batched copy of the episode rules of :mod:`orepack.vector`
+(``PackEngine``) that starts from given after-states and draws its ores from given streams
+instead of generators: after a placement, the episode ends when no ore of the pool fits; an
+ore that fits nowhere is set aside and the next one of the stream comes. All R rollouts are
+one batch, so each step is one batched decision of the base policy.
+
+The base policy is greedy-contact (most ore edges in contact with walls or placed ores, ties
+bottom-left), or lookahead-contact with the playout's own next ore (over the top 8
+placements by edges), computed for all R bins at once. Common random numbers: candidate ``i`` and
+candidate ``j`` are played on the same M streams, so the difference of their mean final PDs
+carries no stream noise beyond what the base policy's reaction to it adds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ..nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
+from .features import OreBank, bl_key, correlate
+
+__all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
+
+
+_CROSS = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
+
+
+def correlate_by_ore(planes: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor):
+    """``(C, P, L+s-1, W+s-1)`` planes, each correlated with the 4 rotations of its own ore:
+    ``ore (C,)`` indexes ``kernels (N, 4, s, s)`` -> ``(C, P, 4, L, W)``. One shared
+    convolution per distinct ore (faster on CPU than a grouped one per candidate); through
+    FFTs for kernels of 8x8 and more (:func:`orepack.agent.features.correlate`)."""
+    C, P, Hp, Wp = planes.shape
+    s = kernels.shape[-1]
+    L, W = Hp - s + 1, Wp - s + 1
+    out = torch.empty(C, P, 4, L, W)
+    for u in torch.unique(ore).tolist():
+        sel = (ore == u).nonzero()[:, 0]
+        x = planes[sel].reshape(len(sel) * P, 1, Hp, Wp)
+        out[sel] = correlate(x, kernels[u].float(), L, W).reshape(len(sel), P, 4, L, W)
+    return out
+
+
+def contact_keys(
+    bins: torch.Tensor,
+    ore: torch.Tensor,
+    kernels: torch.Tensor,
+    landing: torch.Tensor,
+    mask: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Edges in contact ``(B, 4W)`` of every landing-row placement of each bin's ore, and
+    greedy-contact's sort key (edges, then bottom-left; -1 where masked).
+
+    The edges in contact of a feasible placement are the sum, over the ore's cells, of each
+    cell's occupied (or wall) 4-neighbours, so one correlation of the bin's neighbour-count
+    map with the ore's rotations gives them at every position.
+
+    Args:
+        bins: ``(B, L, W)``; ore ``(B,)``: each bin's ore, an index of ``kernels (N, 4, s,
+            s)``; landing ``(B, 4, W)``; mask ``(B, 4W)``.
+    """
+    s = kernels.shape[-1]
+    occn = F.conv2d(F.pad(bins.float()[:, None], (1, 1, 1, 1), value=1.0), _CROSS)
+    contact = correlate_by_ore(F.pad(occn, (0, s - 1, 0, s - 1)), ore, kernels)[:, 0]
+    return keys_from_contact(contact, landing, mask)
+
+
+def keys_from_contact(
+    contact: torch.Tensor, landing: torch.Tensor, mask: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`contact_keys` from the contact maps ``(B, 4, L, W)`` (the neighbour-count map
+    correlated with the ore's rotations)."""
+    B, _, L, W = contact.shape
+    x = landing.clamp(min=0)
+    edges = contact.gather(2, x[:, :, None, :]).squeeze(2).round().reshape(B, 4 * W).double()
+    k = torch.arange(4).repeat_interleave(W)[None].expand(B, 4 * W)
+    y = torch.arange(W).repeat(4)[None].expand(B, 4 * W)
+    key = edges * (4 * W * L + 1) + bl_key(k, x.reshape(B, 4 * W), y, W).double()
+    return edges, torch.where(mask, key, torch.full_like(key, -1.0))
+
+
+def greedy_contact_actions(
+    bins: torch.Tensor,
+    ore: torch.Tensor,
+    kernels: torch.Tensor,
+    landing: torch.Tensor,
+    mask: torch.Tensor,
+) -> torch.Tensor:
+    """greedy-contact's action for each of B bins: the most edges in contact, ties
+    bottom-left (the order of :class:`orepack.policies.heuristics.GreedyContact`); the
+    arguments as :func:`contact_keys` (at least one feasible action per bin)."""
+    return contact_keys(bins, ore, kernels, landing, mask)[1].argmax(dim=1)
+
+
+def next_best_edges(
+    after: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor, unique: torch.Tensor
+) -> torch.Tensor:
+    """Best edges in contact ``(C,)`` of each after-state's own next ore (``ore (C,)``
+    indexes ``kernels (N, 4, s, s)``; ``unique (C, 4)``: its distinct rotations, all False
+    for none) over its landing-row placements, 0 where it fits nowhere."""
+    C, L, W = after.shape
+    s = kernels.shape[-1]
+    a = after.float()[:, None]
+    occn = F.conv2d(F.pad(a, (1, 1, 1, 1), value=1.0), _CROSS)
+    planes = torch.cat(
+        [F.pad(a, (0, s - 1, 0, s - 1), value=1.0), F.pad(occn, (0, s - 1, 0, s - 1))], dim=1
+    )
+    out = correlate_by_ore(planes, ore, kernels)
+    rows = torch.arange(L).view(L, 1)
+    land = torch.where(out[:, 0] < 0.5, rows, -1).amax(dim=-2)  # (C, 4, W)
+    ok = (land >= 0) & unique[:, :, None]
+    e = out[:, 1].gather(2, land.clamp(min=0)[:, :, None, :]).squeeze(2)
+    e = torch.where(ok, e, torch.full_like(e, -1.0)).amax(dim=2).amax(dim=1)
+    return e.clamp(min=0).round()
+
+
+def lookahead_contact_actions(
+    bins: torch.Tensor,
+    ore: torch.Tensor,
+    kernels: torch.Tensor,
+    landing: torch.Tensor,
+    mask: torch.Tensor,
+    nxt: torch.Tensor,
+    next_unique: torch.Tensor,
+    top_k: int = 8,
+) -> torch.Tensor:
+    """lookahead-contact's action for each of B bins over its top-K placements by edges:
+    edges now + the best edges of the bin's next ore (``nxt (B,)``, an index of
+    ``kernels``) on the after-state, ties bottom-left. ``next_unique (B, 4)`` all False for a
+    bin: no next ore (the term is 0)."""
+    B, L, W = bins.shape
+    edges, key = contact_keys(bins, ore, kernels, landing, mask)
+    K = min(top_k, 4 * W)
+    top = key.topk(K, dim=1).indices  # (B, K)
+    bi, kk = (key.gather(1, top) >= 0).nonzero(as_tuple=True)
+    a = top[bi, kk]
+    k, y = a // W, a % W
+    x = landing[bi, k, y]
+    after = place_batched(bins[bi].float(), kernels[ore[bi]], k, x, y)
+    nb = next_best_edges(after, nxt[bi], kernels, next_unique[bi])
+    total = edges[bi, a] + nb.double()
+    bl = key[bi, a] - edges[bi, a] * (4 * W * L + 1)
+    score = torch.full((B, K), -1.0, dtype=torch.float64)
+    score[bi, kk] = total * (4 * W * L + 1) + bl
+    return top.gather(1, score.argmax(dim=1, keepdim=True))[:, 0]
+
+
+BASES = ("greedy-contact", "lookahead-contact")
+
+
+def sample_streams(
+    rng: np.random.Generator, n_pool: int, m: int, length: int, first: int = -1
+) -> torch.Tensor:
+    """``(m, length)`` ore streams drawn uniformly from the pool (as the env draws them);
+    ``first >= 0`` fixes every stream's first ore (the known next ore in OP-2s)."""
+    s = rng.integers(n_pool, size=(m, length))
+    if first >= 0:
+        s[:, 0] = first
+    return torch.from_numpy(s).long()
+
+
+class Rollouts:
+    """Batched playouts from after-states on given ore streams.
+
+    ``base``: the policy that plays them, greedy-contact or lookahead-contact (the next ore
+    of the playout's own stream known, over the top ``top_k`` placements by edges).
+    """
+
+    def __init__(self, bank: OreBank, base: str = "greedy-contact", top_k: int = 8):
+        if base not in BASES:
+            raise ValueError(f"base must be one of {BASES}, not {base!r}")
+        self.base, self.top_k = base, top_k
+        kb = bank.bank
+        self.pool = torch.tensor(bank.pool, dtype=torch.long)
+        self.N = len(bank.pool)
+        self.kb = kb
+        s = kb.size
+        self.kernels = kb.kernels[self.pool].reshape(self.N * 4, s, s)
+        self.unique = kb.unique[self.pool]
+
+    def _pool_fits(self, bins: torch.Tensor) -> torch.Tensor:
+        """``(n, N)`` bool: pool ore j fits somewhere in bin i."""
+        c = overlap_counts(bins, self.kernels, shared=True, exact=False)
+        return (c < 0.5).reshape(bins.shape[0], self.N, -1).any(dim=2)
+
+    def run(
+        self, after: torch.Tensor, streams: torch.Tensor, horizon: int | None = None
+    ) -> torch.Tensor:
+        """Final PDs ``(R,)`` of R playouts from ``after (R, L, W)``, playout ``r`` drawing
+        its ores in order from ``streams[r]`` (pool positions ``(R, T)``), for at most
+        ``horizon`` placements (None: to the end; a stream that runs out ends its playout).
+
+        Each step computes the overlap counts of the current ore only; the whole pool's are
+        computed only for the bins where it fits nowhere (is the episode over, and which ore
+        of the stream fits next).
+        """
+        R, L, W = after.shape
+        T = streams.shape[1]
+        bins = after.float().clone()
+        pos = torch.zeros(R, dtype=torch.long)
+        placed = torch.zeros(R, dtype=torch.long)
+        alive = torch.ones(R, dtype=torch.bool)
+        while True:
+            alive &= pos < T
+            if horizon is not None:
+                alive &= placed < horizon
+            idx = alive.nonzero()[:, 0]
+            if not len(idx):
+                break
+            j = streams[idx, pos[idx]]
+            ore = self.pool[j]
+            s = self.kb.size
+            b = bins[idx][:, None]
+            planes = [F.pad(b, (0, s - 1, 0, s - 1), value=1.0)]
+            if self.base == "greedy-contact":  # the contact maps in the same pass
+                occn = F.conv2d(F.pad(b, (1, 1, 1, 1), value=1.0), _CROSS)
+                planes.append(F.pad(occn, (0, s - 1, 0, s - 1)))
+            out = correlate_by_ore(torch.cat(planes, dim=1), ore, self.kb.kernels)
+            land = landing_from_counts(torch.round(out[:, 0]))
+            mask = mask_from_landing(land, self.unique[j])
+            ok = mask.any(dim=1)
+            if not bool(ok.all()):  # set the ore aside; the episode ends if nothing fits
+                miss = idx[~ok]
+                fits = self._pool_fits(bins[miss])
+                alive[miss[~fits.any(dim=1)]] = False
+                live = fits.any(dim=1).nonzero()[:, 0]
+                r, f = miss[live], fits[live]
+                p = pos[r] + 1
+                ar = torch.arange(len(r))
+                while True:
+                    stop = (p >= T) | f[ar, streams[r, p.clamp(max=T - 1)]]
+                    if bool(stop.all()):
+                        break
+                    p += (~stop).long()
+                pos[r] = p
+                idx, ore, land, mask, out = idx[ok], ore[ok], land[ok], mask[ok], out[ok]
+                if not len(idx):
+                    continue
+            if self.base == "greedy-contact":
+                a = keys_from_contact(out[:, 1], land, mask)[1].argmax(dim=1)
+            else:
+                p2 = pos[idx] + 1
+                j2 = streams[idx, p2.clamp(max=T - 1)]
+                nu = self.unique[j2] & (p2 < T)[:, None]
+                a = lookahead_contact_actions(
+                    bins[idx], ore, self.kb.kernels, land, mask, self.pool[j2], nu, self.top_k
+                )
+            k, y = a // W, a % W
+            x = land[torch.arange(len(idx)), k, y]
+            bins[idx] = place_batched(bins[idx], self.kb.kernels[ore], k, x, y)
+            pos[idx] += 1
+            placed[idx] += 1
+        return bins.sum(dim=(1, 2)) / (L * W)
