@@ -37,11 +37,20 @@ def test_t_quantiles_and_confidence_interval():
 
 
 @pytest.mark.parametrize(
-    "name,mode", [("bottom-left", "op1s"), ("random", "op1s"), ("lookahead", "op2s")]
+    "name,mode",
+    [
+        ("bottom-left", "op1s"),
+        ("random", "op1s"),
+        ("lookahead", "op2s"),
+        ("expectimax-contact", "op1s"),
+        ("agent", "op2s"),
+    ],
 )
 def test_batched_rollout_plays_the_same_episodes_as_evaluate(name, mode):
     ref = evaluate(name, "generalization", "E-1", mode=mode, episodes=2, seed=7)
-    pols = [make_policy(name, library="generalization", mode=mode) for _ in range(2)]
+    pols = [
+        make_policy(name, library="generalization", mode=mode, instance="E-1") for _ in range(2)
+    ]
     for i, p in enumerate(pols):
         p.reset(7 + i)
     run = play(policy_actor(pols), "generalization", "E-1", mode, 2, 7)
@@ -77,6 +86,7 @@ def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):
         assert (out / f"{t}.md").exists()
         for iid, row in data[t].items():
             assert set(row) >= {"toledo", "albano", "mwrl", "greedy-reward"}
+            assert set(row) >= {"lookahead-contact", "agent-op1s"}  # ours, every table
             assert all(0.0 <= v <= 1.0 for v in row.values())
             assert data[t + "_n"][iid]["mwrl"] == 2 and data[t + "_n"][iid]["toledo"] == 1
             assert set(data[t + "_std"][iid]) == set(row)
@@ -95,6 +105,14 @@ def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):
     assert "The paper's values beside ours" in t1 and "| S-5-1 | 0.712 |" in t1
     assert "Albano (sequence)" in t1  # the paper's protocol, beside the offline planners
     assert "no such table" in (out / "table4.md").read_text()
+    # the agent's column says which checkpoint played and where it is zero-shot
+    assert "agent (OP-1s; ours, learned): embedded model agent-library1" in t1
+    assert "zero-shot here" in (out / "table3.md").read_text()
+    assert "zero-shot" not in t1
+    assert set(data["paired"]["agent-op1s - greedy-reward"]) == set(
+        i for t in ex.PROFILES["tiny"].tables.values() for i in t
+    )
+    assert data["decision_ms"]["agent-op1s"] > 0 and data["decision_ms"]["lookahead-contact"] > 0
     for fig in (
         "fig6_learning_curves",
         "fig7_ablation",
@@ -119,6 +137,28 @@ def test_second_run_reuses_models_and_cells_through_the_cli(tiny_run, monkeypatc
     again = json.loads((out / "results.json").read_text())
     assert again["table1"] == res["table1"] and again["ablation"] == res["ablation"]
     assert "training " not in capsys.readouterr().err
+
+
+def test_cached_only_computes_nothing_and_lists_the_missing_cells(tiny_run, tmp_path):
+    from dataclasses import replace
+
+    from orepack.experiments.tables import write_tables
+
+    out, _, _ = tiny_run
+    tiny = ex.PROFILES["tiny"]
+    prof = replace(tiny, tables={**tiny.tables, "table1": ["S-5-1", "S-5-2"]})
+    before = sorted((out / "cache").rglob("*.json"))
+    res = ex.Harness(prof, out, log=lambda m: None, cached_only=True).run()
+    assert sorted((out / "cache").rglob("*.json")) == before  # nothing computed
+    assert res["table1"]["S-5-2"] == {} and res["table1"]["S-5-1"]
+    assert "S-5-2" in res["missing"]["agent-op1s"] and "S-5-2" in res["missing"]["toledo"]
+    assert res["ablation"] == {}  # a variant is whole or left out
+    # decision times: kept from the folder's results.json (all its methods have one)
+    assert res["decision_ms"] == json.loads((out / "results.json").read_text())["decision_ms"]
+    write_tables(res, tmp_path)
+    t1 = (tmp_path / "table1.md").read_text()
+    assert "agent (OP-1s; ours, learned): not computed yet on S-5-2" in t1
+    assert "(1 of 2)" in t1  # an average over fewer instances says so
 
 
 def test_cli_refuses_bad_profile_and_bad_out(tmp_path, monkeypatch, capsys):

@@ -1,6 +1,11 @@
 """The cached harness of one ``reproduce`` run: resolves the methods, trains (or reuses) the
 learners, computes every cell once (cached by its key under ``OUT/cache/PROFILE/cells/``) and
-assembles ``results.json``."""
+assembles ``results.json``.
+
+Why this file is long: one class holds the run's whole cell logic (every kind of column, the
+planners, the ablation, decision times, the paired differences and the ``cached_only``
+mode), which share its cache, policies and bookkeeping; splitting it would pass that state
+around instead."""
 
 from __future__ import annotations
 
@@ -32,7 +37,12 @@ from .profiles import (
 from .rollouts import play_network, play_policies
 from .statistics import ci95, plan_cell, summarize
 
-__all__ = ["Harness", "checkpoint_name"]
+__all__ = ["Harness", "checkpoint_name", "Missing"]
+
+
+class Missing(Exception):
+    """A cell (or learner) that is not cached, in a run that computes nothing
+    (``cached_only``)."""
 
 
 def checkpoint_name(algo: str, mode: str, library: str, net: dict | None = None) -> str:
@@ -51,8 +61,11 @@ class Harness:
         out: Path,
         log: Callable[[str], None] | None = None,
         progress: Callable[[int, int], None] | None = None,
+        cached_only: bool = False,
     ):
         self.p = profile
+        self.cached_only = cached_only  # build the tables from cached cells, compute none
+        self.missing: dict[str, list[str]] = {}  # method -> instances not cached (cached_only)
         self.progress = progress  # (cells done, cells in all) after each cell
         self._done = self._total = 0
         self.out = Path(out)
@@ -69,6 +82,8 @@ class Harness:
     # ------------------------------------------------------------------ cache
     def _cached(self, key: dict, compute: Callable[[], dict]) -> dict:
         value = self.read_cell(key)
+        if value is None and self.cached_only:
+            raise Missing(key.get("method", key.get("what", "cell")))
         if value is None:
             value = compute()
             self.write_cell(key, value)
@@ -128,6 +143,8 @@ class Harness:
         """The learner trained here (cached): ``OUT/models/PROFILE/NAME.json``."""
         name = checkpoint_name(algo, mode, library, net)
         path = self.models / f"{name}.json"
+        if not path.exists() and self.cached_only:
+            raise Missing(name)
         if not path.exists():
             self.log(f"training {name} for {self.p.train_steps[library]} steps (seed 0) ...")
             t0 = time.perf_counter()
@@ -164,6 +181,24 @@ class Harness:
         path, note = default_checkpoint(algo, library, bin, m.mode)
         return LearnedPolicy.load(path), f"{path.stem}: {note}"
 
+    def shared_policy(
+        self, m: Method, library: str, iid: str, bin: tuple[int, int]
+    ) -> tuple[Any, dict, str | None]:
+        """A search baseline or the agent for ``iid`` (their pool is the instance's), what its
+        cells' cache keys add (the search settings, or the agent's checkpoint and hash) and
+        the note of the tables (the agent's training)."""
+        from ..policies import make_policy
+
+        pol = make_policy(m.policy or m.key, library=library, mode=m.mode, bin=bin, instance=iid)
+        if m.kind == "search":
+            return pol, {"settings": {"top_k": pol.top_k}}, None
+        from ..agent.policy import DEFAULT_AGENT
+
+        note = f"{DEFAULT_AGENT.stem}: trained on library1 20x20 (BC + DAgger, docs/agent.md)"
+        if self.instances[iid].library != "library1" or tuple(bin) != (20, 20):
+            note += ", zero-shot here"
+        return pol, {"checkpoint": DEFAULT_AGENT.name, "hash": _file_hash(DEFAULT_AGENT)}, note
+
     # ------------------------------------------------------------------ cells
     def episodes_for(self, m: Method, iid: str, episodes: int | None = None) -> int:
         """Episodes ``m`` plays on ``iid`` (its cap, if any; 0: not run)."""
@@ -197,6 +232,15 @@ class Harness:
                 return summarize(play_policies(make, lib, iid, m.mode, p.episodes, p.seed))
 
             return self._cached(base, compute)
+        if m.kind in ("search", "agent"):
+            pol, key, note = self.shared_policy(m, lib, iid, inst.bin)
+
+            def compute_shared() -> dict:
+                # stateless (reset does nothing): one object plays every episode of the cell
+                return summarize(play_policies(lambda: pol, lib, iid, m.mode, p.episodes, p.seed))
+
+            cell = self._cached({**base, **key}, compute_shared)
+            return {**cell, "note": note} if note else cell
         if m.kind == "sequence":
             from ..policies import make_policy
 
@@ -279,8 +323,8 @@ class Harness:
 
         inst = self.instances[iid]
         tlib = "library2" if inst.library == "library2" else "library1"
-        if m.kind in ("heuristic", "sequence"):
-            pol: Any = m.key
+        if m.kind in ("heuristic", "sequence", "search", "agent"):
+            pol: Any = m.policy or m.key
         elif m.kind == "learned":
             pol = self.learned_policy(m, tlib)
         elif m.kind == "default":
@@ -331,11 +375,15 @@ class Harness:
                 cells[iid] = {}
                 for m in self.methods:
                     t0 = time.perf_counter()
-                    cell = (
-                        self.planner_cell(m, iid)
-                        if m.kind == "planner"
-                        else self.online_cell(m, table, iid)
-                    )
+                    try:
+                        cell = (
+                            self.planner_cell(m, iid)
+                            if m.kind == "planner"
+                            else self.online_cell(m, table, iid)
+                        )
+                    except Missing:
+                        self.missing.setdefault(m.key, []).append(iid)
+                        cell = None
                     self._tick()
                     if cell is None:
                         continue
@@ -357,9 +405,17 @@ class Harness:
         # dangerous actions (Fig. 9) and the overall average (Fig. 8), over tables 1-3
         results["dangerous"], results["overall"] = self.aggregate(results)
         results["decision_ms"], results["decision_ms_large"] = {}, {}
+        earlier = self.earlier_times() if self.cached_only else ({}, {})
         for m in self.methods:
-            small = self.decision_ms(m, p.timing_instances[0])
-            large = self.decision_ms(m, p.timing_instances[1])
+            try:
+                small = earlier[0].get(m.key)
+                if small is None:
+                    small = self.decision_ms(m, p.timing_instances[0])
+                large = earlier[1].get(m.key)
+                if large is None:
+                    large = self.decision_ms(m, p.timing_instances[1])
+            except Missing:  # cached_only: a learner that was never trained
+                small = large = None
             self._tick()
             if m.kind == "planner":
                 # a planner decides a whole instance at once: its time per instance
@@ -373,8 +429,20 @@ class Harness:
         results["training"] = self.train_log_unique()
         results["unavailable"] = self.unavailable
         results["skipped"] = self.skipped
+        results["missing"] = self.missing
         results["wall_time_s"] = round(time.perf_counter() - t_start, 1)
         return results
+
+    def earlier_times(self) -> tuple[dict, dict]:
+        """The decision times of ``OUT/results.json`` (a ``cached_only`` run keeps them and
+        measures only the methods that have none)."""
+        try:
+            old = json.loads((self.out / "results.json").read_text())
+        except (OSError, json.JSONDecodeError):
+            return {}, {}
+        if old.get("profile", {}).get("name") != self.p.name:
+            return {}, {}
+        return old.get("decision_ms", {}), old.get("decision_ms_large", {})
 
     def ablation(self) -> tuple[dict, dict]:
         mw = next(m for m in METHODS if m.key == "mwrl")
@@ -383,25 +451,11 @@ class Harness:
         for variant, net in ABLATIONS.items():
             if self.p.ablations is not None and variant not in self.p.ablations:
                 continue
-            pol = self.learned_policy(mw, "library1", net or None)
-            per = {}
-            for iid in iids:
-                key = {
-                    "what": "online",
-                    "method": f"mwrl-{variant}",
-                    "instance": iid,
-                    "episodes": self.p.episodes,
-                    "seed": self.p.seed,
-                    "mode": "op1s",
-                    "hash": _file_hash(pol.ckpt.path),
-                }
-                per[iid] = self._cached(
-                    key,
-                    lambda iid=iid, pol=pol: summarize(
-                        play_network(pol, "library1", iid, "op1s", self.p.episodes, self.p.seed)
-                    ),
-                )
-                self._tick()
+            try:
+                per = self._ablation_cells(mw, variant, net, iids)
+            except Missing:  # cached_only: a variant is shown whole or not at all
+                self.missing.setdefault(f"mwrl-{variant}", []).extend(iids)
+                continue
             means = [c["mean"] for c in per.values()]
             # the CI of an average of independent cell means: sqrt(sum ci_i^2) / n
             ci = math.sqrt(sum(c["ci95"] ** 2 for c in per.values())) / len(per)
@@ -415,6 +469,31 @@ class Harness:
             }
             self.log(f"ablation {variant:>12}: {values[variant]:.4f} ± {ci:.4f}")
         return values, cells
+
+    def _ablation_cells(
+        self, mw: Method, variant: str, net: dict, iids: list[str]
+    ) -> dict[str, dict]:
+        """The cells of one ablation variant on table 1's instances."""
+        pol = self.learned_policy(mw, "library1", net or None)
+        per = {}
+        for iid in iids:
+            key = {
+                "what": "online",
+                "method": f"mwrl-{variant}",
+                "instance": iid,
+                "episodes": self.p.episodes,
+                "seed": self.p.seed,
+                "mode": "op1s",
+                "hash": _file_hash(pol.ckpt.path),
+            }
+            per[iid] = self._cached(
+                key,
+                lambda iid=iid, pol=pol: summarize(
+                    play_network(pol, "library1", iid, "op1s", self.p.episodes, self.p.seed)
+                ),
+            )
+            self._tick()
+        return per
 
     def aggregate(self, results: dict) -> tuple[dict, dict]:
         dangerous, overall = {}, {}
