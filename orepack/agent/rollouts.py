@@ -21,12 +21,9 @@ import torch
 import torch.nn.functional as F
 
 from ..nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
-from .features import OreBank, bl_key, correlate
+from .features import _CROSS, OreBank, _planes, bl_key, correlate
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
-
-
-_CROSS = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
 
 
 def correlate_by_ore(planes: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor):
@@ -103,13 +100,8 @@ def next_best_edges(
     indexes ``kernels (N, 4, s, s)``; ``unique (C, 4)``: its distinct rotations, all False
     for none) over its landing-row placements, 0 where it fits nowhere."""
     C, L, W = after.shape
-    s = kernels.shape[-1]
-    a = after.float()[:, None]
-    occn = F.conv2d(F.pad(a, (1, 1, 1, 1), value=1.0), _CROSS)
-    planes = torch.cat(
-        [F.pad(a, (0, s - 1, 0, s - 1), value=1.0), F.pad(occn, (0, s - 1, 0, s - 1))], dim=1
-    )
-    out = correlate_by_ore(planes, ore, kernels)
+    p = _planes(after, kernels.shape[-1])  # (2C, 1, ...): overlap planes, then contact planes
+    out = correlate_by_ore(torch.cat([p[:C], p[C:]], dim=1), ore, kernels)
     rows = torch.arange(L).view(L, 1)
     land = torch.where(out[:, 0] < 0.5, rows, -1).amax(dim=-2)  # (C, 4, W)
     ok = (land >= 0) & unique[:, :, None]
