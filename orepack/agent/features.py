@@ -35,9 +35,18 @@ __all__ = [
     "next_ore_terms",
     "bl_key",
     "observed",
+    "neighbours",
 ]
 
 _CROSS = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
+
+
+def neighbours(a: torch.Tensor, wall: float = 1.0) -> torch.Tensor:
+    """Occupied-4-neighbour count of every cell of ``(..., H, W)`` float maps, cells outside
+    counting ``wall``: the correlation with ``_CROSS``, as four shifted adds (several times
+    faster on CPU than a 3x3 convolution)."""
+    p = F.pad(a, (1, 1, 1, 1), value=wall)
+    return p[..., :-2, 1:-1] + p[..., 2:, 1:-1] + p[..., 1:-1, :-2] + p[..., 1:-1, 2:]
 
 
 class OreBank:
@@ -294,7 +303,7 @@ def _planes(bins: torch.Tensor, s: int) -> torch.Tensor:
     """``(B, L, W)`` bins -> ``(2B, 1, L+s-1, W+s-1)``: the bins padded with walls (overlap
     plane), then their occupied-4-neighbour counts (walls count; contact plane)."""
     a = bins.float()[:, None]
-    occn = F.conv2d(F.pad(a, (1, 1, 1, 1), value=1.0), _CROSS)
+    occn = neighbours(a)
     return torch.cat(
         [F.pad(a, (0, s - 1, 0, s - 1), value=1.0), F.pad(occn, (0, s - 1, 0, s - 1))], dim=0
     )

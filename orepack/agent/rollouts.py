@@ -20,17 +20,21 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
-from .features import _CROSS, OreBank, _planes, bl_key, correlate
+from ..nfm import landing_from_counts, mask_from_landing, place_batched
+from .features import OreBank, _planes, bl_key, correlate, neighbours
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
 
 
-def correlate_by_ore(planes: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor):
+def correlate_by_ore(
+    planes: torch.Tensor, ore: torch.Tensor, kernels: torch.Tensor, spectra: dict | None = None
+):
     """``(C, P, L+s-1, W+s-1)`` planes, each correlated with the 4 rotations of its own ore:
     ``ore (C,)`` indexes ``kernels (N, 4, s, s)`` -> ``(C, P, 4, L, W)``. One shared
     convolution per distinct ore (faster on CPU than a grouped one per candidate); through
-    FFTs for kernels of 8x8 and more (:func:`orepack.agent.features.correlate`)."""
+    FFTs for kernels of 8x8 and more (:func:`orepack.agent.features.correlate`), the
+    kernels' transforms kept in ``spectra`` (a dict owned by the caller, keyed by ore and
+    size) when given."""
     C, P, Hp, Wp = planes.shape
     s = kernels.shape[-1]
     L, W = Hp - s + 1, Wp - s + 1
@@ -38,8 +42,22 @@ def correlate_by_ore(planes: torch.Tensor, ore: torch.Tensor, kernels: torch.Ten
     for u in torch.unique(ore).tolist():
         sel = (ore == u).nonzero()[:, 0]
         x = planes[sel].reshape(len(sel) * P, 1, Hp, Wp)
-        out[sel] = correlate(x, kernels[u].float(), L, W).reshape(len(sel), P, 4, L, W)
+        spec = None if spectra is None else _cached(spectra, u, kernels[u])
+        out[sel] = correlate(x, kernels[u].float(), L, W, spec).reshape(len(sel), P, 4, L, W)
     return out
+
+
+def _cached(spectra: dict, key, kernels: torch.Tensor):
+    """A ``spectrum(Hp, Wp)`` callable for :func:`correlate` that keeps the transform of
+    ``kernels (K, s, s)`` in ``spectra`` under ``(key, Hp, Wp)``."""
+
+    def spectrum(Hp: int, Wp: int) -> torch.Tensor:
+        k = (key, Hp, Wp)
+        if k not in spectra:
+            spectra[k] = torch.fft.rfft2(kernels.float(), s=(Hp, Wp)).conj()
+        return spectra[k]
+
+    return spectrum
 
 
 def contact_keys(
@@ -61,7 +79,7 @@ def contact_keys(
             s)``; landing ``(B, 4, W)``; mask ``(B, 4W)``.
     """
     s = kernels.shape[-1]
-    occn = F.conv2d(F.pad(bins.float()[:, None], (1, 1, 1, 1), value=1.0), _CROSS)
+    occn = neighbours(bins.float()[:, None])
     contact = correlate_by_ore(F.pad(occn, (0, s - 1, 0, s - 1)), ore, kernels)[:, 0]
     return keys_from_contact(contact, landing, mask)
 
@@ -173,11 +191,7 @@ class Rollouts:
         s = kb.size
         self.kernels = kb.kernels[self.pool].reshape(self.N * 4, s, s)
         self.unique = kb.unique[self.pool]
-
-    def _pool_fits(self, bins: torch.Tensor) -> torch.Tensor:
-        """``(n, N)`` bool: pool ore j fits somewhere in bin i."""
-        c = overlap_counts(bins, self.kernels, shared=True, exact=False)
-        return (c < 0.5).reshape(bins.shape[0], self.N, -1).any(dim=2)
+        self._spectra: dict = {}  # the kernels' FFTs (library 2's ores), per ore and size
 
     def run(
         self, after: torch.Tensor, streams: torch.Tensor, horizon: int | None = None
@@ -186,9 +200,10 @@ class Rollouts:
         its ores in order from ``streams[r]`` (pool positions ``(R, T)``), for at most
         ``horizon`` placements (None: to the end; a stream that runs out ends its playout).
 
-        Each step computes the overlap counts of the current ore only; the whole pool's are
-        computed only for the bins where it fits nowhere (is the episode over, and which ore
-        of the stream fits next).
+        Each step computes the overlap counts of the current ore only. An ore that fits
+        nowhere is marked as such for that playout (the bin only fills, so it never fits
+        again) and is skipped when the stream brings it again; the playout ends when every
+        ore of the pool is marked (no ore of the pool fits: the episode's end).
         """
         R, L, W = after.shape
         T = streams.shape[1]
@@ -196,8 +211,18 @@ class Rollouts:
         pos = torch.zeros(R, dtype=torch.long)
         placed = torch.zeros(R, dtype=torch.long)
         alive = torch.ones(R, dtype=torch.bool)
+        unfit = torch.zeros(R, self.N, dtype=torch.bool)  # pool ore j fits nowhere in bin r
+        rows = torch.arange(R)
+        s = self.kb.size
         while True:
-            alive &= pos < T
+            # skip the ores already known not to fit (set aside, as the env does)
+            while True:
+                skip = alive & (pos < T)
+                skip &= unfit[rows, streams[rows, pos.clamp(max=T - 1)]]
+                if not bool(skip.any()):
+                    break
+                pos += skip.long()
+            alive &= (pos < T) & ~unfit.all(dim=1)
             if horizon is not None:
                 alive &= placed < horizon
             idx = alive.nonzero()[:, 0]
@@ -205,30 +230,17 @@ class Rollouts:
                 break
             j = streams[idx, pos[idx]]
             ore = self.pool[j]
-            s = self.kb.size
             b = bins[idx][:, None]
             planes = [F.pad(b, (0, s - 1, 0, s - 1), value=1.0)]
             if self.base == "greedy-contact":  # the contact maps in the same pass
-                occn = F.conv2d(F.pad(b, (1, 1, 1, 1), value=1.0), _CROSS)
+                occn = neighbours(b)
                 planes.append(F.pad(occn, (0, s - 1, 0, s - 1)))
-            out = correlate_by_ore(torch.cat(planes, dim=1), ore, self.kb.kernels)
+            out = correlate_by_ore(torch.cat(planes, dim=1), ore, self.kb.kernels, self._spectra)
             land = landing_from_counts(torch.round(out[:, 0]))
             mask = mask_from_landing(land, self.unique[j])
             ok = mask.any(dim=1)
-            if not bool(ok.all()):  # set the ore aside; the episode ends if nothing fits
-                miss = idx[~ok]
-                fits = self._pool_fits(bins[miss])
-                alive[miss[~fits.any(dim=1)]] = False
-                live = fits.any(dim=1).nonzero()[:, 0]
-                r, f = miss[live], fits[live]
-                p = pos[r] + 1
-                ar = torch.arange(len(r))
-                while True:
-                    stop = (p >= T) | f[ar, streams[r, p.clamp(max=T - 1)]]
-                    if bool(stop.all()):
-                        break
-                    p += (~stop).long()
-                pos[r] = p
+            if not bool(ok.all()):  # set the ore aside: it is skipped from now on
+                unfit[idx[~ok], j[~ok]] = True
                 idx, ore, land, mask, out = idx[ok], ore[ok], land[ok], mask[ok], out[ok]
                 if not len(idx):
                     continue
