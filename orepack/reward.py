@@ -165,12 +165,15 @@ def _windows(maps: torch.Tensor, x: torch.Tensor, y: torch.Tensor, s: int) -> to
     """``maps (B, C, Lp, Wp)``, ``x, y (B, A)`` -> ``(B, A, C, s, s)`` windows at (x, y)."""
     B, C = maps.shape[:2]
     A = x.shape[1]
+    Lp, Wp = maps.shape[2:]
     ar = torch.arange(s, device=maps.device)
-    rows = (x[:, :, None, None] + ar[None, None, :, None]).expand(B, A, s, s)
-    cols = (y[:, :, None, None] + ar[None, None, None, :]).expand(B, A, s, s)
-    bidx = torch.arange(B, device=maps.device)[:, None, None, None].expand(B, A, s, s)
-    w = maps.permute(0, 2, 3, 1)[bidx, rows, cols]  # (B, A, s, s, C)
-    return w.permute(0, 1, 4, 2, 3)
+    bidx = torch.arange(B, device=maps.device)[:, None, None, None]
+    rows = x[:, :, None, None] + ar[None, None, :, None]
+    cols = y[:, :, None, None] + ar[None, None, None, :]
+    flat = ((bidx * Lp + rows) * Wp + cols).reshape(-1)  # (B*A*s*s,) cell indices
+    # index_select of whole C-rows: several times faster on CPU than 3-tensor indexing
+    w = maps.permute(0, 2, 3, 1).reshape(-1, C).index_select(0, flat)
+    return w.view(B, A, s, s, C).permute(0, 1, 4, 2, 3)
 
 
 def contact_edges(

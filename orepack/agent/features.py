@@ -116,23 +116,25 @@ class OreBank:
     def pair_maps(
         self, ores: tuple[int, ...], placed: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """What placing rotation k of an ore adds to the counts of the next ores ``ores``:
-        two tables ``(N, 4, P*P, K)`` over the bank's N ores (filled for the ``placed`` bank
-        indices), with ``P = 2s+1``: ``over[o, k, i]`` the overlap counts and ``cont[o, k, i]``
-        the contact counts of the K rotations of ``ores`` with their corner at offset
-        ``(i // P - s, i % P - s)`` from the placed ore's corner (computed once per placed ore,
-        cached).
+        """What placing rotation k of an ore does to the next ores ``ores``: two tables
+        ``(N, 4, P*P, K)`` over the bank's N ores (filled for the ``placed`` bank indices),
+        with ``P = 2s+1``, for the K rotations of ``ores`` with their corner at offset
+        ``(i // P - s, i % P - s)`` from the placed ore's corner: ``free[o, k, i]`` (bool)
+        the placed ore does not overlap that rotation there, and ``cont[o, k, i]`` the
+        contact counts it adds (computed once per placed ore, cached).
 
         Both counts are linear in the bin (the contact plane is the occupied-4-neighbour count
         of the bin padded with walls, and a placement only adds cells), so the counts on an
-        after-state are the bin's counts plus these maps, shifted to the placement.
+        after-state are the bin's counts plus these maps, shifted to the placement; counts are
+        non-negative, so a rotation fits on the after-state where it fits on the bin and is
+        ``free`` of the placed ore.
         """
         if ores not in self._pairs:
             s = self.kernels.shape[-1]
             K = self.rotations(ores)[0].shape[0]
             shape = (len(self._mats), 4, (2 * s + 1) ** 2, K)
             self._pairs[ores] = (
-                torch.zeros(shape),
+                torch.zeros(shape, dtype=torch.bool),
                 torch.zeros(shape),
                 torch.zeros(len(self._mats), dtype=torch.bool),
             )
@@ -145,7 +147,7 @@ class OreBank:
             over = F.conv2d(F.pad(ore, (s, s, s, s)), kern[:, None])  # (T*4, K, 2s+1, 2s+1)
             occ = F.conv2d(F.pad(ore, (2, 2, 2, 2)), _CROSS)  # rows -1..s of the ore box
             cont = F.conv2d(F.pad(occ, (s - 1,) * 4), kern[:, None])
-            for t, m in ((over_t, over), (cont_t, cont)):
+            for t, m in ((over_t, over < 0.5), (cont_t, cont)):
                 t[todo] = m.flatten(2).transpose(1, 2).reshape(len(todo), 4, -1, m.shape[1])
             done[todo] = True
         return over_t, cont_t
@@ -384,6 +386,13 @@ class AfterTerms:
         return self.fit_count[:, j] / self.rotations[j]
 
 
+def _rows(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+    """``t[i0, i1, ..., :]`` for flat indices ``idx`` over all but the last dimension of
+    ``t``: ``idx.shape + (t.shape[-1],)``."""
+    K = t.shape[-1]
+    return t.reshape(-1, K).index_select(0, idx.reshape(-1)).view(*idx.shape, K)
+
+
 def _rev_cummax(v: torch.Tensor, dim: int) -> torch.Tensor:
     return torch.flip(torch.cummax(torch.flip(v, [dim]), dim).values, [dim])
 
@@ -421,10 +430,12 @@ def after_terms(
     # channel-last (B, L, W, K): a window gathers whole K-vectors per cell
     over_b, cont_b = out[:B].permute(0, 2, 3, 1), out[B:].permute(0, 2, 3, 1)
     rows = torch.arange(L).view(1, L, 1, 1)
-    f = torch.where(over_b < 0.5, rows, -1)  # (B, L, W, K) the row where it fits, else -1
+    fit_b = over_b < 0.5  # (B, L, W, K)
+    f = torch.where(fit_b, rows, -1)  # the row where it fits, else -1
     land_b = f.amax(dim=1)  # (B, W, K) deepest fitting row (>= t iff any fits at or below t)
-    neg = torch.full((B, 1, W, K), -1, dtype=f.dtype)
-    above = torch.cat([neg, torch.cummax(f, 1).values], dim=1)  # [t]: deepest fitting row < t
+    # [b, y, k, t]: the deepest fitting row < t (rows last: cummax is fastest on that layout)
+    ft = f.permute(0, 2, 3, 1).contiguous()
+    above = torch.cat([torch.full((B, W, K, 1), -1), torch.cummax(ft, 3).values], dim=3)
     e_b = cont_b.gather(1, land_b.clamp(min=0)[:, None]).squeeze(1)
     e_b = torch.where(land_b >= 0, e_b, -1.0)
     negc = torch.full((B, 1, K), -1.0)
@@ -432,15 +443,15 @@ def after_terms(
     right = torch.cat([_rev_cummax(e_b, 1), negc], dim=1)  # [t]: best column >= t
     P = 2 * s + 1
     ar = torch.arange(P)
-    # the bin's overlap counts per cell, + a sink cell (index L*W) that never fits: the window
-    # cells outside the bin read it
-    ob = torch.cat([over_b.reshape(B, L * W, K), torch.ones(B, 1, K)], dim=1)
-    pair_over, pair_cont = bank.pair_maps(ores, c.ore.unique())  # (N, 4, P*P, K) each
+    # where each rotation fits on the bin, + a sink cell (index L*W) where it never fits: the
+    # window cells outside the bin read it
+    ob = torch.cat([fit_b.reshape(B, L * W, K), torch.zeros(B, 1, K, dtype=torch.bool)], dim=1)
+    pair_free, pair_cont = bank.pair_maps(ores, c.ore.unique())  # (N, 4, P*P, K) each
     kk = torch.arange(K).view(1, 1, K)
-    rank16 = torch.arange(1, P + 1, dtype=torch.int16).view(1, P, 1, 1)
+    rank8 = torch.arange(1, P + 1, dtype=torch.uint8).view(1, P, 1, 1)  # P <= 2*20+1 < 256
     if maps:
         onehot = F.one_hot(owner, n).float()  # (K, n): sums the rotations of each ore
-        fc_b = ((f >= 0).float() @ onehot).permute(0, 3, 1, 2).reshape(B, n, L * W)
+        fc_b = (fit_b.float() @ onehot).permute(0, 3, 1, 2).reshape(B, n, L * W)
         fc_b = torch.cat([fc_b, torch.zeros(B, n, 1)], dim=2)  # + a sink for outside cells
     outs = []
     for i0 in range(0, C, chunk):
@@ -454,22 +465,27 @@ def after_terms(
         Yc = Y.clamp(0, W - 1)
         inb = (Xw >= 0) & (Xw < L) & ((Y >= 0) & (Y < W)).view(cc, 1, P)
         cell_b = torch.where(inb, Xw * W + Y.view(cc, 1, P), L * W).view(cc, P * P)
-        # the after-state's overlap counts in the window (the contact counts are read only at
-        # the landing rows, below)
-        w = (ob[e1, cell_b] + pair_over[o, k]).view(cc, P, P, K)
-        fit_w = w < 0.5  # (cc, P, P, K)
-        # deepest fitting window row of each column: 1 + its index (0: none), in int16
-        deep = (fit_w.to(torch.int16) * rank16).amax(dim=1)  # (cc, P cols, K)
+        # where the rotations fit on the after-state in the window: on the bin and free of
+        # the placed ore (the contact counts are read only at the landing rows, below);
+        # index_select on flattened rows, several times faster than advanced indexing
+        ok_ = o * 4 + k
+        fit_w = _rows(ob, e1 * (L * W + 1) + cell_b)
+        fit_w &= pair_free.flatten(0, 1).index_select(0, ok_)
+        fit_w = fit_w.view(cc, P, P, K)
+        # deepest fitting window row of each column: 1 + its index (0: none)
+        deep = (fit_w.to(torch.uint8) * rank8).amax(dim=1).long()  # (cc, P cols, K)
         land_w = torch.where(deep > 0, x0 + deep - 1, -1)
-        lo = land_b[e1, Yc]  # deepest fit below the window, if it is below the window
+        lo = _rows(land_b, e1 * W + Yc)  # deepest fit below the window, if it is below it
         lo = torch.where(lo > (x + s).view(cc, 1, 1), lo, -1)
-        hi = above[e1, (x - s).clamp(min=0).view(cc, 1), Yc]  # deepest fit above it
+        t = (x - s).clamp(min=0).view(cc, 1, 1)
+        hi = above.take(((e1[:, :, None] * W + Yc[:, :, None]) * K + kk) * (L + 1) + t)
         in_w = (lo < 0) & (land_w >= 0)
         land = torch.where(lo >= 0, lo, torch.where(land_w >= 0, land_w, hi))  # (cc, P, K)
         # the contact at the landing row: the bin's, + the placed ore's when it is in the window
-        e = cont_b[env.view(cc, 1, 1), land.clamp(min=0), Yc[:, :, None], kk]
+        e = cont_b.take(((e1[:, :, None] * L + land.clamp(min=0)) * W + Yc[:, :, None]) * K + kk)
         cell = (land_w - x0).clamp(0, P - 1) * P + ar.view(1, P, 1)  # window cell at land_w
-        e = e + torch.where(in_w, pair_cont[o.view(cc, 1, 1), k.view(cc, 1, 1), cell, kk], 0.0)
+        pc = pair_cont.take((ok_.view(cc, 1, 1) * (P * P) + cell) * K + kk)
+        e = e + torch.where(in_w, pc, 0.0)
         ok = (land >= 0) & ((Y >= 0) & (Y < W))[:, :, None]
         e = torch.where(ok, e, -1.0).amax(dim=1)  # (cc, K) best over the window's columns
         lft = left[env, (y - s).clamp(min=0)]  # (cc, K) best column left of the window
