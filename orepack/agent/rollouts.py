@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import landing_from_counts, mask_from_landing, place_batched
+from ..nfm import mask_from_landing, place_batched
 from .features import OreBank, _planes, bl_key, correlate, neighbours
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
@@ -39,12 +39,35 @@ def correlate_by_ore(
     s = kernels.shape[-1]
     L, W = Hp - s + 1, Wp - s + 1
     out = torch.empty(C, P, 4, L, W)
+
+    def corr(x: torch.Tensor, u: int) -> torch.Tensor:
+        spec = None if spectra is None else _cached(spectra, u, kernels[u])
+        n = x.shape[0]
+        return correlate(x.reshape(n * P, 1, Hp, Wp), kernels[u].float(), L, W, spec).view(
+            n, P, 4, L, W
+        )
+
+    if C < 2 or bool((ore[1:] >= ore[:-1]).all()):  # grouped by ore: slices, no scatter
+        u, n = torch.unique_consecutive(ore, return_counts=True)
+        a = 0
+        for uu, nn in zip(u.tolist(), n.tolist(), strict=True):
+            out[a : a + nn] = corr(planes[a : a + nn], uu)
+            a += nn
+        return out
     for u in torch.unique(ore).tolist():
         sel = (ore == u).nonzero()[:, 0]
-        x = planes[sel].reshape(len(sel) * P, 1, Hp, Wp)
-        spec = None if spectra is None else _cached(spectra, u, kernels[u])
-        out[sel] = correlate(x, kernels[u].float(), L, W, spec).reshape(len(sel), P, 4, L, W)
+        out[sel] = corr(planes[sel], u)
     return out
+
+
+def landing_rows(over: torch.Tensor) -> torch.Tensor:
+    """``(..., L, W)`` overlap counts (float, integer-valued up to float error) -> ``(..., W)``
+    the deepest row where the count is 0, -1 where none: :func:`orepack.nfm.landing_from_counts`
+    without the rounding pass and on bytes (several times faster on CPU)."""
+    L = over.shape[-2]
+    dt = torch.uint8 if L < 256 else torch.int16
+    rank = torch.arange(1, L + 1, dtype=dt).view(L, 1)
+    return ((over < 0.5).to(dt) * rank).amax(dim=-2).long() - 1
 
 
 def _cached(spectra: dict, key, kernels: torch.Tensor):
@@ -228,15 +251,17 @@ class Rollouts:
             idx = alive.nonzero()[:, 0]
             if not len(idx):
                 break
+            ore = self.pool[streams[idx, pos[idx]]]
+            order = torch.argsort(ore, stable=True)  # grouped by ore for correlate_by_ore
+            idx, ore = idx[order], ore[order]
             j = streams[idx, pos[idx]]
-            ore = self.pool[j]
             b = bins[idx][:, None]
             planes = [F.pad(b, (0, s - 1, 0, s - 1), value=1.0)]
             if self.base == "greedy-contact":  # the contact maps in the same pass
                 occn = neighbours(b)
                 planes.append(F.pad(occn, (0, s - 1, 0, s - 1)))
             out = correlate_by_ore(torch.cat(planes, dim=1), ore, self.kb.kernels, self._spectra)
-            land = landing_from_counts(torch.round(out[:, 0]))
+            land = landing_rows(out[:, 0])
             mask = mask_from_landing(land, self.unique[j])
             ok = mask.any(dim=1)
             if not bool(ok.all()):  # set the ore aside: it is skipped from now on
