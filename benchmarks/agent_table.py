@@ -7,7 +7,8 @@ mode or the player), so the difference of two policies is taken per episode and 
 A policy is ``NAME@MODE`` with optional ``:search=N`` (the agent's decision-time search),
 for example ``greedy-contact@op1s``, ``lookahead-contact@op2s``, ``agent@op1s:search=4``.
 Results of each (policy, instance, bin, episodes, seed) are cached in ``--cache`` (JSON), so
-adding a policy later does not replay the others.
+adding a policy later does not replay the others, and asking for more episodes plays only
+the seeds that no cached run holds (runs of consecutive seeds are pieced together).
 
     .venv/bin/python benchmarks/agent_table.py --episodes 100 \\
         --policies greedy-contact@op1s lookahead-contact@op2s expectimax-contact@op1s \\
@@ -261,18 +262,38 @@ def main(argv: list[str] | None = None) -> int:
     if a.no_table:  # run only what was asked (the baseline may be run by another process)
         specs = list(a.policies)
 
+    def prefix(spec: str, lib: str, inst: str, bin_: str | None, seed: int, n: int) -> list:
+        """The PDs of the longest run of episodes ``seed, seed+1, ...`` (at most ``n``) that
+        the cache holds, pieced together from cached runs of consecutive seeds (the episode
+        of seed ``s`` is the same whatever run played it)."""
+        runs: dict[int, list] = {}
+        for k, v in cache.items():
+            sp, lb, ins, b, _, sd = k.rsplit("|", 5)
+            if (sp, lb, ins, b) == (spec, lib, inst, str(bin_)):
+                got = runs.get(int(sd), [])
+                if len(v["pd"]) > len(got):
+                    runs[int(sd)] = v["pd"]
+        out: list = []
+        while len(out) < n:
+            # the cached run that covers the next seed and reaches furthest
+            nxt = seed + len(out)
+            best: list = []
+            for sd, pd in runs.items():
+                if sd <= nxt < sd + len(pd) and len(pd) - (nxt - sd) > len(best):
+                    best = pd[nxt - sd :]
+            if not best:
+                break
+            out += best[: n - len(out)]
+        return out
+
     def cached(spec: str, lib: str, inst: str, bin_: str | None) -> dict | None:
-        """The result for these episodes, or the first ``episodes`` of a longer cached run
-        from the same seed (the same ore streams)."""
+        """The result for these episodes from cached runs of the same seeds (a longer run's
+        first episodes, or consecutive shorter runs), or None."""
         key = f"{spec}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
         if key in cache:
             return cache[key]
-        for k, v in cache.items():
-            sp, lb, ins, b, n, sd = k.rsplit("|", 5)
-            if (sp, lb, ins, b, sd) == (spec, lib, inst, str(bin_), str(a.seed)):
-                if int(n) >= a.episodes:
-                    return {**v, "pd": v["pd"][: a.episodes]}
-        return None
+        pd = prefix(spec, lib, inst, bin_, a.seed, a.episodes)
+        return {"pd": pd} if len(pd) == a.episodes else None
 
     md: list[str] = []
     tables: dict[str, dict] = {}
@@ -299,16 +320,21 @@ def main(argv: list[str] | None = None) -> int:
                     left_out.append(inst)
                     break
                 else:
+                    # play only the episodes that no cached run holds
+                    have = prefix(spec, lib, inst, bin_, a.seed, a.episodes)
+                    s0, n = a.seed + len(have), a.episodes - len(have)
                     try:
-                        r = run_one(spec, lib, inst, bin_, a.episodes, a.seed)
+                        r = run_one(spec, lib, inst, bin_, n, s0)
                     except OrepackError as e:
                         print(f"agent_table: {spec} on {inst}: {e}", file=sys.stderr)
                         return 2
-                    cache[key] = mine[key] = {
+                    part = f"{spec}|{lib}|{inst}|{bin_}|{n}|{s0}"
+                    cache[part] = mine[part] = {
                         "pd": r["pd"],
                         "ms": r["decision_ms_median"],
                         "dangerous_rate": r["dangerous_rate"],
                     }
+                    cache[key] = {**cache[part], "pd": have + r["pd"]}
                     cache_p.parent.mkdir(parents=True, exist_ok=True)
                     cache_p.write_text(json.dumps(mine))
                     print(

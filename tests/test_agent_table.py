@@ -1,0 +1,42 @@
+"""benchmarks/agent_table.py: more episodes later play only the seeds no cached run holds."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _table():
+    spec = importlib.util.spec_from_file_location(
+        "agent_table", ROOT / "benchmarks" / "agent_table.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_more_episodes_play_only_the_missing_seeds(tmp_path):
+    t = _table()
+    cache = tmp_path / "c" / "runs.json"
+    args = ["--library", "library1", "--instances", "S-5-1", "--baseline", "greedy-contact@op1s"]
+    args += ["--policies", "bottom-left@op1s", "--seed", "3", "--no-table", "--cache", str(cache)]
+    assert t.main([*args, "--episodes", "2"]) == 0
+    assert t.main([*args, "--episodes", "3"]) == 0
+    keys = sorted(json.loads(cache.read_text()))
+    # the second call played seed 5 alone, not seeds 3-5 again
+    assert keys == [
+        "bottom-left@op1s|library1|S-5-1|None|1|5",
+        "bottom-left@op1s|library1|S-5-1|None|2|3",
+    ]
+    pieced = json.loads(cache.read_text())
+    fresh = tmp_path / "d" / "runs.json"
+    assert t.main([*args[:-1], str(fresh), "--episodes", "3"]) == 0
+    whole = json.loads(fresh.read_text())["bottom-left@op1s|library1|S-5-1|None|3|3"]["pd"]
+    parts = pieced["bottom-left@op1s|library1|S-5-1|None|2|3"]["pd"]
+    parts += pieced["bottom-left@op1s|library1|S-5-1|None|1|5"]["pd"]
+    assert parts == whole
+    # and a shorter request is served from the cache without playing
+    assert t.main([*args, "--episodes", "1", "--cached-only"]) == 0
