@@ -184,15 +184,18 @@ class Catalog:
         known = [p for p, i in self.policies.items() if i.available] + self.checkpoint_files()
         raise OrepackError(f"unknown policy {name!r}; available: {', '.join(known)}")
 
-    def make(self, name: str, library: Library, mode: str, bin: tuple[int, int]) -> Policy:
-        """A fresh policy for one session (policies may keep per-episode state)."""
+    def make(
+        self, name: str, library: Library, mode: str, bin: tuple[int, int], search: int = 0
+    ) -> Policy:
+        """A fresh policy for one session (policies may keep per-episode state); ``search``:
+        the agent's decision-time search over its top N candidates (refused for the others)."""
         target = self.resolve_policy(name)
         t = time.perf_counter()
         # Learned defaults are matched to the library by name; the user library has none, so
         # the library1 model is the closest default (same unit, same bin).
         lib_name = library.name if library.name in self.samples else "library1"
         try:
-            pol = make_policy(target, library=lib_name, mode=mode, bin=bin)
+            pol = make_policy(target, library=lib_name, mode=mode, bin=bin, search=search)
         except OrepackError as e:
             # the answer names the checkpoint by its file name, not by a server path
             msg = str(e)

@@ -171,6 +171,7 @@ class Lab:
         mode: str,
         policy: str | None,
         seed: int | None,
+        search: int = 0,
     ) -> Session:
         """A new session (env + policy) for a setup, not held in the store: the REST sessions
         (:meth:`new_session`), the games and the Viser tabs are all built here.
@@ -181,9 +182,10 @@ class Lab:
             mode: ``op1s`` or ``op2s``.
             policy: a policy name, a checkpoint file, ``human``, or None for the default.
             seed: seed of the ore stream (random when None).
+            search: the agent's decision-time search over its top N candidates (0: none).
         """
         lib, iid, size = self.resolve(library, instance, bin)
-        return self._build(owner, lib, iid, size, mode, policy, seed)
+        return self._build(owner, lib, iid, size, mode, policy, seed, search)
 
     def new_session(
         self,
@@ -194,6 +196,7 @@ class Lab:
         mode: str,
         policy: str | None,
         seed: int | None,
+        search: int = 0,
     ) -> Session:
         """Build a session and hold it for ``owner``. Its room (a slot and its memory cost)
         is reserved before anything is built, so a refusal costs nothing.
@@ -206,7 +209,7 @@ class Lab:
         with self.sessions.reserve(
             owner, session_cost(*size), f"a {size[0]}x{size[1]} session"
         ) as r:
-            s = self._build(owner, lib, iid, size, mode, policy, seed)
+            s = self._build(owner, lib, iid, size, mode, policy, seed, search)
             r.hold(s)
         return s
 
@@ -219,6 +222,7 @@ class Lab:
         mode: str,
         policy: str | None,
         seed: int | None,
+        search: int = 0,
     ) -> Game:
         """Build a game (a human and an agent board on the same ore stream) and hold it.
 
@@ -232,7 +236,7 @@ class Lab:
         cost = 2 * session_cost(*size)
         with self.sessions.reserve(owner, cost, f"a {size[0]}x{size[1]} game") as r:
             human = self._build(owner, lib, iid, size, mode, HUMAN, seed)
-            agent = self._build(owner, lib, iid, size, mode, policy, seed)
+            agent = self._build(owner, lib, iid, size, mode, policy, seed, search)
             g = Game(human, agent, player, owner, max_agent_steps=self.settings.max_player_steps)
             r.hold(g)
         self.record_if_finished(g)
@@ -247,11 +251,14 @@ class Lab:
         mode: str,
         policy: str | None,
         seed: int | None,
+        search: int = 0,
     ) -> Session:
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
         name = policy or self.default_policy(mode)
-        pol = None if name == HUMAN else self.catalog.make(name, lib, mode, size)
-        return Session(lib, iid, mode, pol, name, seed, owner, bin=size)
+        if search and name == HUMAN:
+            raise OrepackError("search is for the policy 'agent', not 'human'")
+        pol = None if name == HUMAN else self.catalog.make(name, lib, mode, size, search)
+        return Session(lib, iid, mode, pol, name, seed, owner, bin=size, search=search)
 
     def limiter_for(self, bin_size: tuple[int, int] | None) -> Any:
         """The worker limiter for work on a bin of this size: bins of at least
@@ -276,7 +283,7 @@ class Lab:
                 instance=h.instance,
                 bin=f"{h.bin[0]}x{h.bin[1]}",
                 mode=h.mode,
-                policy=a.policy_name,
+                policy=a.label,
                 seed=h.seed,
                 human_pd=float(h.info["pd"]),
                 agent_pd=float(a.info["pd"]),

@@ -23,6 +23,18 @@ __all__ = [
 Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]
 
 
+#: the agent's decision-time rollout search over its top N candidates (docs/agent.md)
+Search = Annotated[
+    StrictInt,
+    Field(
+        ge=0,
+        le=8,
+        description="the policy 'agent' only: decision-time rollout search over its top N "
+        "candidates (0: none; docs/agent.md)",
+    ),
+]
+
+
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -41,6 +53,7 @@ class SessionCreate(_Body):
         "the lab's default",
     )
     seed: Seed | None = Field(None, description="seed of the ore stream; random when null")
+    search: Search = 0
 
 
 MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
@@ -60,6 +73,7 @@ class GameCreate(_Body):
     mode: Literal["op1s", "op2s"] = "op1s"
     seed: Seed | None = None
     policy: str | None = Field(None, max_length=120)
+    search: Search = 0
     player: str = Field("player", min_length=1, max_length=40)
 
     @field_validator("player")
@@ -172,7 +186,8 @@ class SessionState(BaseModel):
     instance: str | None
     bin_size: list[int] = Field(description="[L, W]")
     mode: str
-    policy: str
+    policy: str = Field(description="who plays: the policy, with ' + search N' when it searches")
+    search: int = Field(description="the agent's decision-time search over its top N (0: none)")
     seed: int
     bin: list[str] = Field(description="L rows of W characters 0/1 (x = 0 is the top)")
     ore: OreOut | None = Field(description="the current ore (null when the episode is over)")

@@ -77,9 +77,10 @@ class Session:
     Args:
         library, instance, bin, mode: what is packed.
         policy: who decides on ``step({})`` (None: a person decides every move).
-        policy_name: the name shown.
+        policy_name: the policy's name (what :meth:`app.catalog.Catalog.make` builds).
         seed: seed of the ore stream (same seed, same stream).
         owner: client that may see it.
+        search: the agent's decision-time search over its top N candidates (0: none).
     """
 
     library: Library
@@ -90,6 +91,7 @@ class Session:
     seed: int
     owner: str
     bin: tuple[int, int] | None = None
+    search: int = 0
     id: str = field(default_factory=new_id)
 
     def __post_init__(self):
@@ -133,6 +135,11 @@ class Session:
         if p is None or not p.feasible:
             return None
         return [list(c) for c in p.cells]
+
+    @property
+    def label(self) -> str:
+        """The player as shown (boards, leaderboard): the policy, and its search if any."""
+        return f"{self.policy_name} + search {self.search}" if self.search else self.policy_name
 
     @property
     def W(self) -> int:
@@ -216,7 +223,8 @@ class Session:
             "instance": self.instance,
             "bin_size": [L, W],
             "mode": self.mode,
-            "policy": self.policy_name,
+            "policy": self.label,
+            "search": self.search,
             "seed": self.seed,
             "bin": _rows(obs["bin"] > 0.5),
             "ore": _ore_json(info["ore"], info["ore_matrix"]),

@@ -196,6 +196,11 @@ def test_session_refusals(client, tmp_path):
         {"policy": "../../x.json"},
         {"policy": "a/b.json"},
         {"policy": "lookahead", "mode": "op1s"},
+        {"policy": "greedy-reward", "search": 2},  # search is the agent's
+        {"policy": "human", "search": 2},
+        {"policy": "agent", "search": -1},
+        {"policy": "agent", "search": 9},
+        {"policy": "agent", "search": "2"},
         {"seed": -1},
         {"seed": "1"},
         {"extra": 1},
@@ -300,6 +305,26 @@ def play_game(c: TestClient, headers=A, **body) -> dict:
         g = r.json()
     assert g["done"]
     return g
+
+
+def test_agent_with_search_in_sessions_and_games(client):
+    """``search`` reaches the agent: its decisions carry the searched candidates' values, and
+    the boards and the leaderboard name the player with its search."""
+    out = new_session(client, policy="agent", search=2)
+    st = out["state"]
+    assert st["policy"] == "agent + search 2" and st["search"] == 2
+    held = client.app.state.lab.sessions.get(out["id"], A["X-Orepack-Client"])
+    assert held.policy.search == 2 and "search_q" in held.pending.extra
+    sid = client.post("/api/sessions", json={"policy": "agent", "seed": 1}, headers=A).json()["id"]
+    plain = client.get(f"/api/sessions/{sid}", headers=A).json()["state"]
+    assert plain["policy"] == "agent" and plain["search"] == 0
+    r = client.post(
+        "/api/games", json={"seed": 3, "policy": "agent", "search": 2, "player": "bo"}, headers=A
+    )
+    assert r.status_code == 201, r.text
+    assert r.json()["agent"]["policy"] == "agent + search 2"
+    r = client.post("/api/games", json={"policy": "greedy-reward", "search": 2}, headers=A)
+    assert r.status_code == 422
 
 
 def test_game_same_stream_and_refusals(client):

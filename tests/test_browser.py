@@ -255,6 +255,20 @@ def _rgb(png: bytes) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int32)
 
 
+def test_play_against_the_agent_with_search(lab, page):
+    page.goto(lab["base"] + "/play?seed=4")
+    page.locator("#policy option").first.wait_for(state="attached")
+    page.select_option("#policy", "greedy-reward")
+    assert page.locator("#search").is_disabled()  # search is the agent's own
+    page.select_option("#policy", "agent")
+    page.select_option("#search", "4")
+    page.click("#start")
+    page.wait_for_function("() => window.orepackGame && window.orepackGame.agent")
+    assert page.evaluate("() => window.orepackGame.agent.policy") == "agent + search 4"
+    assert page.locator("#a-name").inner_text() == "agent + search 4"
+    assert not page.errors
+
+
 def test_play_chart_shows_both_lines_where_they_coincide(lab, page):
     page.goto(lab["base"] + "/play?seed=5")
     page.locator("#policy option").first.wait_for(state="attached")

@@ -26,7 +26,14 @@ async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Respo
 
     def work() -> Response:
         g = lab.new_game(
-            client, body.player, body.library, body.instance, body.mode, body.policy, body.seed
+            client,
+            body.player,
+            body.library,
+            body.instance,
+            body.mode,
+            body.policy,
+            body.seed,
+            body.search,
         )
         with g.lock:
             return fast_json(g.state(), 201)

@@ -28,7 +28,14 @@ async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) ->
 
     def work() -> Response:
         s = lab.new_session(
-            client, body.library, body.instance, body.bin, body.mode, body.policy, body.seed
+            client,
+            body.library,
+            body.instance,
+            body.bin,
+            body.mode,
+            body.policy,
+            body.seed,
+            body.search,
         )
         with s.lock:
             return _out(s, status_code=201)

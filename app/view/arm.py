@@ -120,7 +120,9 @@ class ArmPanel:
         self.g_info.content = "Building the cell…"
         try:
             with self.lock:
-                pol = self.lab.catalog.make(s.policy_name, s.library, s.mode, s.env.bin_size)
+                pol = self.lab.catalog.make(
+                    s.policy_name, s.library, s.mode, s.env.bin_size, s.search
+                )
                 self.sim = sim.SimSession()
                 self.sim.reset(s.library, s.instance, pol, s.seed, bin=s.env.bin_size, mode=s.mode)
                 self._mirror()

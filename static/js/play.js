@@ -35,6 +35,7 @@ async function init() {
   }
   $("library").onchange = () => fillInstances();
   $("mode").onchange = () => fillPolicies(null);
+  $("policy").onchange = syncSearch;
   $("dice").onclick = (ev) => { ev.preventDefault(); $("seed").value = randomSeed(); };
   $("start").onclick = start;
   $("drop").onclick = drop;
@@ -70,6 +71,14 @@ function fillPolicies(pols, defs) {
   }
   const want = [...sel.options].some((o) => o.value === keep) ? keep : defaults[mode];
   if (want) sel.value = want;
+  syncSearch();
+}
+
+// search is the agent's own (the API refuses it for the other policies)
+function syncSearch() {
+  const agent = $("policy").value === "agent";
+  $("search").disabled = !agent;
+  if (!agent) $("search").value = "0";
 }
 
 function fillLibraries(want) {
@@ -111,6 +120,7 @@ async function start() {
     instance: $("instance").value || null,
     mode: $("mode").value,
     policy: $("policy").value || null,
+    search: parseInt($("search").value, 10) || 0,
     seed: Number.isFinite(seed) && seed >= 0 ? seed : randomSeed(),
   };
   $("start").disabled = true;
