@@ -52,7 +52,9 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", default=None)
     ap.add_argument("--kind", default="rollout", help="search kind: rollout or value")
     ap.add_argument("--rollouts", type=int, default=8, help="sampled futures per candidate")
-    ap.add_argument("--horizon", type=int, default=None, help="rollout horizon (default: end)")
+    ap.add_argument(
+        "--horizon", default="auto", help="rollout horizon: placements, end or auto (default)"
+    )
     ap.add_argument(
         "--cases", nargs="*", default=None, help="instances to time (default: S-10-1 S-20-1 E2)"
     )
@@ -79,7 +81,11 @@ def main(argv=None) -> int:
                         checkpoint=a.checkpoint,
                         search_kind=a.kind,
                         rollouts=a.rollouts,
-                        horizon=a.horizon,
+                        horizon=None
+                        if a.horizon == "end"
+                        else a.horizon
+                        if a.horizon == "auto"
+                        else int(a.horizon),
                     )
                     pol.reset(0)
                 else:

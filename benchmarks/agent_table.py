@@ -92,7 +92,8 @@ def suite_tables(name: str) -> list[tuple[str, str | None, list[tuple[str, str]]
 def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     """``NAME@MODE[:key=value,...]`` -> (name, mode, options); options: ``search=N``,
     ``kind=rollout|value`` (the search kind), ``m=M`` (rollouts per candidate), ``h=H``
-    (rollout horizon; default to the end), ``base=greedy-contact|lookahead-contact`` (the
+    (rollout horizon: placements, ``end`` or ``auto``, the default: see
+    ``orepack.agent.policy.AUTO_CELLS``), ``base=greedy-contact|lookahead-contact`` (the
     rollouts' base policy), ``margin=X`` (rollout search leaves the network's choice only
     for a mean-PD gain above X), ``ckpt=PATH`` (an agent checkpoint instead of
     the embedded one)."""
@@ -100,6 +101,11 @@ def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     mode, _, opt = (rest or "op1s").partition(":")
     opts = dict(kv.split("=", 1) for kv in opt.split(",") if "=" in kv)
     return name, mode, opts
+
+
+def parse_horizon(v: str) -> int | str | None:
+    """A horizon option: ``end`` (None: to the end of the episode), ``auto`` or placements."""
+    return None if v == "end" else v if v == "auto" else int(v)
 
 
 def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: int, seed: int):
@@ -117,7 +123,7 @@ def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: 
             checkpoint=opts.get("ckpt"),
             search_kind=opts.get("kind", "rollout"),
             rollouts=int(opts.get("m", 8)),
-            horizon=int(opts["h"]) if "h" in opts else None,
+            horizon=parse_horizon(opts.get("h", "auto")),
             base=opts.get("base", "greedy-contact"),
             margin=float(opts.get("margin", 0.0)),
         )

@@ -33,6 +33,32 @@ def _cmd_lab(a: argparse.Namespace) -> int:
     )
 
 
+def _search_options(a: argparse.Namespace) -> dict | None:
+    """The agent's search settings given on the command line (None: the defaults)."""
+    opts: dict = {}
+    if a.rollouts is not None:
+        opts["rollouts"] = a.rollouts
+    if a.horizon is not None:
+        opts["horizon"] = None if a.horizon == "end" else a.horizon
+    if opts and not a.search:
+        raise OrepackError("--rollouts and --horizon set the search: give --search N too")
+    return opts or None
+
+
+def _horizon(v: str) -> int | str:
+    if v in ("auto", "end"):
+        return v
+    try:
+        n = int(v)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(
+            f"expected a number of placements >= 1, auto or end, got {v!r}"
+        )
+    return n
+
+
 def _cmd_evaluate(a: argparse.Namespace) -> int:
     from .evaluate import evaluate, format_report
 
@@ -46,6 +72,7 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
         seed=a.seed,
         notice=lambda m: print(m, file=sys.stderr),
         search=a.search,
+        search_options=_search_options(a),
     )
     if a.ray is not None:  # the same episodes, split over Ray tasks (docs/scaling.md)
         from .distributed import evaluate_ray
@@ -251,6 +278,19 @@ def build_parser() -> argparse.ArgumentParser:
         help="agent only: decision-time rollout search over its top N candidates, each "
         "played out by greedy-contact on 8 sampled ore futures shared by all (0: none; "
         "docs/agent.md)",
+    )
+    sp.add_argument(
+        "--rollouts",
+        type=_positive,
+        default=None,
+        help="with --search: sampled ore futures per candidate (default 8)",
+    )
+    sp.add_argument(
+        "--horizon",
+        type=_horizon,
+        default=None,
+        help="with --search: placements per playout, 'end' (to the end of the episode) or "
+        "'auto' (the default: to the end on bins of up to 1024 cells, 6 placements on larger)",
     )
     _add_ray(sp)
 

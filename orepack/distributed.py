@@ -156,6 +156,7 @@ def evaluate_ray(
     chunks: int | None = None,
     notice: Callable[[str], None] | None = None,
     search: int = 0,
+    search_options: dict | None = None,
 ) -> dict:
     """:func:`orepack.evaluate.evaluate` with the seeds split over Ray tasks.
 
@@ -173,7 +174,15 @@ def evaluate_ray(
     """
     from .evaluate import episode_runs, summarize_runs
 
-    kw = dict(policy=policy, library=library, instance=instance, bin=bin, mode=mode, search=search)
+    kw = dict(
+        policy=policy,
+        library=library,
+        instance=instance,
+        bin=bin,
+        mode=mode,
+        search=search,
+        search_options=search_options,
+    )
     # resolve everything once here: bad input fails fast with its one line, and the notices
     # (which default checkpoint a policy uses) are printed once, not once per task
     _, eng, pol, _ = episode_runs(seeds=range(0), notice=notice, **kw)

@@ -24,6 +24,7 @@ def episode_runs(
     notice: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
     search: int = 0,
+    search_options: dict | None = None,
 ) -> tuple[list[dict], PackEngine, Policy, list[float]]:
     """Play one episode per seed (the ore stream and the policy both seeded with it), one
     after the other on one env (:func:`orepack.rollout.rollout` with a batch of one), so each
@@ -49,6 +50,7 @@ def episode_runs(
             notice=notice,
             instance=eng.instance,
             search=search,
+            search_options=search_options,
         )
     )
     runs = []
@@ -74,6 +76,7 @@ def evaluate(
     notice: Callable[[str], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
     search: int = 0,
+    search_options: dict | None = None,
 ) -> dict:
     """Mean packing density and friends of ``policy`` over ``episodes`` seeded episodes.
 
@@ -90,7 +93,7 @@ def evaluate(
     """
     seeds = range(seed, seed + episodes)
     runs, eng, pol, ms = episode_runs(
-        policy, library, instance, bin, mode, seeds, notice, progress, search
+        policy, library, instance, bin, mode, seeds, notice, progress, search, search_options
     )
     return summarize_runs(runs, ms, policy, pol, eng, mode, seed)
 

@@ -198,3 +198,18 @@ def test_training_smoke_run_writes_a_playable_checkpoint(tmp_path):
     pol = make_agent("library1", "S-5-1", mode="op2s", checkpoint=r["paths"][0])
     res = evaluate(pol, "library1", "S-5-1", mode="op2s", episodes=1)
     assert res["dangerous_rate"] == 0.0
+
+
+def test_search_horizon_auto_follows_the_bin_size():
+    from orepack.agent.policy import AUTO_CELLS, AUTO_HORIZON
+    from orepack.errors import OrepackError
+
+    pol = _policy("op1s", search=2)
+    assert pol.horizon_for(20, 20) is None and pol.horizon_for(32, 32) is None
+    assert 32 * 32 <= AUTO_CELLS < 40 * 60
+    assert pol.horizon_for(60, 60) == AUTO_HORIZON == pol.horizon_for(40, 60)
+    assert _policy("op1s", search=2, horizon=3).horizon_for(20, 20) == 3
+    assert _policy("op1s", search=2, horizon=None).horizon_for(60, 60) is None
+    for bad in (0, "x", True):
+        with pytest.raises(OrepackError):
+            _policy("op1s", search=2, horizon=bad)

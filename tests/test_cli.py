@@ -320,3 +320,23 @@ def test_sim_expected_steps_is_the_bin_over_the_mean_ore_capped():
     assert expected_steps(eng) == round(eng.L * eng.W / mean) <= eng.max_steps
     eng.max_steps = 7
     assert expected_steps(eng) == 7
+
+
+def test_evaluate_agent_search_settings(capsys):
+    """--rollouts / --horizon reach the agent's search: a 2-placement horizon on one future
+    plays differently from the search to the end, and bad settings exit 2."""
+    base = ["evaluate", "--policy", "agent", "--library", "library1", "--instance", "S-5-3"]
+    base += ["--episodes", "2", "--json", "--search", "3", "--rollouts", "1"]
+    outs = {}
+    for h in ("1", "end"):
+        assert main([*base, "--horizon", h]) == 0
+        outs[h] = json.loads(capsys.readouterr().out)
+    assert outs["1"]["pd"] != outs["end"]["pd"]
+    for bad in (["--horizon", "0"], ["--horizon", "soon"], ["--rollouts", "0"]):
+        with pytest.raises(SystemExit) as e:
+            main([*base, *bad])
+        assert e.value.code == 2
+    capsys.readouterr()
+    no_search = [a for a in base if a not in ("--search", "3")]
+    assert main(no_search) == 2
+    assert "give --search N too" in capsys.readouterr().err

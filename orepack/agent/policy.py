@@ -8,10 +8,12 @@ OP-1s and OP-2s (the "next ore known" inputs are zero in OP-1s) on any bin size.
 ``search=N`` (N > 0): decision-time search over the network's top-N candidates, of one of
 two kinds (``search_kind``):
 
-* ``"rollout"`` (the default): each candidate's after-state is played out to the end of the
-  episode by greedy-contact (:mod:`orepack.agent.rollouts`) on ``rollouts`` (8) sampled ore
-  futures, the same futures for every candidate (in OP-2s each starts with the known next
-  ore); the candidate with the best mean final PD is played (``margin``: only if it beats
+* ``"rollout"`` (the default): each candidate's after-state is played out by greedy-contact
+  (:mod:`orepack.agent.rollouts`) on ``rollouts`` (8) sampled ore futures, the same futures
+  for every candidate (in OP-2s each starts with the known next ore), to the end of the
+  episode or for ``horizon`` placements (``"auto"``, the default: to the end on bins of up to
+  ``AUTO_CELLS`` cells, ``AUTO_HORIZON`` placements on larger ones); the candidate with the
+  best mean PD at the playouts' end is played (``margin``: only if it beats
   the network's own choice by more than that). The futures are drawn from a generator
   seeded by :meth:`AgentPolicy.reset`.
 * ``"value"``: expectimax, ``Q(c) = area(c) + E_next[max_p (area(p) + V(after(c, p)))]``:
@@ -42,6 +44,11 @@ from .rollouts import BASES, Rollouts, sample_streams
 __all__ = ["AgentPolicy", "make_agent", "DEFAULT_AGENT", "search_values"]
 
 SEARCH_KINDS = ("rollout", "value")
+
+#: ``horizon="auto"``: playouts to the end of the episode on bins of at most AUTO_CELLS cells,
+#: cut after AUTO_HORIZON placements on larger ones (the 60x60 latency budget; docs/agent.md)
+AUTO_CELLS = 1024
+AUTO_HORIZON = 6
 
 DEFAULT_AGENT = Path(__file__).resolve().parent.parent / "models" / "agent-library1.json"
 
@@ -111,7 +118,7 @@ class AgentPolicy:
         name: str = "agent",
         search_kind: str = "rollout",
         rollouts: int = 8,
-        horizon: int | None = None,
+        horizon: int | str | None = "auto",
         base: str = "greedy-contact",
         margin: float = 0.0,
     ):
@@ -125,8 +132,14 @@ class AgentPolicy:
             )
         if rollouts < 1:
             raise OrepackError(f"rollouts must be >= 1, not {rollouts}")
-        if horizon is not None and horizon < 1:
-            raise OrepackError(f"horizon must be >= 1 (or None: to the end), not {horizon}")
+        if (
+            horizon != "auto"
+            and horizon is not None
+            and (isinstance(horizon, (str, bool)) or horizon < 1)
+        ):
+            raise OrepackError(
+                f"horizon must be >= 1, 'auto' or None (to the end), not {horizon!r}"
+            )
         self.net, self.bank, self.mode, self.search, self.leaf_k = net, bank, mode, search, leaf_k
         self.search_kind, self.rollouts, self.horizon = search_kind, rollouts, horizon
         self.margin = float(margin)
@@ -198,15 +211,25 @@ class AgentPolicy:
         areas = self.bank.bank.areas[self.bank.pool]
         return 2 * int(np.ceil(L * W / float(areas.min()))) + 64
 
+    def horizon_for(self, L: int, W: int) -> int | None:
+        """The playouts' horizon on an LxW bin (None: to the end of the episode);
+        ``"auto"``: to the end up to ``AUTO_CELLS`` cells, else ``AUTO_HORIZON``."""
+        if self.horizon == "auto":
+            return None if L * W <= AUTO_CELLS else AUTO_HORIZON
+        return self.horizon
+
     def _rollout_values(self, after: torch.Tensor, next_ore: int) -> torch.Tensor:
-        """Mean final PD of each after-state ``(N, L, W)`` over ``self.rollouts`` sampled ore
-        futures, the same futures for every candidate (the known next ore first in OP-2s)."""
+        """Mean PD of each after-state ``(N, L, W)`` at the end of its playouts (the episode's
+        end or the horizon) over ``self.rollouts`` sampled ore futures, the same futures for
+        every candidate (the known next ore first in OP-2s)."""
         N, L, W = after.shape
         M = self.rollouts
         T = self.stream_length(L, W)
         first = next_ore if 0 <= next_ore < len(self.bank.pool) else -1
         streams = sample_streams(self._rng, len(self.bank.pool), M, T, first)
-        pd = self._roll.run(after.repeat_interleave(M, dim=0), streams.repeat(N, 1), self.horizon)
+        pd = self._roll.run(
+            after.repeat_interleave(M, dim=0), streams.repeat(N, 1), self.horizon_for(L, W)
+        )
         return pd.reshape(N, M).mean(dim=1)
 
 
@@ -220,7 +243,7 @@ def make_agent(
     notice=None,
     search_kind: str = "rollout",
     rollouts: int = 8,
-    horizon: int | None = None,
+    horizon: int | str | None = "auto",
     base: str = "greedy-contact",
     margin: float = 0.0,
 ) -> AgentPolicy:

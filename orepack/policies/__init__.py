@@ -52,6 +52,7 @@ def make_policy(
     notice: Callable[[str], None] | None = None,
     instance: str | None = None,
     search: int = 0,
+    search_options: dict | None = None,
 ) -> Policy:
     """Build a policy by name (``POLICY_NAMES``) or from a checkpoint path.
 
@@ -66,11 +67,14 @@ def make_policy(
         instance: the instance played (the full-information baselines plan for its pool).
         search: decision-time rollout search over the top-N candidates (the ``agent``
             only; docs/agent.md).
+        search_options: the search's other settings, passed to
+            :func:`orepack.agent.policy.make_agent` (``rollouts``, ``horizon``, ``margin``,
+            ``base``, ``search_kind``).
 
     Raises:
         OrepackError: unknown name, unusable checkpoint, or a mode the policy cannot play.
     """
-    if search and name not in AGENT:
+    if (search or search_options) and name not in AGENT:
         raise OrepackError(f"--search is for the policy 'agent', not {name!r}")
     if name in HEURISTICS:
         pol = HEURISTICS[name](reward=reward)
@@ -82,7 +86,13 @@ def make_policy(
         from ..agent.policy import make_agent
 
         pol = make_agent(
-            library=library, instance=instance, bin=bin, mode=mode, search=search, notice=notice
+            library=library,
+            instance=instance,
+            bin=bin,
+            mode=mode,
+            search=search,
+            notice=notice,
+            **(search_options or {}),
         )
     elif name in LEARNED:
         from .learned import LearnedPolicy, default_checkpoint
