@@ -177,3 +177,16 @@ def test_a_bad_bin_in_the_bin_field_is_notified(view, text):
     assert view.session is before
     title, body = view.client.notes[-1]
     assert title == "Cannot start this setup" and "bin size" in body
+
+
+def test_client_view_agent_search(view):
+    view.g_policy.value = "agent"
+    view.g_search.value = "top 4"
+    view.new_session()
+    s = view.session
+    assert not view.g_search.disabled
+    assert s.search == 4 and s.policy.search == 4 and s.label == "agent + search 4"
+    assert "search (mean playout PD)" in view.g_decision.content
+    view.g_policy.value = "greedy-reward"  # the search is the agent's: off, and greyed out
+    view.new_session()
+    assert view.session.search == 0 and view.g_search.disabled

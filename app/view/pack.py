@@ -31,6 +31,7 @@ __all__ = ["ClientView", "ALL_ORES"]
 log = logging.getLogger("orepack.lab")
 
 ALL_ORES = "(all ores)"
+SEARCH_CHOICES = ("off", "top 4")  # the agent's --search 0 / 4
 
 
 class ClientView:
@@ -69,6 +70,14 @@ class ClientView:
                     "Policy",
                     self._policy_options("op1s"),
                     initial_value=self.lab.default_policy("op1s"),
+                )
+                self.g_search = gui.add_dropdown(
+                    "Agent search",
+                    SEARCH_CHOICES,
+                    initial_value=SEARCH_CHOICES[0],
+                    hint="the agent only: decision-time rollout search over its top N "
+                    "candidates (docs/agent.md)",
+                    disabled=self.g_policy.value != "agent",
                 )
                 self.g_rescan = gui.add_button(
                     "Rescan checkpoints and user library",
@@ -129,7 +138,7 @@ class ClientView:
             gui.add_markdown(_HELP)
 
         self.g_library.on_update(lambda _: self._on_library())
-        for h in (self.g_instance, self.g_policy):
+        for h in (self.g_instance, self.g_policy, self.g_search):
             h.on_update(lambda _: self.new_session())
         self.g_mode.on_update(lambda _: self._on_mode())
         self.g_new.on_click(lambda _: self.new_session())
@@ -180,6 +189,9 @@ class ClientView:
         """Build a session from the setup widgets (thin: the lab builds it)."""
         self.pause()
         inst = self.g_instance.value
+        agent = self.g_policy.value == "agent"
+        self.g_search.disabled = not agent  # the search is the agent's own
+        search = SEARCH_CHOICES.index(self.g_search.value) * 4 if agent else 0
         try:
             s = self.lab.build_session(
                 f"viser:{self.client.client_id}",
@@ -189,6 +201,7 @@ class ClientView:
                 self.g_mode.value,
                 self.g_policy.value,
                 int(self.g_seed.value),
+                search,
             )
         except OrepackError as e:
             self.notify("Cannot start this setup", str(e))
@@ -312,7 +325,7 @@ class ClientView:
             k, y, x = p.rotation, p.column, p.row
             chosen = (k, x, y)
             lines = [
-                f"**{s.policy_name}** places **{info['ore']}** in rotation **k={k}** "
+                f"**{s.label}** places **{info['ore']}** in rotation **k={k}** "
                 f"({90 * k}°) at column **y={y}**, landing row **x={x}** (action a={d.action})."
             ]
             if d.probabilities is not None:
@@ -321,6 +334,13 @@ class ClientView:
                 lines.append(f"critic value V(s) = {float(d.value):.3f}")
             if d.scores is not None and np.isfinite(d.scores[d.action]):
                 lines.append(f"heuristic score of this action: {float(d.scores[d.action]):.4g}")
+            q = d.extra.get("search_q")
+            if q:  # the searched candidates' mean playout PD, best first
+                best = sorted(q.items(), key=lambda t: -t[1])
+                lines.append(
+                    "search (mean playout PD): "
+                    + ", ".join(f"a={a}: {100 * v:.1f} %" for a, v in best)
+                )
             if s.decision_ms is not None:
                 lines.append(f"decided in {s.decision_ms:.1f} ms")
             self.g_decision.content = "  \n".join(lines)
