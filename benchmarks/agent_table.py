@@ -90,7 +90,8 @@ def suite_tables(name: str) -> list[tuple[str, str | None, list[tuple[str, str]]
 
 
 def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
-    """``NAME@MODE[:key=value,...]`` -> (name, mode, options); options: ``search=N``,
+    """``NAME@MODE[:key=value,...]`` -> (name, mode, options), the options that are not given
+    taking the defaults of ``orepack.agent.policy.make_agent``: ``search=N``,
     ``kind=rollout|value`` (the search kind), ``m=M`` (rollouts per candidate), ``h=H``
     (rollout horizon: placements, ``end`` or ``auto``, the default: see
     ``orepack.agent.policy.AUTO_CELLS``), ``base=greedy-contact|lookahead-contact`` (the
@@ -114,19 +115,21 @@ def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: 
     if name == "agent":
         from orepack.agent.policy import make_agent
 
-        pol = make_agent(
-            library=library,
-            instance=instance,
-            bin=env_bin,
-            mode=mode,
-            search=int(opts.get("search", 0)),
-            checkpoint=opts.get("ckpt"),
-            search_kind=opts.get("kind", "rollout"),
-            rollouts=int(opts.get("m", 8)),
-            horizon=parse_horizon(opts.get("h", "auto")),
-            base=opts.get("base", "greedy-contact"),
-            margin=float(opts.get("margin", 0.0)),
-        )
+        # only the options the spec gives: the others are make_agent's defaults
+        conv = {
+            "search": ("search", int),
+            "ckpt": ("checkpoint", str),
+            "kind": ("search_kind", str),
+            "m": ("rollouts", int),
+            "h": ("horizon", parse_horizon),
+            "base": ("base", str),
+            "margin": ("margin", float),
+        }
+        bad = sorted(set(opts) - set(conv))
+        if bad:
+            raise OrepackError(f"policy {spec!r}: unknown option {bad[0]!r}")
+        kw = {conv[k][0]: conv[k][1](v) for k, v in opts.items()}
+        pol = make_agent(library=library, instance=instance, bin=env_bin, mode=mode, **kw)
     else:
         pol = make_policy(name, library=library, mode=mode, bin=env_bin, instance=instance)
     return evaluate(pol, library, instance, bin_, mode, episodes, seed)

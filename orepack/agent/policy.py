@@ -13,9 +13,9 @@ two kinds (``search_kind``):
   for every candidate (in OP-2s each starts with the known next ore), to the end of the
   episode or for ``horizon`` placements (``"auto"``, the default: to the end on bins of up to
   ``AUTO_CELLS`` cells, ``AUTO_HORIZON`` placements on larger ones); the candidate with the
-  best mean PD at the playouts' end is played (``margin``: only if it beats
-  the network's own choice by more than that). The futures are drawn from a generator
-  seeded by :meth:`AgentPolicy.reset`.
+  best mean PD at the playouts' end is played, only if it beats the network's own choice by
+  more than ``margin`` (``DEFAULT_MARGIN``, half a PD point). The futures are drawn from a
+  generator seeded by :meth:`AgentPolicy.reset`.
 * ``"value"``: expectimax, ``Q(c) = area(c) + E_next[max_p (area(p) + V(after(c, p)))]``:
   in OP-2s the next ore is the known one; in OP-1s a chance node averages over the pool's
   ores (an ore that fits nowhere contributes ``V(after(c))``, it would be set aside). The
@@ -49,6 +49,9 @@ SEARCH_KINDS = ("rollout", "value")
 #: cut after AUTO_HORIZON placements on larger ones (the 60x60 latency budget; docs/agent.md)
 AUTO_CELLS = 1024
 AUTO_HORIZON = 6
+#: rollout search plays a candidate other than the network's choice only when its mean playout
+#: PD is higher by more than this (half a PD point; docs/agent.md has the screen behind it)
+DEFAULT_MARGIN = 0.005
 
 DEFAULT_AGENT = Path(__file__).resolve().parent.parent / "models" / "agent-library1.json"
 
@@ -120,7 +123,7 @@ class AgentPolicy:
         rollouts: int = 8,
         horizon: int | str | None = "auto",
         base: str = "greedy-contact",
-        margin: float = 0.0,
+        margin: float = DEFAULT_MARGIN,
     ):
         if mode not in ("op1s", "op2s"):
             raise OrepackError(f"mode must be op1s or op2s, not {mode!r}")
@@ -245,7 +248,7 @@ def make_agent(
     rollouts: int = 8,
     horizon: int | str | None = "auto",
     base: str = "greedy-contact",
-    margin: float = 0.0,
+    margin: float = DEFAULT_MARGIN,
 ) -> AgentPolicy:
     """The agent for a library/instance (its pool feeds the OP-1s chance terms).
 
