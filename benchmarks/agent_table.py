@@ -263,9 +263,15 @@ def main(argv: list[str] | None = None) -> int:
     cache = {}
     for f in sorted(cache_p.parent.glob("*.json")) if cache_p.parent.exists() else []:
         try:
-            cache.update(json.loads(f.read_text()))
-        except (json.JSONDecodeError, OSError):
+            data = json.loads(f.read_text())
+        except (json.JSONDecodeError, OSError, UnicodeDecodeError):
             continue
+        if isinstance(data, dict):  # only cache entries: another JSON file there is skipped
+            cache.update(
+                (k, v)
+                for k, v in data.items()
+                if k.count("|") >= 5 and isinstance(v, dict) and isinstance(v.get("pd"), list)
+            )
     mine = json.loads(cache_p.read_text()) if cache_p.exists() else {}
     specs = [a.baseline] + [p for p in a.policies if p != a.baseline]
     if a.no_table:  # run only what was asked (the baseline may be run by another process)

@@ -21,6 +21,8 @@ def _table():
 def test_more_episodes_play_only_the_missing_seeds(tmp_path):
     t = _table()
     cache = tmp_path / "c" / "runs.json"
+    cache.parent.mkdir()
+    (cache.parent / "summary.json").write_text('{"mean": 0.9, "rows": [1, 2]}')  # not a cache
     args = ["--library", "library1", "--instances", "S-5-1", "--baseline", "greedy-contact@op1s"]
     args += ["--policies", "bottom-left@op1s", "--seed", "3", "--no-table", "--cache", str(cache)]
     assert t.main([*args, "--episodes", "2"]) == 0
