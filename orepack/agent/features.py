@@ -1,5 +1,9 @@
 """Candidate placements, their after-states and cheap per-candidate features, batched.
 
+Why this file is long: the incremental next-ore terms (:func:`after_terms`) sit beside the
+from-scratch reference they are tested against (:func:`next_ore_terms`) and the ore bank
+whose cached tables both read; split apart, each would import the others' internals.
+
 The unit of the search baselines (:mod:`orepack.policies.search`) and of the after-state agent
 (:mod:`orepack.agent.net`) is the *candidate placement*: a feasible action ``a = k*W + y`` of
 the current ore, landing on its row ``x`` (the largest feasible x, as the env places it).
