@@ -212,6 +212,50 @@ def paired_table(
     return lines, table
 
 
+def load_cache(folder: Path) -> dict:
+    """Every cache entry of the ``*.json`` files in ``folder`` (other JSON files are skipped)."""
+    cache: dict = {}
+    for f in sorted(folder.glob("*.json")) if folder.exists() else []:
+        try:
+            data = json.loads(f.read_text())
+        except (json.JSONDecodeError, OSError, UnicodeDecodeError):
+            continue
+        if isinstance(data, dict):  # only cache entries: another JSON file there is skipped
+            cache.update(
+                (k, v)
+                for k, v in data.items()
+                if k.count("|") >= 5 and isinstance(v, dict) and isinstance(v.get("pd"), list)
+            )
+    return cache
+
+
+def prefix(
+    cache: dict, spec: str, lib: str, inst: str, bin_: str | None, seed: int, n: int
+) -> list:
+    """The PDs of the longest run of episodes ``seed, seed+1, ...`` (at most ``n``) that
+    ``cache`` holds, pieced together from cached runs of consecutive seeds (the episode of
+    seed ``s`` is the same whatever run played it)."""
+    runs: dict[int, list] = {}
+    for k, v in cache.items():
+        sp, lb, ins, b, _, sd = k.rsplit("|", 5)
+        if (sp, lb, ins, b) == (spec, lib, inst, str(bin_)):
+            got = runs.get(int(sd), [])
+            if len(v["pd"]) > len(got):
+                runs[int(sd)] = v["pd"]
+    out: list = []
+    while len(out) < n:
+        # the cached run that covers the next seed and reaches furthest
+        nxt = seed + len(out)
+        best: list = []
+        for sd, pd in runs.items():
+            if sd <= nxt < sd + len(pd) and len(pd) - (nxt - sd) > len(best):
+                best = pd[nxt - sd :]
+        if not best:
+            break
+        out += best[: n - len(out)]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--library", default="library1")
@@ -260,46 +304,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"agent_table: {e}", file=sys.stderr)
         return 2
     cache_p = Path(a.cache)
-    cache = {}
-    for f in sorted(cache_p.parent.glob("*.json")) if cache_p.parent.exists() else []:
-        try:
-            data = json.loads(f.read_text())
-        except (json.JSONDecodeError, OSError, UnicodeDecodeError):
-            continue
-        if isinstance(data, dict):  # only cache entries: another JSON file there is skipped
-            cache.update(
-                (k, v)
-                for k, v in data.items()
-                if k.count("|") >= 5 and isinstance(v, dict) and isinstance(v.get("pd"), list)
-            )
+    cache = load_cache(cache_p.parent)
     mine = json.loads(cache_p.read_text()) if cache_p.exists() else {}
     specs = [a.baseline] + [p for p in a.policies if p != a.baseline]
     if a.no_table:  # run only what was asked (the baseline may be run by another process)
         specs = list(a.policies)
-
-    def prefix(spec: str, lib: str, inst: str, bin_: str | None, seed: int, n: int) -> list:
-        """The PDs of the longest run of episodes ``seed, seed+1, ...`` (at most ``n``) that
-        the cache holds, pieced together from cached runs of consecutive seeds (the episode
-        of seed ``s`` is the same whatever run played it)."""
-        runs: dict[int, list] = {}
-        for k, v in cache.items():
-            sp, lb, ins, b, _, sd = k.rsplit("|", 5)
-            if (sp, lb, ins, b) == (spec, lib, inst, str(bin_)):
-                got = runs.get(int(sd), [])
-                if len(v["pd"]) > len(got):
-                    runs[int(sd)] = v["pd"]
-        out: list = []
-        while len(out) < n:
-            # the cached run that covers the next seed and reaches furthest
-            nxt = seed + len(out)
-            best: list = []
-            for sd, pd in runs.items():
-                if sd <= nxt < sd + len(pd) and len(pd) - (nxt - sd) > len(best):
-                    best = pd[nxt - sd :]
-            if not best:
-                break
-            out += best[: n - len(out)]
-        return out
 
     def cached(spec: str, lib: str, inst: str, bin_: str | None) -> dict | None:
         """The result for these episodes from cached runs of the same seeds (a longer run's
@@ -307,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         key = f"{spec}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
         if key in cache:
             return cache[key]
-        pd = prefix(spec, lib, inst, bin_, a.seed, a.episodes)
+        pd = prefix(cache, spec, lib, inst, bin_, a.seed, a.episodes)
         return {"pd": pd} if len(pd) == a.episodes else None
 
     md: list[str] = []
@@ -336,7 +345,7 @@ def main(argv: list[str] | None = None) -> int:
                     break
                 else:
                     # play only the episodes that no cached run holds
-                    have = prefix(spec, lib, inst, bin_, a.seed, a.episodes)
+                    have = prefix(cache, spec, lib, inst, bin_, a.seed, a.episodes)
                     s0, n = a.seed + len(have), a.episodes - len(have)
                     try:
                         r = run_one(spec, lib, inst, bin_, n, s0)
