@@ -127,7 +127,7 @@ def test_after_terms_equal_the_from_scratch_terms(library, instance, steps, top_
     c = expand(bins, bank, ore, land, mask, top_k)
     assert len(c) > 1
     pool = tuple(bank.pool)
-    t = after_terms(bins, c, bank, pool)
+    t = after_terms(bins, c, bank, pool, map_ores=(0, len(pool) - 1))
     best, fits, fitmap = next_ore_terms(c.after, bank.pool_kernels, bank.pool_owner, len(pool))
     assert torch.equal(t.best, best) and torch.equal(t.fits, fits)
     torch.testing.assert_close(t.fitmap(), fitmap)
@@ -137,6 +137,7 @@ def test_after_terms_equal_the_from_scratch_terms(library, instance, steps, top_
         one = after_terms(bins, c, bank, (j,))
         assert torch.equal(one.best[:, 0], kb[:, 0]) and torch.equal(t.best[:, j], kb[:, 0])
         torch.testing.assert_close(t.fitmap(j), km)
+        torch.testing.assert_close(one.fitmap(), km)
         assert torch.equal(after_terms(bins, c, bank, (j,), maps=False).fits, one.fits)
 
 

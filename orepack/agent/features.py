@@ -380,14 +380,18 @@ class AfterTerms:
 
     best: torch.Tensor  # (C, n) best edges in contact (0 when the ore fits nowhere)
     fits: torch.Tensor  # (C, n) bool
-    fit_count: torch.Tensor  # (C, n, L, W) rotations of each ore that fit at each cell
+    # (C, 1 + len(map_ores), L, W) rotations that fit at each cell: of all the ores, then of
+    # each ore position of map_ores
+    fit_count: torch.Tensor
     rotations: torch.Tensor  # (n,) distinct rotations of each ore
+    map_ores: tuple[int, ...] = ()
 
     def fitmap(self, j: int | None = None) -> torch.Tensor:
-        """``(C, L, W)`` share of the rotations (of ore position ``j``, or of all) that fit."""
+        """``(C, L, W)`` share of the rotations (of ore position ``j``, one of ``map_ores``, or
+        of all) that fit."""
         if j is None:
-            return self.fit_count.sum(dim=1) / self.rotations.sum()
-        return self.fit_count[:, j] / self.rotations[j]
+            return self.fit_count[:, 0] / self.rotations.sum()
+        return self.fit_count[:, 1 + self.map_ores.index(j)] / self.rotations[j]
 
 
 def _rows(t: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -408,6 +412,7 @@ def after_terms(
     ores: tuple[int, ...],
     maps: bool = True,
     chunk: int = 256,
+    map_ores: tuple[int, ...] = (),
 ) -> AfterTerms:
     """:func:`next_ore_terms` of the next ores ``ores`` (bank indices) on the after-states of
     candidates ``c`` of ``bins (B, L, W)``, computed incrementally. Equal to
@@ -418,8 +423,10 @@ def after_terms(
     (:meth:`OreBank.pair_maps`), so per candidate only that window's overlap counts are
     computed; outside it the bin's values hold: each window column's deepest fitting row below
     the window is the bin's, the one above it a per-bin prefix maximum, and the best column
-    left / right of the window a per-bin prefix / suffix maximum of the bin's contacts. ``maps=False`` skips the per-cell fit counts (the search baselines need only ``best``
-    and ``fits``; ``fit_count`` is then empty).
+    left / right of the window a per-bin prefix / suffix maximum of the bin's contacts.
+    ``maps`` adds the per-cell fit counts of all the ores' rotations, and of each ore
+    position in ``map_ores`` alone (``AfterTerms.fitmap``; the search baselines need only
+    ``best`` and ``fits``, ``maps=False``: ``fit_count`` is then empty).
     """
     B, L, W = bins.shape
     n = len(ores)
@@ -429,7 +436,7 @@ def after_terms(
     C = len(c)
     if C == 0:
         z = torch.zeros(0, n)
-        return AfterTerms(z, z.bool(), torch.zeros(0, n, L, W), rots)
+        return AfterTerms(z, z.bool(), torch.zeros(0, 1 + len(map_ores), L, W), rots, map_ores)
     out = correlate(_planes(bins, s), kern, L, W, lambda h, w: bank.spectrum(ores, h, w))
     # channel-last (B, L, W, K): a window gathers whole K-vectors per cell
     over_b, cont_b = out[:B].permute(0, 2, 3, 1), out[B:].permute(0, 2, 3, 1)
@@ -454,9 +461,16 @@ def after_terms(
     kk = torch.arange(K).view(1, 1, K)
     rank8 = torch.arange(1, P + 1, dtype=torch.uint8).view(1, P, 1, 1)  # P <= 2*20+1 < 256
     if maps:
-        onehot = F.one_hot(owner, n).float()  # (K, n): sums the rotations of each ore
-        fc_b = (fit_b.float() @ onehot).permute(0, 3, 1, 2).reshape(B, n, L * W)
-        fc_b = torch.cat([fc_b, torch.zeros(B, n, 1)], dim=2)  # + a sink for outside cells
+        # the rotations of each ore are consecutive (bank.rotations): each map sums a slice
+        start = torch.searchsorted(owner, torch.arange(n + 1)).tolist()
+        spans = [(0, K)] + [(start[j], start[j + 1]) for j in map_ores]
+        q = len(spans)
+
+        def counts(fit: torch.Tensor) -> torch.Tensor:  # (..., K) bool -> (..., q) counts
+            return torch.stack([fit[..., a:b].sum(dim=-1) for a, b in spans], dim=-1).float()
+
+        fc_b = counts(fit_b).permute(0, 3, 1, 2).reshape(B, q, L * W)
+        fc_b = torch.cat([fc_b, torch.zeros(B, q, 1)], dim=2)  # + a sink for outside cells
     outs = []
     for i0 in range(0, C, chunk):
         sl = slice(i0, i0 + chunk)
@@ -499,12 +513,12 @@ def after_terms(
             1, owner[None].expand(cc, K), e, reduce="amax", include_self=True
         )
         if maps:
-            cnt_w = fit_w.reshape(cc, -1, K).float() @ onehot  # (cc, P*P, n)
-            fc = fc_b[env].scatter(2, cell_b[:, None].expand(cc, n, P * P), cnt_w.transpose(1, 2))
-            fc = fc[:, :, : L * W].view(cc, n, L, W)
+            cnt_w = counts(fit_w.reshape(cc, -1, K))  # (cc, P*P, q)
+            fc = fc_b[env].scatter(2, cell_b[:, None].expand(cc, q, P * P), cnt_w.transpose(1, 2))
+            fc = fc[:, :, : L * W].view(cc, q, L, W)
         else:
-            fc = torch.zeros(cc, n, 0, 0)
+            fc = torch.zeros(cc, 0, 0, 0)
         outs.append((best.clamp(min=0).round(), best >= 0, fc))
     if len(outs) == 1:
-        return AfterTerms(*outs[0], rots)
-    return AfterTerms(*(torch.cat([o[j] for o in outs]) for j in range(3)), rots)
+        return AfterTerms(*outs[0], rots, map_ores)
+    return AfterTerms(*(torch.cat([o[j] for o in outs]) for j in range(3)), rots, map_ores)

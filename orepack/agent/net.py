@@ -90,22 +90,24 @@ def build_inputs(
     c = expand(bins, bank, ore, landing, mask, top_k)
     C = len(c)
     pool = tuple(bank.pool)
-    t = after_terms(bins, c, bank, pool)
+    nxt_c = nxt[c.env]
+    known = nxt_c >= 0
+    shown = torch.unique(nxt_c[known]).tolist()
+    # the per-ore fit maps only of the known next ores (the pool's total map is always there)
+    t = after_terms(bins, c, bank, pool, map_ores=tuple(j for j in shown if j < len(pool)))
     best, fits = t.best, t.fits
     pool_best = best.mean(dim=1) if C else torch.zeros(0)
     pool_fit = fits.float().mean(dim=1) if C else torch.zeros(0)
-    nxt_c = nxt[c.env]
-    known = nxt_c >= 0
     kbest = torch.zeros(C)
     kfit = torch.zeros(C)
     kmap = torch.zeros(C, L, W)
-    for j in torch.unique(nxt_c[known]).tolist():
+    for j in shown:
         ki = (nxt_c == j).nonzero()[:, 0]
         if j < len(pool):  # a pool ore: its terms are among the pool's
             kb, kf, km = best[ki, j], fits[ki, j], t.fitmap(j)[ki]
         else:  # an ore outside the pool, shown by a caller
             tj = after_terms(bins, c, bank, (j,))
-            kb, kf, km = tj.best[ki, 0], tj.fits[ki, 0], tj.fitmap(0)[ki]
+            kb, kf, km = tj.best[ki, 0], tj.fits[ki, 0], tj.fitmap()[ki]
         kbest[ki], kfit[ki], kmap[ki] = kb, kf.float(), km
     fmap = t.fitmap()
     kn = known.float()
