@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import mask_from_landing, place_batched
+from ..nfm import mask_from_landing, overlap_counts, place_batched
 from .features import OreBank, _planes, bl_key, correlate, neighbours
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
@@ -216,6 +216,12 @@ class Rollouts:
         self.unique = kb.unique[self.pool]
         self._spectra: dict = {}  # the kernels' FFTs (library 2's ores), per ore and size
 
+    def _pool_fits(self, bins: torch.Tensor) -> torch.Tensor:
+        """``(n, N)`` bool: pool ore j fits somewhere in bin i (one shared convolution with
+        every pool rotation; cheap for small ores only, see :meth:`run`)."""
+        c = overlap_counts(bins, self.kernels, shared=True, exact=False)
+        return (c < 0.5).reshape(bins.shape[0], self.N, -1).any(dim=2)
+
     def run(
         self, after: torch.Tensor, streams: torch.Tensor, horizon: int | None = None
     ) -> torch.Tensor:
@@ -226,7 +232,10 @@ class Rollouts:
         Each step computes the overlap counts of the current ore only. An ore that fits
         nowhere is marked as such for that playout (the bin only fills, so it never fits
         again) and is skipped when the stream brings it again; the playout ends when every
-        ore of the pool is marked (no ore of the pool fits: the episode's end).
+        ore of the pool is marked (no ore of the pool fits: the episode's end). For small
+        ores (under 8x8, direct convolution) a miss also tests the whole pool at once, which
+        marks every ore that no longer fits (fewer steps for large pools); for library 2's
+        big ores (FFTs) that test costs more than the steps it saves.
         """
         R, L, W = after.shape
         T = streams.shape[1]
@@ -235,16 +244,16 @@ class Rollouts:
         placed = torch.zeros(R, dtype=torch.long)
         alive = torch.ones(R, dtype=torch.bool)
         unfit = torch.zeros(R, self.N, dtype=torch.bool)  # pool ore j fits nowhere in bin r
-        rows = torch.arange(R)
+        rows, cols = torch.arange(R), torch.arange(T)
         s = self.kb.size
         while True:
-            # skip the ores already known not to fit (set aside, as the env does)
-            while True:
-                skip = alive & (pos < T)
-                skip &= unfit[rows, streams[rows, pos.clamp(max=T - 1)]]
-                if not bool(skip.any()):
-                    break
-                pos += skip.long()
+            # skip the ores already known not to fit (set aside, as the env does): each
+            # playout moves on to the first position at or after its own with an unmarked ore
+            skip = alive & (pos < T) & unfit[rows, streams[rows, pos.clamp(max=T - 1)]]
+            if bool(skip.any()):
+                r = skip.nonzero()[:, 0]
+                ok_at = ~unfit[r].gather(1, streams[r]) & (cols[None] >= pos[r, None])
+                pos[r] = torch.where(ok_at.any(dim=1), ok_at.int().argmax(dim=1), T)
             alive &= (pos < T) & ~unfit.all(dim=1)
             if horizon is not None:
                 alive &= placed < horizon
@@ -265,7 +274,10 @@ class Rollouts:
             mask = mask_from_landing(land, self.unique[j])
             ok = mask.any(dim=1)
             if not bool(ok.all()):  # set the ore aside: it is skipped from now on
-                unfit[idx[~ok], j[~ok]] = True
+                miss = idx[~ok]
+                unfit[miss, j[~ok]] = True
+                if s < 8:  # small ores (direct convolution): test the whole pool at once
+                    unfit[miss] |= ~self._pool_fits(bins[miss])
                 idx, ore, land, mask, out = idx[ok], ore[ok], land[ok], mask[ok], out[ok]
                 if not len(idx):
                     continue
