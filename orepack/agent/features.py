@@ -301,8 +301,10 @@ def correlate(
     Hp, Wp = (_fft_size(n) for n in planes.shape[-2:])
     kf = spectrum(Hp, Wp) if spectrum else torch.fft.rfft2(kernels, s=(Hp, Wp)).conj()
     pf = torch.fft.rfft2(planes[:, 0], s=(Hp, Wp))  # zero-padded: no wrap-around below L, W
-    out = torch.fft.irfft2(pf[:, None] * kf[None], s=(Hp, Wp))
-    return out[:, :, :L, :W]
+    # the inverse in two passes, the rows cut to L between them: a quarter less work than
+    # irfft2 on the whole padded plane (the rows below L are never read)
+    out = torch.fft.ifft(pf[:, None] * kf[None], dim=-2)[:, :, :L]
+    return torch.fft.irfft(out, n=Wp, dim=-1)[:, :, :, :W]
 
 
 def _planes(bins: torch.Tensor, s: int) -> torch.Tensor:
