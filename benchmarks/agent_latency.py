@@ -71,7 +71,7 @@ def main(argv=None) -> int:
             pols += [("agent", s) for s in a.search]
             for name, s in pols:
                 if name == "agent":
-                    from orepack.agent.policy import make_agent
+                    from orepack.agent.policy import make_agent, parse_horizon
 
                     pol = make_agent(
                         lib,
@@ -81,11 +81,7 @@ def main(argv=None) -> int:
                         checkpoint=a.checkpoint,
                         search_kind=a.kind,
                         rollouts=a.rollouts,
-                        horizon=None
-                        if a.horizon == "end"
-                        else a.horizon
-                        if a.horizon == "auto"
-                        else int(a.horizon),
+                        horizon=parse_horizon(a.horizon),
                     )
                     pol.reset(0)
                 else:

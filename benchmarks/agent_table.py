@@ -104,16 +104,11 @@ def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     return name, mode, opts
 
 
-def parse_horizon(v: str) -> int | str | None:
-    """A horizon option: ``end`` (None: to the end of the episode), ``auto`` or placements."""
-    return None if v == "end" else v if v == "auto" else int(v)
-
-
 def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: int, seed: int):
     name, mode, opts = parse_spec(spec)
     env_bin = tuple(int(v) for v in bin_.split("x")) if bin_ else None
     if name == "agent":
-        from orepack.agent.policy import make_agent
+        from orepack.agent.policy import make_agent, parse_horizon
 
         # only the options the spec gives: the others are make_agent's defaults
         conv = {

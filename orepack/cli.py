@@ -39,24 +39,19 @@ def _search_options(a: argparse.Namespace) -> dict | None:
     if a.rollouts is not None:
         opts["rollouts"] = a.rollouts
     if a.horizon is not None:
-        opts["horizon"] = None if a.horizon == "end" else a.horizon
+        opts["horizon"] = a.horizon
     if opts and not a.search:
         raise OrepackError("--rollouts and --horizon set the search: give --search N too")
     return opts or None
 
 
 def _horizon(v: str) -> int | str:
-    if v in ("auto", "end"):
-        return v
+    from .agent.policy import parse_horizon
+
     try:
-        n = int(v)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(
-            f"expected a number of placements >= 1, auto or end, got {v!r}"
-        )
-    return n
+        return parse_horizon(v)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def _cmd_evaluate(a: argparse.Namespace) -> int:

@@ -42,13 +42,10 @@ __all__ = [
     "neighbours",
 ]
 
-_CROSS = torch.tensor([[0, 1, 0], [1, 0, 1], [0, 1, 0]], dtype=torch.float32).view(1, 1, 3, 3)
-
-
 def neighbours(a: torch.Tensor, wall: float = 1.0) -> torch.Tensor:
     """Occupied-4-neighbour count of every cell of ``(..., H, W)`` float maps, cells outside
-    counting ``wall``: the correlation with ``_CROSS``, as four shifted adds (several times
-    faster on CPU than a 3x3 convolution)."""
+    counting ``wall``: the correlation with the 3x3 cross, as four shifted adds (several
+    times faster on CPU than a convolution)."""
     p = F.pad(a, (1, 1, 1, 1), value=wall)
     return p[..., :-2, 1:-1] + p[..., 2:, 1:-1] + p[..., 1:-1, :-2] + p[..., 1:-1, 2:]
 
@@ -149,7 +146,7 @@ class OreBank:
             kern, _ = self.rotations(ores)
             ore = self.kernels[todo].flatten(0, 1)[:, None]  # (T*4, 1, s, s)
             over = F.conv2d(F.pad(ore, (s, s, s, s)), kern[:, None])  # (T*4, K, 2s+1, 2s+1)
-            occ = F.conv2d(F.pad(ore, (2, 2, 2, 2)), _CROSS)  # rows -1..s of the ore box
+            occ = neighbours(F.pad(ore, (1, 1, 1, 1)), wall=0.0)  # rows -1..s of the ore box
             cont = F.conv2d(F.pad(occ, (s - 1,) * 4), kern[:, None])
             for t, m in ((over_t, over < 0.5), (cont_t, cont)):
                 t[todo] = m.flatten(2).transpose(1, 2).reshape(len(todo), 4, -1, m.shape[1])

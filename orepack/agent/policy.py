@@ -53,6 +53,25 @@ AUTO_HORIZON = 6
 #: PD is higher by more than this (half a PD point; docs/agent.md has the screen behind it)
 DEFAULT_MARGIN = 0.005
 
+
+def parse_horizon(v: str) -> int | str:
+    """A horizon as typed (CLI, benchmark specs): a number of placements >= 1, ``auto`` or
+    ``end`` (to the end of the episode).
+
+    Raises:
+        ValueError: anything else.
+    """
+    if v in ("auto", "end"):
+        return v
+    try:
+        n = int(v)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ValueError(f"expected a number of placements >= 1, auto or end, got {v!r}")
+    return n
+
+
 DEFAULT_AGENT = Path(__file__).resolve().parent.parent / "models" / "agent-library1.json"
 
 
@@ -135,13 +154,15 @@ class AgentPolicy:
             )
         if rollouts < 1:
             raise OrepackError(f"rollouts must be >= 1, not {rollouts}")
+        if horizon == "end":
+            horizon = None
         if (
             horizon != "auto"
             and horizon is not None
             and (isinstance(horizon, (str, bool)) or horizon < 1)
         ):
             raise OrepackError(
-                f"horizon must be >= 1, 'auto' or None (to the end), not {horizon!r}"
+                f"horizon must be >= 1, 'auto', 'end' or None (to the end), not {horizon!r}"
             )
         self.net, self.bank, self.mode, self.search, self.leaf_k = net, bank, mode, search, leaf_k
         self.search_kind, self.rollouts, self.horizon = search_kind, rollouts, horizon
