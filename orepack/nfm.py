@@ -138,10 +138,15 @@ def overlap_counts(
 
 
 def landing_from_counts(counts: torch.Tensor) -> torch.Tensor:
-    """``(..., L, W)`` overlap counts -> ``(..., W)`` largest x with no overlap, -1 where none."""
+    """``(..., L, W)`` overlap counts -> ``(..., W)`` largest x with no overlap, -1 where none.
+
+    The counts are non-negative and integer-valued, up to float error (FFT correlations need
+    no rounding first: "no overlap" is a count below 0.5); the deepest row is taken on bytes
+    (or int16 past 255 rows), several times faster on CPU than on int64 row indices."""
     L = counts.shape[-2]
-    rows = torch.arange(L, device=counts.device).view(L, 1)
-    return torch.where(counts == 0, rows, -1).amax(dim=-2)
+    dt = torch.uint8 if L < 256 else torch.int16
+    rank = torch.arange(1, L + 1, dtype=dt, device=counts.device).view(L, 1)
+    return ((counts < 0.5).to(dt) * rank).amax(dim=-2).long() - 1
 
 
 def mask_from_landing(landing: torch.Tensor, unique: torch.Tensor) -> torch.Tensor:

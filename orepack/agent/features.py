@@ -42,6 +42,7 @@ __all__ = [
     "neighbours",
 ]
 
+
 def neighbours(a: torch.Tensor, wall: float = 1.0) -> torch.Tensor:
     """Occupied-4-neighbour count of every cell of ``(..., H, W)`` float maps, cells outside
     counting ``wall``: the correlation with the 3x3 cross, as four shifted adds (several

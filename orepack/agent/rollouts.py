@@ -20,7 +20,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import mask_from_landing, overlap_counts, place_batched
+from ..nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
 from .features import OreBank, _planes, bl_key, correlate, neighbours
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
@@ -58,16 +58,6 @@ def correlate_by_ore(
         sel = (ore == u).nonzero()[:, 0]
         out[sel] = corr(planes[sel], u)
     return out
-
-
-def landing_rows(over: torch.Tensor) -> torch.Tensor:
-    """``(..., L, W)`` overlap counts (float, integer-valued up to float error) -> ``(..., W)``
-    the deepest row where the count is 0, -1 where none: :func:`orepack.nfm.landing_from_counts`
-    without the rounding pass and on bytes (several times faster on CPU)."""
-    L = over.shape[-2]
-    dt = torch.uint8 if L < 256 else torch.int16
-    rank = torch.arange(1, L + 1, dtype=dt).view(L, 1)
-    return ((over < 0.5).to(dt) * rank).amax(dim=-2).long() - 1
 
 
 def _cached(spectra: dict, key, kernels: torch.Tensor):
@@ -270,7 +260,7 @@ class Rollouts:
                 occn = neighbours(b)
                 planes.append(F.pad(occn, (0, s - 1, 0, s - 1)))
             out = correlate_by_ore(torch.cat(planes, dim=1), ore, self.kb.kernels, self._spectra)
-            land = landing_rows(out[:, 0])
+            land = landing_from_counts(out[:, 0])
             mask = mask_from_landing(land, self.unique[j])
             ok = mask.any(dim=1)
             if not bool(ok.all()):  # set the ore aside: it is skipped from now on
