@@ -263,8 +263,12 @@ def engine_observation(
 
 
 def engine_info(engine: PackEngine, i: int = 0, mask: np.ndarray | None = None) -> StepInfo:
-    """Env ``i`` of a batched engine as a :class:`StepInfo` (without the after-step keys)."""
-    cur, nxt = engine.ore(int(engine.cur[i])), engine.ore(int(engine.nxt[i]))
+    """Env ``i`` of a batched engine as a :class:`StepInfo` (without the after-step keys).
+
+    The next ore is given in OP-2s only: in OP-1s ``next_ore`` / ``next_ore_matrix`` are None,
+    so no policy (nor the lab's JSON built from this info) can read it."""
+    cur = engine.ore(int(engine.cur[i]))
+    nxt = engine.ore(int(engine.nxt[i])) if engine.mode == "op2s" else None
     if mask is None:
         mask = engine.action_masks()[i].cpu().numpy()
     return make_info(

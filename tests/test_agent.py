@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from orepack.agent.checkpoint import load_agent, save_agent
-from orepack.agent.features import OreBank
 from orepack.agent.net import N_FEATS, N_MAPS, AfterStateNet, AgentConfig, build_inputs
 from orepack.agent.policy import AgentPolicy, search_values
+from orepack.candidates import OreBank
 from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
 from orepack.nfm import action_mask, landing_rows, place
@@ -64,7 +64,7 @@ def test_one_set_of_weights_plays_any_bin_size(library, instance, bin):
 def _policy(mode="op1s", search=0, instance="S-5-3", **kw):
     torch.manual_seed(1)
     net = AfterStateNet(AgentConfig(channels=4, hidden=16, top_k=8)).eval()
-    from orepack.policies.search import pool_bank
+    from orepack.candidates import pool_bank
 
     return AgentPolicy(net, pool_bank("library1", instance), mode=mode, search=search, **kw)
 

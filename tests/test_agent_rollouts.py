@@ -10,12 +10,13 @@ import torch
 
 from orepack.agent.net import AfterStateNet, AgentConfig
 from orepack.agent.policy import AgentPolicy
-from orepack.agent.rollouts import Rollouts, sample_streams
+from orepack.candidates import pool_bank
 from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
 from orepack.nfm import action_mask, landing_rows, no_fit_matrices, place
+from orepack.playouts import Rollouts, sample_streams
 from orepack.policies.heuristics import GreedyContact
-from orepack.policies.search import LookaheadContact, pool_bank
+from orepack.policies.search import LookaheadContact
 
 
 def loop_playout(after, stream, mats, base, horizon=None):
@@ -116,7 +117,7 @@ def test_bad_search_options_are_refused():
 def test_correlate_by_ore_matches_a_direct_convolution_for_large_ores():
     import torch.nn.functional as F
 
-    from orepack.agent.rollouts import correlate_by_ore
+    from orepack.playouts import correlate_by_ore
 
     g = torch.Generator().manual_seed(0)
     for s in (3, 9):  # direct path, FFT path

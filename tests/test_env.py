@@ -51,11 +51,14 @@ def test_same_stream_whatever_the_player_does():
     """The human and the agent with the same seed see the same stream of ores."""
     env = OrePackEnv()
     obs, info = env.reset(seed=3)
-    first = [info["ore"], info["next_ore"]]
+    assert info["next_ore"] is None  # OP-1s: the next ore is not shown
     env2 = OrePackEnv(mode="op2s")
     obs2, info2 = env2.reset(seed=3)
-    assert [info2["ore"], info2["next_ore"]] == first
+    assert info2["ore"] == info["ore"] and info2["next_ore"] is not None
     assert "next_nfm" in obs2 and obs2["next_nfm"].shape == (4, 20, 20)
+    a = int(np.flatnonzero(info["action_mask"])[0])
+    _, _, _, _, info = env.step(a)
+    assert info["ore"] == info2["next_ore"]  # the same stream in both modes
 
 
 def test_sequence_replay_and_exhaustion():

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from orepack.agent.features import OreBank, after_terms, expand, next_ore_terms, observed
+from orepack.candidates import OreBank, after_terms, expand, next_ore_terms, observed
 from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
 from orepack.nfm import landing_rows, place

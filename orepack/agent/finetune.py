@@ -32,11 +32,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..candidates import OreBank
 from ..errors import OrepackError
+from ..generate import train_seed
 from ..ores import load_instances, load_library
 from ..vector import PackEngine
 from .checkpoint import load_agent, save_agent
-from .features import OreBank
 from .net import AfterStateNet, build_inputs, segment_log_softmax
 
 __all__ = ["FinetuneConfig", "finetune_agent", "collect", "make_engines", "ppo_loss", "segment_kl"]
@@ -262,7 +263,7 @@ def make_engines(cfg: FinetuneConfig) -> list[tuple[PackEngine, OreBank]]:
     engines = []
     for j, iid in enumerate(insts):
         e = PackEngine(lib, iid, None, "op2s", num_envs=cfg.envs_per_instance)
-        e.reset(seeds=[20_000 * (cfg.seed + 1) + 100 * j + b for b in range(e.B)])
+        e.reset(seeds=[train_seed(cfg.seed, 200 + j, b) for b in range(e.B)])
         engines.append((e, OreBank([o.matrix for o in e.pool])))
     if len({(e.L, e.W) for e, _ in engines}) > 1:
         raise OrepackError("all instances must share one bin size")

@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .features import Candidates, OreBank, after_terms, expand
+from ..candidates import Candidates, OreBank, after_terms, expand
 
 __all__ = ["AgentConfig", "AfterStateNet", "Inputs", "build_inputs", "N_FEATS", "N_MAPS"]
 

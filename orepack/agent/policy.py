@@ -9,7 +9,7 @@ OP-1s and OP-2s (the "next ore known" inputs are zero in OP-1s) on any bin size.
 two kinds (``search_kind``):
 
 * ``"rollout"`` (the default): each candidate's after-state is played out by greedy-contact
-  (:mod:`orepack.agent.rollouts`) on ``rollouts`` (8) sampled ore futures, the same futures
+  (:mod:`orepack.playouts`) on ``rollouts`` (8) sampled ore futures, the same futures
   for every candidate (in OP-2s each starts with the known next ore), to the end of the
   episode or for ``horizon`` placements (``"auto"``, the default: to the end on bins of up to
   ``AUTO_CELLS`` cells, ``AUTO_HORIZON`` placements on larger ones); the candidate with the
@@ -31,15 +31,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..candidates import OreBank, observed, pool_bank
 from ..errors import OrepackError
 from ..nfm import landing_from_counts, mask_from_landing, overlap_counts
 from ..ores import Library
+from ..playouts import BASES, Rollouts, sample_streams
 from ..policies.base import Decision, decision
-from ..policies.search import pool_bank
 from .checkpoint import load_agent
-from .features import OreBank, observed
 from .net import AfterStateNet, build_inputs
-from .rollouts import BASES, Rollouts, sample_streams
 
 __all__ = ["AgentPolicy", "make_agent", "DEFAULT_AGENT", "search_values"]
 

@@ -25,10 +25,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..candidates import OreBank
+from ..generate import train_seed
 from ..ores import load_instances, load_library
 from ..vector import PackEngine
 from .checkpoint import save_agent
-from .features import OreBank
 from .net import N_FEATS, N_MAPS, AfterStateNet, AgentConfig, build_inputs, segment_log_softmax
 
 __all__ = ["AgentTrainConfig", "train_agent"]
@@ -128,7 +129,7 @@ def train_agent(
     engines = []
     for j, iid in enumerate(insts):
         e = PackEngine(lib, iid, cfg.bin, "op2s", num_envs=cfg.envs_per_instance)
-        e.reset(seeds=[10_000 * (cfg.seed + 1) + 100 * j + b for b in range(e.B)])
+        e.reset(seeds=[train_seed(cfg.seed, j, b) for b in range(e.B)])
         engines.append((e, OreBank([o.matrix for o in e.pool])))
     L, W = engines[0][0].L, engines[0][0].W
     if any((e.L, e.W) != (L, W) for e, _ in engines):

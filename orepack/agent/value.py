@@ -16,9 +16,10 @@ import time
 import numpy as np
 import torch
 
+from ..candidates import OreBank
+from ..generate import train_seed
 from ..ores import load_instances, load_library
 from ..vector import PackEngine
-from .features import OreBank
 from .net import AfterStateNet, build_inputs
 
 __all__ = ["paired_targets", "fit_value"]
@@ -68,7 +69,7 @@ def paired_targets(
     t0 = time.time()
     for j, iid in enumerate(insts):
         eng = PackEngine(lib, iid, None, "op2s", num_envs=4)
-        eng.reset(seeds=[50_000 + 1000 * seed + 10 * j + b for b in range(4)])
+        eng.reset(seeds=[train_seed(seed, 100 + j, b) for b in range(4)])
         bank = OreBank([o.matrix for o in eng.pool])
         snaps = []
         while len(snaps) < snapshots_per_instance:

@@ -10,7 +10,7 @@ expectimax-contact.
   candidates by edges in contact now (the others are not considered).
 
 Ties are broken bottom-left (deepest row, then leftmost column, then lowest rotation), as in
-the other heuristics. All candidates are scored at once (:mod:`orepack.agent.features`): the
+the other heuristics. All candidates are scored at once (:mod:`orepack.candidates`): the
 after-states are one batch, the next ores' landing rows and contacts are 2-D correlations of
 that batch. Both need the pool, so they are built with the library and instance they play.
 """
@@ -22,17 +22,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..agent.features import Candidates, OreBank, after_terms, expand, observed
-from ..ores import Library, resolve_instance
+from ..candidates import Candidates, after_terms, expand, observed, pool_bank
+from ..ores import Library
 from .base import Decision, decision
 
 __all__ = ["LookaheadContact", "ExpectimaxContact", "POLICIES", "pool_bank"]
-
-
-def pool_bank(library: str | Library | None, instance: str | None) -> OreBank:
-    """The kernel bank of the pool that ``instance`` (or the whole library) draws from."""
-    _, pool, _, _ = resolve_instance(library or "library1", instance)
-    return OreBank([o.matrix for o in pool])
 
 
 class _ContactSearch:

@@ -87,7 +87,7 @@ class StreamOracle:
         cur = self.ids[win[0]] if win else None
         nxt_i = pos + 1
         nxt = self.ids[self._stream[nxt_i]] if nxt_i < len(self._stream) else None
-        if cur != info.get("ore") or ("next_ore" in info and nxt != info.get("next_ore")):
+        if cur != info.get("ore") or (info.get("next_ore") is not None and nxt != info["next_ore"]):
             raise OrepackError(
                 f"the sequence oracle lost the ore stream (expects {cur!r} then {nxt!r}, the "
                 f"episode has {info.get('ore')!r} then {info.get('next_ore')!r}): was the "

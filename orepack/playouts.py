@@ -20,8 +20,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
-from .features import OreBank, _planes, bl_key, correlate, neighbours
+from .candidates import OreBank, _planes, bl_key, correlate, neighbours
+from .nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
 
@@ -32,7 +32,7 @@ def correlate_by_ore(
     """``(C, P, L+s-1, W+s-1)`` planes, each correlated with the 4 rotations of its own ore:
     ``ore (C,)`` indexes ``kernels (N, 4, s, s)`` -> ``(C, P, 4, L, W)``. One shared
     convolution per distinct ore (faster on CPU than a grouped one per candidate); through
-    FFTs for kernels of 8x8 and more (:func:`orepack.agent.features.correlate`), the
+    FFTs for kernels of 8x8 and more (:func:`orepack.candidates.correlate`), the
     kernels' transforms kept in ``spectra`` (a dict owned by the caller, keyed by ore and
     size) when given."""
     C, P, Hp, Wp = planes.shape

@@ -16,6 +16,9 @@ loop over actions:
   the after-state over its landing-row placements (0 when it fits nowhere), whether it fits,
   and a "fits here" map (the share of the next ores' rotations that fit at each cell).
 
+This module sits below both users (the search baselines and the agent import it; it imports
+neither), with :func:`pool_bank` and the batched playouts of :mod:`orepack.playouts`.
+
 Edges are counted in unit edges (an ore edge touching a wall or an occupied cell counts 1), the
 quantity greedy-contact maximises.
 """
@@ -28,8 +31,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..nfm import KernelBank, landing_np, place_batched
-from ..reward import contact_edges, placement_terms
+from .nfm import KernelBank, landing_np, place_batched
+from .reward import contact_edges, placement_terms
 
 __all__ = [
     "OreBank",
@@ -40,6 +43,7 @@ __all__ = [
     "bl_key",
     "observed",
     "neighbours",
+    "pool_bank",
 ]
 
 
@@ -522,3 +526,12 @@ def after_terms(
     if len(outs) == 1:
         return AfterTerms(*outs[0], rots, map_ores)
     return AfterTerms(*(torch.cat([o[j] for o in outs]) for j in range(3)), rots, map_ores)
+
+
+def pool_bank(library, instance: str | None) -> OreBank:
+    """The kernel bank of the pool that ``instance`` (or the whole library; a name, a file or
+    a :class:`~orepack.ores.Library`) draws from."""
+    from .ores import resolve_instance
+
+    _, pool, _, _ = resolve_instance(library or "library1", instance)
+    return OreBank([o.matrix for o in pool])
