@@ -86,8 +86,10 @@ def _cmd_evaluate(a: argparse.Namespace) -> int:
 
 
 def _cmd_train(a: argparse.Namespace) -> int:
-    if a.finetune and a.algo != "agent":
-        raise OrepackError("--finetune is for --algo agent only")
+    if (a.finetune or a.expert) and a.algo != "agent":
+        raise OrepackError(f"--{'finetune' if a.finetune else 'expert'} is for --algo agent only")
+    if a.finetune and a.expert:
+        raise OrepackError("--finetune and --expert are two recipes: give one")
     if a.algo == "agent":
         from .agent.train import cli_train_agent
 
@@ -326,6 +328,16 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="agent only: PPO fine-tune on PD of --init (default: the embedded agent) for "
         "--steps env steps instead of cloning (docs/agent.md)",
+    )
+    sp.add_argument(
+        "--expert",
+        action="store_true",
+        help="agent only: expert iteration from --init (default: the embedded agent): it "
+        "learns from its own rollout search on generated libraries and library 1, --rounds "
+        "rounds, resumable in --out; --ray runs the label generation on Ray (docs/agent.md)",
+    )
+    sp.add_argument(
+        "--rounds", type=_positive, default=None, help="--expert: rounds (default: the recipe's)"
     )
     sp.add_argument(
         "--no-eval",

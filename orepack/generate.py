@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import OrepackError
 from .ores import Library, Ore, random_ore, trim
 
 __all__ = [
@@ -48,6 +49,7 @@ __all__ = [
     "random_polyomino",
     "training_tasks",
     "heldout_tasks",
+    "heldout_seeds",
     "seed_range_of",
     "train_seed",
 ]
@@ -74,7 +76,9 @@ def train_seed(*parts: int) -> int:
     ``[0, 1000)`` (run seed, round, task, bin, ...): distinct tuples give distinct seeds, never
     a task seed."""
     if not 1 <= len(parts) <= 4 or any(not 0 <= int(p) < 1000 for p in parts):
-        raise ValueError(f"train_seed takes 1 to 4 integers in [0, 1000), got {parts}")
+        raise OrepackError(
+            f"a training run's seed and its parts must be integers from 0 to 999, got {parts}"
+        )
     v = 0
     for p in parts:
         v = v * 1000 + int(p)
@@ -192,9 +196,15 @@ def training_tasks(n: int, start: int = 0, space: TaskSpace | None = None) -> li
     return [generated_task(TRAIN_SEEDS.start + _TRAIN_TASKS + start + i, space) for i in range(n)]
 
 
+def heldout_seeds(n: int, start: int = 0) -> list[int]:
+    """The task seeds of :func:`heldout_tasks` (from ``EVAL_SEEDS``, 500 000 on: the reproduce
+    cells' episode seeds start at 10 000 and never reach it)."""
+    return [500_000 + start + i for i in range(n)]
+
+
 def heldout_tasks(n: int, start: int = 0, space: TaskSpace | None = None) -> list[Task]:
-    """``n`` held-out generated tasks (task seeds from ``EVAL_SEEDS``, from 500 000 on: the
-    reproduce cells' episode seeds start at 10 000 and never reach it)."""
+    """``n`` held-out generated tasks (task seeds :func:`heldout_seeds`), never trained on."""
     return [
-        generated_task(500_000 + start + i, space, name=f"heldout{start + i}") for i in range(n)
+        generated_task(s, space, name=f"heldout{start + i}")
+        for i, s in enumerate(heldout_seeds(n, start))
     ]

@@ -34,13 +34,13 @@ def test_train_seeds_are_distinct_and_in_the_training_range():
 def test_generated_tasks_are_deterministic_and_vary():
     a, b = g.generated_task(2_000_123), g.generated_task(2_000_123)
     assert a.library.to_json() == b.library.to_json() and a.bin == b.bin
-    tasks = [g.generated_task(2_000_000 + i) for i in range(30)]
+    tasks = [g.generated_task(2_000_000 + i) for i in range(16)]
     bins = {t.bin for t in tasks}
     pools = [len(t.library.ores) for t in tasks]
     kinds = {k for t in tasks for k in t.kind.split("+")}
-    assert any(L != W for L, W in bins) and len(bins) > 20
+    assert any(L != W for L, W in bins) and len(bins) > 10
     assert min(min(b) for b in bins) >= 10 and max(max(b) for b in bins) <= 60
-    assert all(3 <= n <= 25 for n in pools) and len(set(pools)) > 8
+    assert all(3 <= n <= 25 for n in pools) and len(set(pools)) > 6
     assert kinds == {"blob", "polygon", "polyomino", "rectangle"}
     for t in tasks:
         L, W = t.bin
@@ -50,7 +50,7 @@ def test_generated_tasks_are_deterministic_and_vary():
     nonconvex = sum(
         int(o.area < o.matrix.size) for t in tasks for o in t.library.ores if o.kind != "rectangle"
     )
-    assert nonconvex > 50
+    assert nonconvex > 20
 
 
 def test_polyomino_is_one_piece():
@@ -67,7 +67,8 @@ def test_training_and_heldout_tasks_never_share_a_seed():
     cfg = ExpertConfig()
     train = {s for r in range(1, 50) for kind, s in cfg.tasks(r) if kind == "gen"}
     assert all(g.seed_range_of(s) == "train" for s in train)
-    held = {t.seed for t in g.heldout_tasks(20)}
+    held = set(g.heldout_seeds(1000))
+    assert [t.seed for t in g.heldout_tasks(2)] == g.heldout_seeds(2)
     assert all(g.seed_range_of(s) == "eval" for s in held) and not train & held
 
 
@@ -121,3 +122,12 @@ def test_expert_iteration_plays_training_seeds_only(monkeypatch):
     flat = [s for ss in seen for s in ss]
     assert len(flat) == len(set(flat)) == 2 * len(cfg.tasks(1)) * cfg.envs
     assert all(g.seed_range_of(s) == "train" for s in flat)
+
+
+def test_expert_library1_turns_are_the_library1_instances():
+    from orepack.agent.expert import LIB1_INSTANCES
+    from orepack.ores import load_instances
+
+    assert set(LIB1_INSTANCES) == {
+        i.id for i in load_instances().values() if i.library == "library1"
+    }

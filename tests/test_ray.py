@@ -259,3 +259,25 @@ def test_reproduce_on_ray_same_cells_and_resumes_after_a_dead_worker(
         assert all(torch.equal(v, theirs[name][k]) for k, v in tensors.items())
     assert not list(out.rglob("*.part"))
     assert _as_written(ex.Harness(prof, out).run()) == local
+
+
+@pytest.mark.ray
+@pytest.mark.slow
+def test_expert_labels_on_ray_equal_the_local_ones(cluster):
+    import numpy as np
+
+    from orepack.agent.expert import LABEL_FIELDS, ExpertConfig, _run_tasks
+    from orepack.agent.net import AfterStateNet
+
+    torch.manual_seed(0)
+    net = AfterStateNet()
+    cfg = ExpertConfig(
+        tasks_per_round=2, library1_per_round=0, envs=1, search=2, rollouts=2, max_cells=150
+    )
+    local = _run_tasks(net, cfg, 1, None, log=lambda s: None)
+    remote = _run_tasks(net, cfg, 1, "local", log=lambda s: None)
+    assert len(local) == len(remote) == 2
+    for a, b in zip(local, remote, strict=True):
+        assert a["shape"] == b["shape"] and a["decisions"] == b["decisions"] > 0
+        for f in LABEL_FIELDS:
+            np.testing.assert_array_equal(a[f], b[f])

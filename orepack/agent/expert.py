@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 from ..candidates import OreBank
+from ..errors import OrepackError
 from ..generate import TRAIN_SEEDS, TaskSpace, generated_task, train_seed
 from ..playouts import Rollouts, sample_streams
 from ..vector import PackEngine
@@ -51,7 +52,7 @@ from .net import N_FEATS, N_MAPS, AfterStateNet, build_inputs, segment_log_softm
 __all__ = ["ExpertConfig", "label_task", "train_expert", "task_of", "LABEL_FIELDS"]
 
 LABEL_FIELDS = ("maps", "feats", "count", "q", "choice", "vt")
-LIB1_INSTANCES = ("S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-20-1", "S-25-1")
+LIB1_INSTANCES = ("S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1")
 
 
 @dataclass
@@ -407,6 +408,25 @@ def train_expert(
         )
     final = out / f"round-{cfg.rounds}"
     return {"net": net, "history": history, "path": final}
+
+
+def cli_expert(args) -> int:
+    """``orepack train --algo agent --expert --out DIR [--rounds R] [--seed S] [--init CKPT]
+    [--ray [ADDRESS]]``: the default recipe (:class:`ExpertConfig`) into ``DIR``, resumed when
+    ``DIR`` holds a run; ``--mode``, ``--library`` and ``--steps`` are not used (the recipe
+    plays both modes on generated tasks and library 1)."""
+    if not 0 <= args.seed < 1000:
+        raise OrepackError(f"--seed must be from 0 to 999 for --expert, not {args.seed}")
+    kw: dict[str, Any] = {"seed": args.seed}
+    if getattr(args, "rounds", None):
+        kw["rounds"] = args.rounds
+    ray = getattr(args, "ray", None)
+    ray = None if ray is None else (ray or "local")
+    r = train_expert(
+        ExpertConfig(**kw), args.out, init=args.init, ray=ray, log=lambda s: print(s, flush=True)
+    )
+    print(f"wrote {r['path']}.json")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

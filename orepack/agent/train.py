@@ -259,6 +259,10 @@ def cli_train_agent(args) -> int:
     writes ``DIR/agent-LIBRARY.json`` + ``.safetensors``. ``--finetune``: PPO fine-tuning of
     ``--init`` instead (:func:`orepack.agent.finetune.cli_finetune_agent`)."""
     torch.set_num_threads(1)
+    if getattr(args, "expert", False):
+        from .expert import cli_expert
+
+        return cli_expert(args)
     if getattr(args, "finetune", False):
         from .finetune import cli_finetune_agent
 
