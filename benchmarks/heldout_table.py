@@ -16,7 +16,7 @@ with its 95 % CI from the tasks' own standard errors.
 A policy is ``NAME@MODE[:key=value,...]`` as in ``benchmarks/agent_table.py``
 (``agent@op1s:ckpt=runs/exit-s0/round-6,search=4``). Results are cached in ``--cache`` (JSON
 per run) under a key of what can change them: the spec, the checkpoint's **tensors** (a hash
-of the weights, not of the file), a hash of the ``orepack`` package's source code, the task
+of the weights, not of the file), a hash of the code that decides and plays an episode (``CODE``), the task
 (library content hash, bin) and the seeds.
 
     .venv/bin/python benchmarks/heldout_table.py --sets screen --episodes 10 \\
@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from orepack.evaluate import evaluate  # noqa: E402
-from orepack.generate import generated_task, heldout_tasks  # noqa: E402
+from orepack.generate import TaskSpace, generated_task, heldout_tasks  # noqa: E402
 from orepack.ores import Library, load_instances, load_library  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
 
@@ -48,7 +48,9 @@ SETS = ("library2", "esicup", "generalization", "generated", "screen")
 SCREEN_TASKS = 5_000
 
 
-def set_tasks(name: str, n_tasks: int) -> list[tuple[str, Library | str, str | None, tuple | None]]:
+def set_tasks(
+    name: str, n_tasks: int, max_cells: int | None = None
+) -> list[tuple[str, Library | str, str | None, tuple | None]]:
     """``(label, library, instance, bin)`` of each task of a set."""
     insts = load_instances().values()
     if name == "library2":
@@ -62,7 +64,8 @@ def set_tasks(name: str, n_tasks: int) -> list[tuple[str, Library | str, str | N
     if name == "generated":
         return [(t.describe(), t.library, None, t.bin) for t in heldout_tasks(n_tasks)]
     if name == "screen":
-        ts = [generated_task(SCREEN_TASKS + i, name=f"screen{i}") for i in range(n_tasks)]
+        sp = TaskSpace(max_cells=max_cells) if max_cells else None
+        ts = [generated_task(SCREEN_TASKS + i, sp, name=f"screen{i}") for i in range(n_tasks)]
         return [(t.describe(), t.library, None, t.bin) for t in ts]
     raise SystemExit(f"unknown set {name!r}; known: {', '.join(SETS)}")
 
@@ -79,11 +82,22 @@ def tensor_hash(path: str | None) -> str:
     return h.hexdigest()[:16]
 
 
+#: the code that decides and plays an episode (what can change a result; the CLI, the lab,
+#: the experiments' bookkeeping and the docs cannot)
+CODE = (
+    "orepack/nfm.py", "orepack/reward.py", "orepack/vector.py", "orepack/types.py",
+    "orepack/rollout.py", "orepack/evaluate.py", "orepack/ores.py", "orepack/generate.py",
+    "orepack/candidates.py", "orepack/playouts.py", "orepack/agent/net.py",
+    "orepack/agent/policy.py", "orepack/agent/checkpoint.py", "orepack/policies",
+)  # fmt: skip
+
+
 def code_hash() -> str:
-    """Hash of the ``orepack`` package's Python sources (any code change can change a result)."""
+    """Hash of the sources that decide and play an episode (``CODE``)."""
     h = hashlib.sha256()
-    for p in sorted((ROOT / "orepack").rglob("*.py")):
-        h.update(str(p.relative_to(ROOT)).encode() + p.read_bytes())
+    for c in CODE:
+        for p in sorted((ROOT / c).rglob("*.py")) if (ROOT / c).is_dir() else [ROOT / c]:
+            h.update(str(p.relative_to(ROOT)).encode() + p.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -121,6 +135,9 @@ def main(argv: list[str] | None = None) -> int:
         "--seed", type=int, default=None, help="first episode seed (default: 10000, screen 0)"
     )
     ap.add_argument("--tasks", type=int, default=8, help="generated tasks per generated set")
+    ap.add_argument(
+        "--max-cells", type=int, default=None, help="screen set: bins of at most this many cells"
+    )
     ap.add_argument("--cache", default="runs/heldout_table")
     ap.add_argument("--md", default=None, help="append the tables to this Markdown file")
     ap.add_argument("--json", default=None, help="write the per-task PDs to this JSON file")
@@ -134,7 +151,7 @@ def main(argv: list[str] | None = None) -> int:
     dump: dict = {}
     for set_name in a.sets:
         seed = a.seed if a.seed is not None else (0 if set_name == "screen" else 10_000)
-        tasks = set_tasks(set_name, a.tasks)
+        tasks = set_tasks(set_name, a.tasks, a.max_cells)
         rows = []
         for label, lib, inst, bin_ in tasks:
             pds = {}
