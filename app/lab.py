@@ -29,6 +29,20 @@ __all__ = ["Lab", "LabStartupError"]
 log = logging.getLogger("orepack.lab")
 
 
+def set_torch_threads(n: int) -> None:
+    """Set torch's intra-op thread count for this process (once, when the lab starts: the
+    count is process-wide, and every stepping thread reads it when it first runs an op).
+    Also the inter-op pool when it has not started yet."""
+    import torch
+
+    if torch.get_num_threads() != n:
+        torch.set_num_threads(n)
+    try:
+        torch.set_num_interop_threads(n)
+    except RuntimeError:  # already set or the pool already runs: only settable once
+        pass
+
+
 class Lab:
     """Everything one running lab holds.
 
@@ -59,6 +73,7 @@ class Lab:
         """Open the database and probe the policies (the Viser view is started by the
         lifespan in ``app/main.py`` and handed to :attr:`viser`)."""
         t = time.perf_counter()
+        set_torch_threads(self.settings.torch_threads)
         self.settings.data_dir.mkdir(parents=True, exist_ok=True)
         self.leaderboard = Leaderboard(self.settings.db_path)
         self.catalog.probe_policies()

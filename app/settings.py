@@ -89,6 +89,11 @@ class LabSettings(BaseSettings):
 
     step_workers: int = Field(2, ge=1, le=64)
     """Worker threads stepping sessions and games at once (more only contend for the GIL)."""
+    torch_threads: int = Field(1, ge=1, le=64)
+    """torch's intra-op threads for the whole lab process, set once when the lab starts
+    (:meth:`app.lab.Lab.start`). The decisions are many small tensor ops run by several
+    stepping threads: a second OpenMP thread per op only spin-waits on shared cores (a
+    default-agent step took 388 ms with torch's default against 10 ms with one thread)."""
 
     max_upload_bytes: int = 10 * 1024 * 1024
     """Largest image upload accepted (checked before decoding)."""

@@ -447,8 +447,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # The one place a command's torch threads are set (the process starts here). Decisions
         # and training steps are many small tensor ops: on shared cores a second OpenMP thread
         # only spin-waits (measured several times slower under load), and one thread keeps a
-        # seeded training run reproducible. (The lab sets it itself once its ports are
-        # checked, so a taken port fails fast.)
+        # seeded training run reproducible. (The lab sets it itself, in app.lab.Lab.start
+        # once its ports are checked, so a taken port fails fast: settings.torch_threads.)
         import torch
 
         torch.set_num_threads(1)

@@ -158,9 +158,37 @@ class Lookahead(_Heuristic):
     name = "lookahead"
     modes = ("op2s",)
 
+    CHUNK_CELLS = 1 << 19
+    """Most after-state cells (candidates x L x W) built at once."""
+
     def __init__(self, reward: RewardConfig | None = None, gamma: float = 1.0):
         super().__init__(reward)
         self.gamma = gamma
+
+    def _best_next(
+        self,
+        bins: np.ndarray,
+        ore: np.ndarray,
+        nxt: np.ndarray,
+        landing: np.ndarray,
+        acts: torch.Tensor,
+    ) -> torch.Tensor:
+        """The best reward of the next ore on the bin after each of ``acts`` (0 where the
+        next ore fits nowhere)."""
+        L, W = bins.shape
+        n = len(acts)
+        k, y = acts // W, acts % W
+        x = torch.from_numpy(landing)[k, y]
+        bank = self.scorer.bank(ore)
+        b = torch.from_numpy(np.asarray(bins, np.float32))[None].expand(n, L, W)
+        after = place_batched(b, bank.kernels[0][None].expand(n, -1, -1, -1), k, x, y)
+        nb = self.scorer.bank(nxt)
+        counts = overlap_counts(after, nb.kernels[0], shared=True)
+        nland = landing_from_counts(counts)
+        nmask = mask_from_landing(nland, nb.unique[0][None].expand(n, -1))
+        nr = self.scorer.rewards(after.numpy(), nxt, nland.numpy())
+        best = torch.where(nmask, nr, torch.full_like(nr, -1e9)).max(dim=1).values
+        return torch.where(nmask.any(dim=1), best, torch.zeros_like(best))
 
     def scores(self, obs, info, landing):
         ore, nxt = info["ore_matrix"], info.get("next_ore_matrix")
@@ -171,19 +199,12 @@ class Lookahead(_Heuristic):
         total = r.clone()
         if nxt is not None and mask.any():
             acts = torch.from_numpy(np.flatnonzero(mask))
-            n = len(acts)
-            k, y = acts // W, acts % W
-            x = torch.from_numpy(landing)[k, y]
-            bank = self.scorer.bank(ore)
-            b = torch.from_numpy(np.asarray(bins, np.float32))[None].expand(n, L, W)
-            after = place_batched(b, bank.kernels[0][None].expand(n, -1, -1, -1), k, x, y)
-            nb = self.scorer.bank(nxt)
-            counts = overlap_counts(after, nb.kernels[0], shared=True)
-            nland = landing_from_counts(counts)
-            nmask = mask_from_landing(nland, nb.unique[0][None].expand(n, -1))
-            nr = self.scorer.rewards(after.numpy(), nxt, nland.numpy())
-            best = torch.where(nmask, nr, torch.full_like(nr, -1e9)).max(dim=1).values
-            best = torch.where(nmask.any(dim=1), best, torch.zeros_like(best))
-            total[acts] = r[acts] + self.gamma * best
+            # The after-states are built a chunk of candidates at a time, so the working
+            # memory is bounded by CHUNK_CELLS whatever the bin (all 2048 after-states of a
+            # 512x512 bin at once took over 20 GB).
+            step = max(1, self.CHUNK_CELLS // (L * W))
+            for i in range(0, len(acts), step):
+                a = acts[i : i + step]
+                total[a] = r[a] + self.gamma * self._best_next(bins, ore, nxt, landing, a)
         bl = self.scorer.bottom_left_key(landing)
         return total.numpy().astype(np.float64) + 1e-9 * bl / max(1, bl.max())
