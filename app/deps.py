@@ -13,7 +13,16 @@ from fastapi import Depends, Request, Response
 
 from .lab import Lab
 
-__all__ = ["LabDep", "ClientDep", "get_lab", "get_client", "fast_json", "blocking"]
+__all__ = [
+    "LabDep",
+    "ClientDep",
+    "AddressDep",
+    "get_lab",
+    "get_client",
+    "get_address",
+    "fast_json",
+    "blocking",
+]
 
 
 # Both are async so that FastAPI does not send each request through its thread pool twice
@@ -28,8 +37,16 @@ async def get_client(request: Request) -> str:
     return request.scope["state"]["client_id"]
 
 
+async def get_address(request: Request) -> str | None:
+    """The network address the request came from (quotas per address: client ids rotated
+    from one address share its quota)."""
+    c = request.scope.get("client")
+    return str(c[0]) if c else None
+
+
 LabDep = Annotated[Lab, Depends(get_lab)]
 ClientDep = Annotated[str, Depends(get_client)]
+AddressDep = Annotated[str | None, Depends(get_address)]
 
 
 async def blocking(

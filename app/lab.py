@@ -16,7 +16,8 @@ from orepack.ores import Library, resolve_instance
 
 from .catalog import HUMAN, Catalog
 from .errors import LabStartupError, Unavailable
-from .session_store import SessionStore, session_cost
+from . import costs
+from .session_store import Reservation, SessionStore
 from .sessions import Game, Session
 from .settings import LabSettings
 from .store import GameRecord, Leaderboard, UserLibrary
@@ -59,6 +60,8 @@ class Lab:
             settings.max_sessions_per_client,
             settings.session_idle_s,
             budget_bytes=settings.memory_budget_bytes,
+            max_per_address=settings.max_sessions_per_address,
+            game_keep_s=settings.game_keep_s,
         )
         self.leaderboard: Leaderboard | None = None
         self.viser: LabViser | None = None  # set by the lifespan when the view starts
@@ -153,6 +156,10 @@ class Lab:
                 "max_sessions": s.max_sessions,
                 "max_sessions_per_client": s.max_sessions_per_client,
                 "session_idle_s": s.session_idle_s,
+                "max_sessions_per_address": s.max_sessions_per_address,
+                "max_request_bytes": s.max_request_bytes,
+                "max_decision_s": s.max_decision_s,
+                "request_timeout_s": s.request_timeout_s,
             },
             "sessions": len(self.sessions),
         }
@@ -202,6 +209,20 @@ class Lab:
         lib, iid, size = self.resolve(library, instance, bin)
         return self._build(owner, lib, iid, size, mode, policy, seed, search)
 
+    def charge(
+        self, boards: list[tuple[str | None, int]], mode: str, size: tuple[int, int], what: str
+    ) -> costs.Cost:
+        """What these boards (``(policy or None for the default, search)`` each) on a bin of
+        ``size`` cost (:mod:`app.costs`), refused before anything is built when one request
+        may not cost that much.
+
+        Raises:
+            TooLarge: over ``settings.max_request_bytes`` or ``settings.max_decision_s`` (413).
+        """
+        s = self.settings
+        named = [(p or self.default_policy(mode), int(n or 0)) for p, n in boards]
+        return costs.check(named, *size, s.max_request_bytes, s.max_decision_s, what)
+
     def new_session(
         self,
         owner: str,
@@ -212,21 +233,52 @@ class Lab:
         policy: str | None,
         seed: int | None,
         search: int = 0,
+        address: str | None = None,
     ) -> Session:
-        """Build a session and hold it for ``owner``. Its room (a slot and its memory cost)
-        is reserved before anything is built, so a refusal costs nothing.
+        """Build a session and hold it for ``owner`` (from network ``address``). It is
+        charged by :mod:`app.costs` and its room (a slot and its memory) is reserved before
+        anything is built, so a refusal costs nothing.
 
         Raises:
             LabFull: every slot or the memory budget is taken by sessions in use (429).
-            TooLarge: one session of this bin would not fit the memory budget (413).
+            TooLarge: this setup costs more than one request may, or more than the whole
+                budget (413).
         """
         lib, iid, size = self.resolve(library, instance, bin)
-        with self.sessions.reserve(
-            owner, session_cost(*size), f"a {size[0]}x{size[1]} session"
-        ) as r:
+        what = f"a {size[0]}x{size[1]} session"
+        cost = self.charge([(policy, search)], mode, size, what)
+        with self.sessions.reserve(owner, cost.bytes, what, address) as r:
             s = self._build(owner, lib, iid, size, mode, policy, seed, search)
             r.hold(s)
         return s
+
+    def view_session(
+        self,
+        owner: str,
+        library: Any,
+        instance: Any,
+        bin: Any,
+        mode: str,
+        policy: str | None,
+        seed: int | None,
+        search: int = 0,
+    ) -> tuple[Session, Reservation]:
+        """A Viser tab's session, charged and held against the budget like a REST session
+        until the tab lets go of it (:meth:`SessionStore.release` of the returned room).
+
+        Raises:
+            TooLarge, LabFull: as :meth:`new_session`.
+        """
+        lib, iid, size = self.resolve(library, instance, bin)
+        what = f"a {size[0]}x{size[1]} session"
+        cost = self.charge([(policy, search)], mode, size, what)
+        room = self.sessions.hold(owner, cost.bytes, what, address="viser")
+        try:
+            s = self._build(owner, lib, iid, size, mode, policy, seed, search)
+        except BaseException:
+            self.sessions.release(room)
+            raise
+        return s, room
 
     def new_game(
         self,
@@ -238,6 +290,7 @@ class Lab:
         policy: str | None,
         seed: int | None,
         search: int = 0,
+        address: str | None = None,
     ) -> Game:
         """Build a game (a human and an agent board on the same ore stream) and hold it.
 
@@ -247,12 +300,21 @@ class Lab:
         if (policy or self.default_policy(mode)) == HUMAN:
             raise OrepackError("the agent of a game needs a policy, not 'human'")
         lib, iid, size = self.resolve(library, instance, None)
+        chosen = seed is not None
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
-        cost = 2 * session_cost(*size)
-        with self.sessions.reserve(owner, cost, f"a {size[0]}x{size[1]} game") as r:
+        what = f"a {size[0]}x{size[1]} game"
+        cost = self.charge([(HUMAN, 0), (policy, search)], mode, size, what)
+        with self.sessions.reserve(owner, cost.bytes, what, address) as r:
             human = self._build(owner, lib, iid, size, mode, HUMAN, seed)
             agent = self._build(owner, lib, iid, size, mode, policy, seed, search)
-            g = Game(human, agent, player, owner, max_agent_steps=self.settings.max_player_steps)
+            g = Game(
+                human,
+                agent,
+                player,
+                owner,
+                max_agent_steps=self.settings.max_player_steps,
+                seed_chosen=chosen,
+            )
             r.hold(g)
         self.record_if_finished(g)
         return g

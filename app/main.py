@@ -127,6 +127,7 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
         BodyLimitMiddleware,
         default=settings.max_body_bytes,
         per_path={"/api/ores/perceive": settings.max_upload_bytes + 64 * 1024},
+        timeout_s=settings.request_timeout_s,
     )
     # outermost: a refused Host, Origin or missing token costs nothing else
     app.add_middleware(AccessMiddleware, access=access)
@@ -310,11 +311,18 @@ def run_lab(
         check_port_free(host, viser_port)
         import uvicorn
 
+        from .timeouts import protocol_with_header_timeout
+
         app = create_app(settings, announce=True)
         app.state.lab.bound_port = sock.getsockname()[1]
         app.state.lab.access.ports.add(app.state.lab.bound_port)
         config = uvicorn.Config(
-            app, log_level="warning", lifespan="on", timeout_graceful_shutdown=3
+            app,
+            log_level="warning",
+            lifespan="on",
+            timeout_graceful_shutdown=3,
+            # half-sent request headers are dropped after settings.request_timeout_s
+            http=protocol_with_header_timeout(settings.request_timeout_s),
         )
         server = uvicorn.Server(config)
         server.run(sockets=[sock])

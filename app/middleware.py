@@ -19,6 +19,7 @@ from http.cookies import SimpleCookie
 from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit
 
+import anyio
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 __all__ = [
@@ -452,7 +453,8 @@ class ClientIdMiddleware:
 
 
 class BodyLimitMiddleware:
-    """Refuse a request body over its limit with 413, before the app parses any of it.
+    """Refuse a request body over its limit with 413, before the app parses any of it, and
+    one that does not arrive within ``timeout_s`` with 408.
 
     A declared ``Content-Length`` over the limit is refused at once; a body without one is
     read up to the limit and refused as soon as it goes over, then replayed to the app.
@@ -463,10 +465,17 @@ class BodyLimitMiddleware:
         per_path: path -> limit (the image upload gets its 10 MB plus multipart overhead).
     """
 
-    def __init__(self, app: ASGIApp, default: int, per_path: dict[str, int] | None = None):
+    def __init__(
+        self,
+        app: ASGIApp,
+        default: int,
+        per_path: dict[str, int] | None = None,
+        timeout_s: float | None = None,
+    ):
         self.app = app
         self.default = default
         self.per_path = per_path or {}
+        self.timeout_s = timeout_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS"):
@@ -485,18 +494,26 @@ class BodyLimitMiddleware:
                     return
         chunks: list[bytes] = []
         size = 0
-        while True:
-            msg = await receive()
-            if msg["type"] == "http.disconnect":
-                return
-            body = msg.get("body", b"")
-            size += len(body)
-            if size > limit:
-                await _refuse(send, 413, f"request body is over {limit} bytes")
-                return
-            chunks.append(body)
-            if not msg.get("more_body", False):
-                break
+        # the whole body must arrive within timeout_s (a declared body that never comes
+        # would hold the connection forever)
+        with anyio.move_on_after(self.timeout_s) as late:
+            while True:
+                msg = await receive()
+                if msg["type"] == "http.disconnect":
+                    return
+                body = msg.get("body", b"")
+                size += len(body)
+                if size > limit:
+                    await _refuse(send, 413, f"request body is over {limit} bytes")
+                    return
+                chunks.append(body)
+                if not msg.get("more_body", False):
+                    break
+        if late.cancelled_caught:
+            await _refuse(
+                send, 408, f"the request body did not arrive within {self.timeout_s:g} s"
+            )
+            return
         replay = [{"type": "http.request", "body": b"".join(chunks), "more_body": False}]
 
         async def replay_receive() -> Message:

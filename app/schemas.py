@@ -188,12 +188,15 @@ class SessionState(BaseModel):
     mode: str
     policy: str = Field(description="who plays: the policy, with ' + search N' when it searches")
     search: int = Field(description="the agent's decision-time search over its top N (0: none)")
-    seed: int
+    seed: int | None = Field(
+        description="seed of the ore stream (in a game: null until it ends when the server "
+        "drew it)"
+    )
     bin: list[str] = Field(description="L rows of W characters 0/1 (x = 0 is the top)")
     ore: OreOut | None = Field(description="the current ore (null when the episode is over)")
     next_ore: OreOut | None
     nfm: list[list[list[float]]] | None = Field(description="4 x L x W no-fit matrices")
-    mask: list[bool] = Field(description="4W booleans, a = rotation * W + column")
+    mask: list[bool] | None = Field(description="4W booleans, a = rotation * W + column")
     probabilities: list[float] | None = Field(
         description="the policy's pending decision over the 4W actions (learned / random)"
     )
@@ -219,6 +222,11 @@ class SessionState(BaseModel):
     dangerous: int
     steps: int
     done: bool
+    withheld: list[str] | None = Field(
+        None,
+        description="games only: the fields left out (null) until the game ends: the "
+        "server's seed, the next ore in OP-1s, the agent's ore while its board is ahead",
+    )
 
 
 class SessionOut(BaseModel):

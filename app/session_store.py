@@ -1,6 +1,7 @@
-"""The sessions and games a lab holds: by id, isolated per client, capped in number and in
-memory (each accounted by its bin size), evicted when idle or least recently used. Room is
-reserved before anything is built (:meth:`SessionStore.reserve`), so a refusal costs nothing.
+"""The sessions and games a lab holds: by id, isolated per client, capped in number per
+client, per network address and in all, and in memory (each charged by :mod:`app.costs`),
+evicted when idle or least recently used, sparing games in progress. Room is reserved before
+anything is built (:meth:`SessionStore.reserve`), so a refusal costs nothing.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from collections import OrderedDict
 from collections.abc import Callable
 from typing import Any
 
+from . import costs
 from .errors import LabFull, NotFound, TooLarge
 from .sessions import Game, Session
 
@@ -22,17 +24,16 @@ __all__ = [
     "SESSION_CELL_BYTES",
 ]
 
-SESSION_BASE_BYTES = 2 * 1024**2
-"""Memory of one session apart from its bin: the policy (a learned model's weights, about
-1.9 MB measured) and the env's small arrays."""
-SESSION_CELL_BYTES = 512
-"""Memory per bin cell of one session: the NFM, masks and the policy's activations (a
-512x512 session holds about 128 MB measured, 490 bytes a cell; docs/lab.md)."""
+SESSION_BASE_BYTES = costs.SESSION_BASE_BYTES
+SESSION_CELL_BYTES = int(costs.POLICY_COSTS["human"].cell_bytes + costs.RESPONSE_CELL_BYTES)
+"""Memory per bin cell of a session without a policy (the env, its NFM and masks, the JSON
+of its state); a policy adds its own (:mod:`app.costs`)."""
 
 
-def session_cost(L: int, W: int) -> int:
-    """Bytes one session of an ``L x W`` bin is accounted for in the memory budget."""
-    return SESSION_BASE_BYTES + SESSION_CELL_BYTES * int(L) * int(W)
+def session_cost(L: int, W: int, policy: str = "human", search: int = 0) -> int:
+    """Bytes one session of an ``L x W`` bin is charged in the memory budget (by
+    :func:`app.costs.session_cost`; without a policy, the env alone)."""
+    return costs.session_cost(policy, int(L), int(W), search).bytes
 
 
 def _busy(item: Session | Game) -> bool:
@@ -42,10 +43,11 @@ def _busy(item: Session | Game) -> bool:
 
 class Reservation:
     """Room held for one session or game while it is built (see
-    :meth:`SessionStore.reserve`)."""
+    :meth:`SessionStore.reserve`), or for as long as a Viser tab's session lives
+    (:meth:`SessionStore.hold`)."""
 
-    def __init__(self, store: SessionStore, owner: str, cost: int):
-        self.store, self.owner, self.cost = store, owner, cost
+    def __init__(self, store: SessionStore, owner: str, cost: int, address: str | None = None):
+        self.store, self.owner, self.cost, self.address = store, owner, cost, address
         self.item: Session | Game | None = None
 
     def hold(self, item: Session | Game) -> None:
@@ -84,15 +86,20 @@ class SessionStore:
         idle_s: float,
         on_evict: Callable[[Any], None] | None = None,
         budget_bytes: int | None = None,
+        max_per_address: int | None = None,
+        game_keep_s: float = 0.0,
     ):
         self.max_total = max_total
         self.max_per_client = max_per_client
+        self.max_per_address = max_per_address
+        self.game_keep_s = game_keep_s
         self.idle_s = idle_s
         self.budget_bytes = budget_bytes
         self.on_evict = on_evict
         # insertion order = least recently used first (moved to the end on every use)
         self._items: OrderedDict[str, Session | Game] = OrderedDict()
         self._cost: dict[str, int] = {}
+        self._addr: dict[str, str | None] = {}
         self._pending: dict[int, Reservation] = {}
         self._lock = threading.Lock()
         self.evicted = 0
@@ -109,15 +116,40 @@ class SessionStore:
     def _used_locked(self) -> int:
         return sum(self._cost.values()) + sum(r.cost for r in self._pending.values())
 
-    def reserve(self, owner: str, cost: int, what: str = "a session") -> Reservation:
-        """Room for one new object of ``owner`` costing ``cost`` bytes, made by evicting what
-        must go. Use as ``with store.reserve(...) as r: r.hold(build())``; the room is
-        released if the build fails.
+    def _kept(self, item: Session | Game, now: float) -> bool:
+        """A game in progress, touched within ``game_keep_s``: others' creates never evict it
+        (a player thinking over a move keeps the game through a flood)."""
+        return (
+            isinstance(item, Game) and not item.done and now - item.last_used < self.game_keep_s
+        )
+
+    def _victim(self, keys: list[str], spare_games: bool) -> str | None:
+        """The first of ``keys`` (least recently used first) that may go: not in use, and,
+        with ``spare_games``, not a game in progress."""
+        now = time.monotonic()
+        for k in keys:
+            v = self._items[k]
+            if not _busy(v) and not (spare_games and self._kept(v, now)):
+                return k
+        return None
+
+    def reserve(
+        self, owner: str, cost: int, what: str = "a session", address: str | None = None
+    ) -> Reservation:
+        """Room for one new object of ``owner`` (from network ``address``) costing ``cost``
+        bytes, made by evicting what must go. Use as ``with store.reserve(...) as r:
+        r.hold(build())``; the room is released if the build fails.
+
+        What goes, in this order: the client's own least recently used object when the
+        client is at its cap (its sessions first, then its games); the least recently used
+        object of the same address when the address is at its cap; the least recently used
+        object of anyone when the lab is at its cap or budget. Never an object in use, and
+        for the last two never a game in progress (:meth:`_kept`).
 
         Raises:
             TooLarge: ``cost`` alone is over the memory budget (413).
-            LabFull: no room can be made: the client's or the lab's objects are all in use
-                (429).
+            LabFull: no room can be made: the client's, the address's or the lab's objects
+                are all in use or games in progress (429).
         """
         gone: list[Session | Game] = []
         try:
@@ -133,7 +165,7 @@ class SessionStore:
                 pending_mine = sum(r.owner == owner for r in self._pending.values())
                 mine = [k for k, v in self._items.items() if v.owner == owner]
                 while len(mine) + pending_mine >= self.max_per_client:
-                    k = next((k for k in mine if not _busy(self._items[k])), None)
+                    k = self._victim(mine, spare_games=True) or self._victim(mine, False)
                     if k is None:
                         raise LabFull(
                             f"you hold {len(mine) + pending_mine} sessions and games, all in "
@@ -141,6 +173,20 @@ class SessionStore:
                         )
                     mine.remove(k)
                     gone.append(self._pop_locked(k))
+                if address is not None and self.max_per_address is not None:
+                    pending_here = sum(r.address == address for r in self._pending.values())
+                    here = [k for k in self._items if self._addr.get(k) == address]
+                    while len(here) + pending_here >= self.max_per_address:
+                        k = self._victim(here, spare_games=True)
+                        if k is None:
+                            raise LabFull(
+                                f"your network address holds {len(here) + pending_here} "
+                                f"sessions and games (at most {self.max_per_address} an "
+                                "address, whatever the client ids), all in use or games in "
+                                "progress; finish or delete one"
+                            )
+                        here.remove(k)
+                        gone.append(self._pop_locked(k))
 
                 def over() -> bool:
                     n = len(self._items) + len(self._pending)
@@ -148,22 +194,35 @@ class SessionStore:
                     return n >= self.max_total or mem
 
                 while over():
-                    k = next((k for k, v in self._items.items() if not _busy(v)), None)
+                    k = self._victim(list(self._items), spare_games=True)
                     if k is None:
                         raise LabFull(
-                            f"the lab is full: {len(self._items)} sessions and games in use, "
-                            f"{self._used_locked() / 2**20:.0f} MiB of its "
-                            f"{(budget or 0) / 2**20:.0f} MiB memory budget; try again shortly"
+                            f"the lab is full: {len(self._items)} sessions and games in use "
+                            f"or games in progress, {self._used_locked() / 2**20:.0f} MiB of "
+                            f"its {(budget or 0) / 2**20:.0f} MiB memory budget; try again "
+                            "shortly"
                             if budget is not None and self._used_locked() + cost > budget
                             else f"the lab is full: {len(self._items)} sessions and games in "
-                            "use; try again shortly"
+                            "use or games in progress; try again shortly"
                         )
                     gone.append(self._pop_locked(k))
-                r = Reservation(self, owner, cost)
+                r = Reservation(self, owner, cost, address)
                 self._pending[id(r)] = r
                 return r
         finally:
             self._notify(gone)
+
+    def hold(
+        self, owner: str, cost: int, what: str = "a session", address: str | None = None
+    ) -> Reservation:
+        """Room held outside the store (a Viser tab's session) until :meth:`release`: charged
+        to the budget and the caps like a session, never evicted."""
+        return self.reserve(owner, cost, what, address)
+
+    def release(self, r: Reservation) -> None:
+        """Give back the room of :meth:`hold`."""
+        with self._lock:
+            self._pending.pop(id(r), None)
 
     def _settle(self, r: Reservation) -> None:
         with self._lock:
@@ -171,6 +230,7 @@ class SessionStore:
             if r.item is not None:
                 self._items[r.item.id] = r.item
                 self._cost[r.item.id] = r.cost
+                self._addr[r.item.id] = r.address
 
     def get(self, id: str, owner: str, kind: type | None = None) -> Any:
         """The object of this client with this id (404 for any other client's id: ids do not
@@ -209,10 +269,12 @@ class SessionStore:
             gone = list(self._items.values())
             self._items.clear()
             self._cost.clear()
+            self._addr.clear()
         self._notify(gone)
 
     def _pop_locked(self, k: str) -> Session | Game:
         self._cost.pop(k, None)
+        self._addr.pop(k, None)
         return self._items.pop(k)
 
     def _evict_idle_locked(self) -> list[Session | Game]:

@@ -258,6 +258,22 @@ class Session:
         return out
 
 
+# the fields of a board's state that show its current ore and the decision pending on it
+_PENDING = (
+    "ore",
+    "nfm",
+    "mask",
+    "landing",
+    "probabilities",
+    "value",
+    "scores",
+    "action",
+    "placement",
+    "pending_cells",
+    "decision_ms",
+)
+
+
 @dataclass
 class Game:
     """Human versus agent: two boards on the same ore stream (same seed).
@@ -276,6 +292,7 @@ class Game:
     max_agent_steps: int = 2000
     id: str = field(default_factory=new_id)
     recorded: bool = False
+    seed_chosen: bool = True  # the client gave the seed (else the server drew it)
 
     def __post_init__(self):
         self.lock = threading.Lock()
@@ -311,10 +328,41 @@ class Game:
             n += 1
 
     def state(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "player": self.player,
-            "done": self.done,
-            "human": self.human.state(),
-            "agent": self.agent.state(),
-        }
+        """Both boards as the player may see them: until the game ends, nothing of the ore
+        stream the player's mode does not show (:meth:`withheld`)."""
+        h, a = self.human.state(), self.agent.state()
+        hide_h, hide_a = self.withheld()
+        for st, names in ((h, hide_h), (a, hide_a)):
+            for k in names:
+                st[k] = None
+            st["withheld"] = names
+        return {"id": self.id, "player": self.player, "done": self.done, "human": h, "agent": a}
+
+    def withheld(self) -> tuple[list[str], list[str]]:
+        """The state fields of the human's and the agent's board left out until the game
+        ends (fair play: what a player may know in its mode, and nothing else).
+
+        * The seed the server drew: the whole stream follows from it.
+        * OP-1s: the next ore, on both boards.
+        * The agent's current (OP-2s: and next) ore, with its pending decision, while the
+          agent's board is ahead of the human's in the stream (it set aside more ores):
+          that ore is still to come for the human.
+        """
+        if self.done:
+            return [], []
+        h: list[str] = []
+        a: list[str] = []
+        if not self.seed_chosen:
+            h.append("seed")
+            a.append("seed")
+        op1s = self.human.mode == "op1s"
+        if op1s:
+            h.append("next_ore")
+            a.append("next_ore")
+        ahead = self.agent.consumed - self.human.consumed
+        if ahead > 0:
+            if not op1s:
+                a.append("next_ore")
+            if op1s or ahead > 1:
+                a += [k for k in _PENDING if k not in a]
+        return h, a

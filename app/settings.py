@@ -101,6 +101,10 @@ class LabSettings(BaseSettings):
     """Largest image width or height accepted (read from the PNG/JPEG header)."""
     max_body_bytes: int = 256 * 1024
     """Largest JSON request body."""
+    request_timeout_s: float = Field(30.0, gt=0, le=3600)
+    """A request whose headers, or whose body, take longer than this to arrive is dropped
+    (the connection closed; a late body gets 408): half-sent requests do not hold
+    connections (``app/timeouts.py``)."""
     max_player_steps: int = Field(2000, ge=1)
     """Upper bound on the agent's moves in one game call (the env also truncates)."""
 
@@ -113,6 +117,20 @@ class LabSettings(BaseSettings):
     memory_budget_bytes: int = Field(2 * 1024**3, ge=0)
     """Memory the sessions and games may take together, each accounted by its bin size
     before it is built; a create that cannot fit (after evicting unused ones) is refused."""
+    max_request_bytes: int = Field(1024**3, ge=0)
+    """Most memory one request may cost (a session, a game's two boards, a Viser tab's
+    session, a photo), charged by :mod:`app.costs` before any work starts: a setup over it
+    is refused with 413 naming the bins that fit. With the model's margin no request grows
+    the lab by more than 1.5 GB."""
+    max_decision_s: float = Field(3.0, gt=0)
+    """Most CPU time one decision of a session may take by :mod:`app.costs` (a 512x512
+    lookahead decision would take minutes); over it a setup is refused with 413."""
+    max_sessions_per_address: int = Field(16, ge=1)
+    """Sessions and games the clients of one network address hold together: client ids
+    rotated from one address get one client's share."""
+    game_keep_s: float = Field(600.0, ge=0)
+    """A game in progress touched within this long is never evicted to make room for
+    others (only by its own client's cap, or when idle for ``session_idle_s``)."""
     large_bin_cells: int = Field(100 * 100, ge=1)
     """Bins of at least this many cells step on their own worker limiter."""
     large_step_workers: int = Field(1, ge=1, le=64)

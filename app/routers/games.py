@@ -7,7 +7,7 @@ from typing import Any
 
 from fastapi import APIRouter, Query, Response
 
-from ..deps import ClientDep, LabDep, blocking, fast_json
+from ..deps import AddressDep, ClientDep, LabDep, blocking, fast_json
 from ..errors import Unavailable
 from ..schemas import GameCreate, GameOut, MoveRequest, error_responses
 from ..sessions import Game
@@ -21,7 +21,9 @@ router = APIRouter(prefix="/api", tags=["games"])
     response_model=None,
     responses={201: {"model": GameOut}} | error_responses(400, 404, 413, 422, 429),
 )
-async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Response:
+async def create_game(
+    body: GameCreate, lab: LabDep, client: ClientDep, address: AddressDep
+) -> Response:
     """Both boards start on the same ore stream (same seed): ``{"id", "human", "agent"}``."""
 
     def work() -> Response:
@@ -34,6 +36,7 @@ async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Respo
             body.policy,
             body.seed,
             body.search,
+            address=address,
         )
         with g.lock:
             return fast_json(g.state(), 201)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Query, Response
 
-from ..deps import ClientDep, LabDep, blocking, fast_json
+from ..deps import AddressDep, ClientDep, LabDep, blocking, fast_json
 from ..schemas import SessionCreate, SessionOut, StepRequest, error_responses
 from ..sessions import Session
 
@@ -23,7 +23,9 @@ def _out(s: Session, nfm: bool = True, status_code: int = 200) -> Response:
     response_model=None,
     responses={201: {"model": SessionOut}} | error_responses(400, 404, 413, 422, 429),
 )
-async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) -> Response:
+async def create_session(
+    body: SessionCreate, lab: LabDep, client: ClientDep, address: AddressDep
+) -> Response:
     """Start a session: ``{"id", "state"}``."""
 
     def work() -> Response:
@@ -36,6 +38,7 @@ async def create_session(body: SessionCreate, lab: LabDep, client: ClientDep) ->
             body.policy,
             body.seed,
             body.search,
+            address=address,
         )
         with s.lock:
             return _out(s, status_code=201)

@@ -44,6 +44,7 @@ class ClientView:
         self.playing = threading.Event()
         self.closed = threading.Event()
         self.session: Session | None = None
+        self._room: Any = None  # the budget held for the session (Lab.view_session)
         self.selected: tuple[int, int] | None = None
         self._play_thread: threading.Thread | None = None
         self.scene = BinScene(client)
@@ -193,7 +194,8 @@ class ClientView:
         self.g_search.disabled = not agent  # the search is the agent's own
         search = SEARCH_CHOICES.index(self.g_search.value) * 4 if agent else 0
         try:
-            s = self.lab.build_session(
+            # charged and held against the lab's budget like a REST session (app/costs.py)
+            s, room = self.lab.view_session(
                 f"viser:{self.client.client_id}",
                 self.g_library.value,
                 None if inst == ALL_ORES else inst,
@@ -207,7 +209,8 @@ class ClientView:
             self.notify("Cannot start this setup", str(e))
             return
         with self.lock:
-            self.session = s
+            self._release_room()
+            self.session, self._room = s, room
             self.selected = None
             self._draw_bin_frame()
             self._redraw(full=True)
@@ -277,6 +280,14 @@ class ClientView:
         self.closed.set()
         self.playing.clear()
         self.arm.close()
+        with self.lock:
+            self._release_room()
+
+    def _release_room(self) -> None:
+        """Give the budget back the room of the session this tab lets go of."""
+        room, self._room = self._room, None
+        if room is not None:
+            self.lab.sessions.release(room)
 
     # ------------------------------------------------------------------ scene
     @property
