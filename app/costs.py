@@ -26,6 +26,7 @@ __all__ = [
     "Cost",
     "session_cost",
     "image_cost",
+    "PHOTO_PIXEL_BYTES",
     "check",
     "SESSION_BASE_BYTES",
     "RESPONSE_CELL_BYTES",
@@ -124,11 +125,16 @@ def session_cost(policy: str, L: int, W: int, search: int = 0) -> Cost:
     return Cost(int(math.ceil(b)), p.decision_ms(L, W))
 
 
+PHOTO_PIXEL_BYTES = 96
+"""Peak memory of perceiving a photo per pixel: the decoded BGR image and the perception's
+working images (Lab colours as floats, masks, the debug drawing); 84 to 88 bytes a pixel
+measured at 1024, 2048 and 4096 px a side (docs/lab.md)."""
+
+
 def image_cost(width: int, height: int) -> int:
-    """Bytes perceiving a ``width x height`` photo may take: the decoded BGR image and the
-    perception's working images (grey, masks, the debug drawing), about 16 bytes a pixel
-    measured (docs/lab.md), plus the upload itself (at most 10 MB)."""
-    return 16 * int(width) * int(height) + 12 * _MiB
+    """Bytes perceiving a ``width x height`` photo may take (:data:`PHOTO_PIXEL_BYTES` a
+    pixel) plus the upload itself (at most 10 MB)."""
+    return PHOTO_PIXEL_BYTES * int(width) * int(height) + 12 * _MiB
 
 
 def _largest_square(fits) -> int:

@@ -50,7 +50,11 @@ AddressDep = Annotated[str | None, Depends(get_address)]
 
 
 async def blocking(
-    lab: Lab, fn: Callable[..., Any], *args: Any, bin_size: tuple[int, int] | None = None
+    lab: Lab,
+    fn: Callable[..., Any],
+    *args: Any,
+    bin_size: tuple[int, int] | None = None,
+    large: bool = False,
 ) -> Any:
     """Run CPU-bound work (an env step, a policy decision) on a worker thread, at most
     ``settings.step_workers`` at a time, first come first served. With 2 cores and the GIL,
@@ -60,7 +64,8 @@ async def blocking(
     scheduled by its cost instead: it waits for its own limiter (never taking the workers
     small sessions need), and after it ran its limiter stays held for a cool-down, so big
     bins take at most ``settings.large_bin_duty`` of one core (measured as the worker's CPU
-    time) and small sessions keep their latency beside them."""
+    time) and small sessions keep their latency beside them. ``large``: schedule it so
+    whatever ``bin_size`` (a big photo)."""
     t_in = time.perf_counter()
     cpu: list[float] = []
 
@@ -78,7 +83,7 @@ async def blocking(
             )
         return out
 
-    limiter = lab.limiter_for(bin_size)
+    limiter = lab.large_limiter if large else lab.limiter_for(bin_size)
     if limiter is lab.limiter:
         return await anyio.to_thread.run_sync(timed, limiter=limiter)
     token = object()

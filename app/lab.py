@@ -31,9 +31,10 @@ log = logging.getLogger("orepack.lab")
 
 
 def set_torch_threads(n: int) -> None:
-    """Set torch's intra-op thread count for this process (once, when the lab starts: the
-    count is process-wide, and every stepping thread reads it when it first runs an op).
-    Also the inter-op pool when it has not started yet."""
+    """Set torch's intra-op thread count for this process (once, when the lab starts). torch
+    keeps the count per OpenMP thread: every thread started later (the stepping threads,
+    Viser's) reads this value when it first runs an op. Also the inter-op pool when it has
+    not started yet."""
     import torch
 
     if torch.get_num_threads() != n:

@@ -46,8 +46,16 @@ class Reservation:
     :meth:`SessionStore.reserve`), or for as long as a Viser tab's session lives
     (:meth:`SessionStore.hold`)."""
 
-    def __init__(self, store: SessionStore, owner: str, cost: int, address: str | None = None):
+    def __init__(
+        self,
+        store: SessionStore,
+        owner: str,
+        cost: int,
+        address: str | None = None,
+        slot: bool = True,
+    ):
         self.store, self.owner, self.cost, self.address = store, owner, cost, address
+        self.slot = slot  # takes a place in the caps (False: memory only, a photo)
         self.item: Session | Game | None = None
 
     def hold(self, item: Session | Game) -> None:
@@ -134,7 +142,12 @@ class SessionStore:
         return None
 
     def reserve(
-        self, owner: str, cost: int, what: str = "a session", address: str | None = None
+        self,
+        owner: str,
+        cost: int,
+        what: str = "a session",
+        address: str | None = None,
+        slot: bool = True,
     ) -> Reservation:
         """Room for one new object of ``owner`` (from network ``address``) costing ``cost``
         bytes, made by evicting what must go. Use as ``with store.reserve(...) as r:
@@ -144,7 +157,9 @@ class SessionStore:
         client is at its cap (its sessions first, then its games); the least recently used
         object of the same address when the address is at its cap; the least recently used
         object of anyone when the lab is at its cap or budget. Never an object in use, and
-        for the last two never a game in progress (:meth:`_kept`).
+        for the last two never a game in progress (:meth:`_kept`). With ``slot`` False
+        (work that holds memory only while a request runs: a photo) only the memory budget
+        applies.
 
         Raises:
             TooLarge: ``cost`` alone is over the memory budget (413).
@@ -162,9 +177,10 @@ class SessionStore:
                         f"budget of {budget / 2**20:.0f} MiB (OREPACK_LAB_MEMORY_BUDGET_BYTES); "
                         "use a smaller bin"
                     )
-                pending_mine = sum(r.owner == owner for r in self._pending.values())
-                mine = [k for k, v in self._items.items() if v.owner == owner]
-                while len(mine) + pending_mine >= self.max_per_client:
+                slots = [r for r in self._pending.values() if r.slot]
+                pending_mine = sum(r.owner == owner for r in slots)
+                mine = [k for k, v in self._items.items() if v.owner == owner] if slot else []
+                while slot and len(mine) + pending_mine >= self.max_per_client:
                     k = self._victim(mine, spare_games=True) or self._victim(mine, False)
                     if k is None:
                         raise LabFull(
@@ -173,8 +189,8 @@ class SessionStore:
                         )
                     mine.remove(k)
                     gone.append(self._pop_locked(k))
-                if address is not None and self.max_per_address is not None:
-                    pending_here = sum(r.address == address for r in self._pending.values())
+                if slot and address is not None and self.max_per_address is not None:
+                    pending_here = sum(r.address == address for r in slots)
                     here = [k for k in self._items if self._addr.get(k) == address]
                     while len(here) + pending_here >= self.max_per_address:
                         k = self._victim(here, spare_games=True)
@@ -189,9 +205,9 @@ class SessionStore:
                         gone.append(self._pop_locked(k))
 
                 def over() -> bool:
-                    n = len(self._items) + len(self._pending)
+                    n = len(self._items) + sum(r.slot for r in self._pending.values())
                     mem = budget is not None and self._used_locked() + cost > budget
-                    return n >= self.max_total or mem
+                    return (slot and n >= self.max_total) or mem
 
                 while over():
                     k = self._victim(list(self._items), spare_games=True)
@@ -206,7 +222,7 @@ class SessionStore:
                             "use or games in progress; try again shortly"
                         )
                     gone.append(self._pop_locked(k))
-                r = Reservation(self, owner, cost, address)
+                r = Reservation(self, owner, cost, address, slot)
                 self._pending[id(r)] = r
                 return r
         finally:

@@ -117,11 +117,11 @@ class LabSettings(BaseSettings):
     memory_budget_bytes: int = Field(2 * 1024**3, ge=0)
     """Memory the sessions and games may take together, each accounted by its bin size
     before it is built; a create that cannot fit (after evicting unused ones) is refused."""
-    max_request_bytes: int = Field(1024**3, ge=0)
+    max_request_bytes: int = Field(1_400_000_000, ge=0)
     """Most memory one request may cost (a session, a game's two boards, a Viser tab's
     session, a photo), charged by :mod:`app.costs` before any work starts: a setup over it
-    is refused with 413 naming the bins that fit. With the model's margin no request grows
-    the lab by more than 1.5 GB."""
+    is refused with 413 naming the bins that fit. The model rounds every measured cost up,
+    so no request grows the lab by more than 1.5 GB."""
     max_decision_s: float = Field(3.0, gt=0)
     """Most CPU time one decision of a session may take by :mod:`app.costs` (a 512x512
     lookahead decision would take minutes); over it a setup is refused with 413."""

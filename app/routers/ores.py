@@ -11,8 +11,9 @@ from fastapi import APIRouter, File, Form, Request, Response, UploadFile
 from orepack.errors import OrepackError
 from orepack.ores import Ore, parse_bin
 
-from ..deps import ClientDep, LabDep
-from ..errors import NotFound, Unavailable
+from ..costs import PHOTO_PIXEL_BYTES, image_cost
+from ..deps import ClientDep, LabDep, blocking
+from ..errors import NotFound, TooLarge, Unavailable
 from ..middleware import access_of, client_owner
 from ..schemas import OreCreate, error_responses
 from ..uploads import check_image
@@ -60,9 +61,10 @@ def delete_ore(name: str, lab: LabDep, client: ClientDep, request: Request) -> R
     return Response(status_code=204)
 
 
-@router.post("/perceive", responses=error_responses(400, 413, 415, 422, 503))
-def perceive(
+@router.post("/perceive", responses=error_responses(400, 413, 415, 422, 429, 503))
+async def perceive(
     lab: LabDep,
+    client: ClientDep,
     file: Annotated[UploadFile, File(description="PNG or JPEG, at most 10 MB, 4096 px a side")],
     kind: Annotated[Literal["ore", "bin"], Form()] = "ore",
     unit_mm: Annotated[float | None, Form(gt=0, le=10_000)] = None,
@@ -76,16 +78,49 @@ def perceive(
     cells) when ``debug`` is true. ``scale`` holds the numbers used (``unit_mm``,
     ``marker_mm``, ``px_per_mm``, ``marker_px``, ``unit_px``, ``threshold`` for an ore).
     ``unit_mm`` and ``marker_mm`` default to the lab's settings (40 and 50 mm). The bytes are
-    checked (size, PNG/JPEG magic, pixel size from the header) before any decoder runs."""
+    checked (size, PNG/JPEG magic, pixel size from the header, a PNG's data against that
+    size) before any decoder runs; the photo's decoded size is then charged to the memory
+    budget (app/costs.py) and the work runs on the stepping workers, like a step."""
     s = lab.settings
-    data = file.file.read(s.max_upload_bytes + 1)
-    check_image(data, s.max_upload_bytes, s.max_image_side)
     if kind == "ore":
         unit_mm = s.perceive_unit_mm if unit_mm is None else unit_mm
         marker_mm = s.perceive_marker_mm if marker_mm is None else marker_mm
     size = parse_bin(bin) if kind == "bin" and bin else None
     if kind == "bin" and size is None:
         raise OrepackError("perceiving a bin needs 'bin' (LxW)")
+    data = await file.read(s.max_upload_bytes + 1)
+    _, w, h = check_image(data, s.max_upload_bytes, s.max_image_side)
+    cost = image_cost(w, h)
+    if cost > s.max_request_bytes:
+        side = int(((s.max_request_bytes - image_cost(0, 0)) / PHOTO_PIXEL_BYTES) ** 0.5)
+        raise TooLarge(
+            f"a {w}x{h} photo needs about {cost / 2**20:.0f} MiB to perceive, over the "
+            f"{s.max_request_bytes / 2**20:.0f} MiB one request may take "
+            f"(OREPACK_LAB_MAX_REQUEST_BYTES); photos up to about {side}x{side} pixels fit"
+        )
+
+    def work() -> dict[str, Any]:
+        with lab.sessions.reserve(client, cost, f"a {w}x{h} photo", slot=False):
+            return _perceive(data, kind, unit_mm, marker_mm, size, threshold, debug)
+
+    return await blocking(lab, work, large=w * h >= LARGE_PHOTO_PIXELS)
+
+
+LARGE_PHOTO_PIXELS = 4 * 1024**2
+"""Photos of at least this many pixels run on the large-work limiter (with its cool-down):
+a 4096x4096 photo takes about 5 s of CPU."""
+
+
+def _perceive(
+    data: bytes,
+    kind: str,
+    unit_mm: float | None,
+    marker_mm: float | None,
+    size: tuple[int, int] | None,
+    threshold: float | None,
+    debug: bool,
+) -> dict[str, Any]:
+    """The perception of a checked upload (on a stepping worker, its memory reserved)."""
     try:
         from orepack import perception
     except ImportError as e:

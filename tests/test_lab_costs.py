@@ -1,0 +1,335 @@
+"""The work a valid request may cause (issue 20): the cost model charged before any work,
+torch's threads, chunked lookahead, decompression bombs, quotas per address, games kept
+through floods, fair-play JSON and slow clients."""
+
+from __future__ import annotations
+
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import threading
+import time
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from fastapi.testclient import TestClient
+
+from orepack_lab import costs
+from orepack_lab.errors import TooLarge
+from orepack_lab.lab import Lab
+from orepack_lab.main import create_app
+from orepack_lab.settings import LabSettings
+
+sys.path.insert(0, str(Path(__file__).parent))
+from labproc import free_port, lab_cmd  # noqa: E402
+
+A = {"X-Orepack-Client": "client-aaaaaaaa"}
+
+
+def make_client(tmp_path: Path, client=("testclient", 50000), **kw) -> TestClient:
+    kw.setdefault("viser", False)
+    return TestClient(create_app(LabSettings(data_dir=tmp_path, **kw)), client=client)
+
+
+def who(i: int) -> dict[str, str]:
+    return {"X-Orepack-Client": f"rotating-{i:08d}"}
+
+
+# ------------------------------------------------------------------ the cost model
+def test_512_lookahead_and_friends_are_refused_before_any_work(tmp_path, monkeypatch):
+    """``lookahead`` on 512x512 grew the lab to 23.6 GB; now it is refused at once with what
+    would fit, for REST sessions and Viser tabs alike, and nothing is built."""
+    built = []
+    real = Lab._build
+    monkeypatch.setattr(Lab, "_build", lambda self, *a, **k: built.append(1) or real(self, *a, **k))
+    with make_client(tmp_path) as c:
+        t = time.perf_counter()
+        for body, limit in (
+            ({"policy": "lookahead", "mode": "op2s"}, "OREPACK_LAB_MAX_DECISION_S"),
+            ({"policy": "lookahead-contact", "mode": "op2s"}, "OREPACK_LAB_MAX_REQUEST_BYTES"),
+            ({"policy": "agent", "search": 8}, "OREPACK_LAB_MAX_REQUEST_BYTES"),
+        ):
+            body |= {"bin": "512x512", "instance": "S-20-1", "seed": 0}
+            r = c.post("/api/sessions", json=body, headers=A)
+            assert r.status_code == 413, r.text
+            d = r.json()["detail"]
+            assert limit in d and "512x512" in d and "bins up to" in d, d
+            side = int(d.rsplit("bins up to ", 1)[1].split("x")[0])
+            assert 20 <= side < 512
+            # what the refusal says fits does fit the model
+            costs.check(
+                [(body["policy"], body.get("search", 0))],
+                side,
+                side,
+                c.app.state.lab.settings.max_request_bytes,
+                c.app.state.lab.settings.max_decision_s,
+                "x",
+            )
+        assert time.perf_counter() - t < 2.0
+        assert not built
+        lab = c.app.state.lab
+        with pytest.raises(TooLarge, match="bins up to"):
+            lab.view_session("viser:1", "library1", "S-20-1", "512x512", "op2s", "lookahead", 0)
+        assert not built and lab.sessions.used_bytes == 0
+        # a bin that fits is served, and charged by its policy
+        r = c.post("/api/sessions", json={"policy": "greedy-reward"}, headers=A)
+        assert r.status_code == 201
+        assert lab.sessions.used_bytes == costs.session_cost("greedy-reward", 20, 20).bytes
+
+
+def test_viser_tab_sessions_are_held_against_the_budget(tmp_path):
+    with make_client(tmp_path) as c:
+        lab = c.app.state.lab
+        s, room = lab.view_session("viser:1", "library1", "S-5-1", None, "op1s", "bottom-left", 0)
+        assert s.policy is not None
+        assert lab.sessions.used_bytes == costs.session_cost("bottom-left", *s.bin).bytes
+        lab.sessions.release(room)
+        assert lab.sessions.used_bytes == 0
+
+
+def test_the_model_covers_what_was_measured():
+    """Every coefficient predicts at least the peak memory and decision time measured by
+    benchmarks/bench_policy_cost.py at 64x64 and 96x96 (one torch thread; MiB, ms)."""
+    measured = {
+        ("lookahead", 64): (99.9, 309.9),
+        ("lookahead", 96): (98.2, 730.0),
+        ("lookahead-contact", 96): (49.1, 34.5),
+        ("expectimax-contact", 96): (35.5, 32.8),
+        ("agent", 96): (28.4, 46.0),
+        ("mwrl", 96): (9.7, 4.4),
+        ("greedy-reward", 64): (3.9, 6.8),
+    }
+    for (p, s), (mib, ms) in measured.items():
+        c = costs.session_cost(p, s, s)
+        assert c.bytes >= mib * 2**20 and c.decision_ms >= ms, (p, s, c)
+
+
+def test_lookahead_in_chunks_scores_as_all_at_once(monkeypatch):
+    from orepack.env import OrePackEnv
+    from orepack.policies.heuristics import Lookahead
+
+    env = OrePackEnv("library1", "S-20-1", None, "op2s")
+    obs, info = env.reset(seed=3)
+    for _ in range(4):
+        pol = Lookahead()
+        whole = pol.decide(obs, info)
+        monkeypatch.setattr(Lookahead, "CHUNK_CELLS", 7 * 400)  # 7 candidates a chunk
+        parts = Lookahead().decide(obs, info)
+        monkeypatch.undo()
+        assert whole.action == parts.action
+        np.testing.assert_allclose(whole.scores, parts.scores)
+        obs, _, _, _, info = env.step(int(whole.action))
+
+
+# ------------------------------------------------------------------ torch threads, speed
+def test_the_lab_sets_torch_threads_once_and_a_step_costs_the_decision(tmp_path):
+    """The lab never set torch's threads: a default-agent step took 388 ms against 4.8 ms
+    in-process. The lab sets them when it starts; a lab step costs at most 4x the
+    in-process decision + 25 ms (measured here, same process, same policy)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with make_client(tmp_path) as c:
+            # torch keeps the count per OpenMP thread, read by each thread on its first op:
+            # what a stepping thread (any thread started after the lab) gets
+            seen: list[int] = []
+            t = threading.Thread(target=lambda: seen.append(torch.get_num_threads()))
+            t.start()
+            t.join()
+            assert seen == [c.app.state.lab.settings.torch_threads] == [1]
+            r = c.post("/api/sessions", json={"instance": "S-20-1", "seed": 0}, headers=A)
+            assert r.status_code == 201 and r.json()["state"]["policy"] == "agent"
+            sid = r.json()["id"]
+            s = c.app.state.lab.sessions.get(sid, A["X-Orepack-Client"])
+            lab_ms, own_ms = [], []
+            for _ in range(12):
+                t = time.perf_counter()
+                r = c.post(f"/api/sessions/{sid}/step", json={}, headers=A)
+                lab_ms.append(1000 * (time.perf_counter() - t))
+                assert r.status_code == 200
+                if r.json()["state"]["done"]:
+                    c.post(f"/api/sessions/{sid}/reset", headers=A)
+                t = time.perf_counter()
+                s.policy.decide(s.obs, s.info)
+                own_ms.append(1000 * (time.perf_counter() - t))
+            lab, own = statistics.median(lab_ms), statistics.median(own_ms)
+            assert lab <= 4 * own + 25, (lab, own)
+    finally:
+        torch.set_num_threads(before)
+
+
+# ------------------------------------------------------------------ photos
+def bomb_png(w: int, h: int, inflated: int) -> bytes:
+    """A PNG whose header says ``w x h`` (grey) but whose data inflates to ``inflated``."""
+    import struct
+
+    def chunk(t: bytes, body: bytes) -> bytes:
+        return struct.pack(">I", len(body)) + t + body + struct.pack(">I", zlib.crc32(t + body))
+
+    co = zlib.compressobj(9)
+    block = b"\0" * (1 << 20)
+    data = b"".join(co.compress(block) for _ in range(inflated >> 20)) + co.flush()
+    ihdr = struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0)
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", data) + chunk(b"IEND", b"")
+
+
+def test_an_inflating_png_is_refused_before_decoding(tmp_path, monkeypatch):
+    import orepack.perception as perception
+
+    called = []
+
+    def fake(*a, **k):
+        called.append(1)
+        raise perception.PerceptionError("no marker (a stand-in)")
+
+    monkeypatch.setattr(perception, "perceive_ore", fake)
+    data = bomb_png(100, 100, 128 << 20)  # 128 MB of zeros in ~130 KB
+    with make_client(tmp_path) as c:
+        t = time.perf_counter()
+        r = c.post(
+            "/api/ores/perceive", files={"file": ("b.png", data, "image/png")}, data={"kind": "ore"}
+        )
+        assert time.perf_counter() - t < 5.0
+        assert r.status_code == 413 and "100x100" in r.json()["detail"], r.text
+        assert not called
+        # an honest PNG of that size passes the check (and reaches perception)
+        import cv2
+
+        ok = cv2.imencode(".png", np.full((100, 100), 128, np.uint8))[1].tobytes()
+        c.post(
+            "/api/ores/perceive", files={"file": ("o.png", ok, "image/png")}, data={"kind": "ore"}
+        )
+        assert called == [1]
+
+
+def test_a_photo_over_the_request_limit_is_refused_with_what_fits(tmp_path):
+    with make_client(tmp_path, max_request_bytes=200 * 2**20) as c:
+        from test_app import fake_png_header
+
+        r = c.post(
+            "/api/ores/perceive",
+            files={"file": ("o.png", fake_png_header(3000, 2000), "image/png")},
+            data={"kind": "ore"},
+        )
+        assert r.status_code == 413, r.text
+        assert "3000x2000" in r.json()["detail"] and "pixels fit" in r.json()["detail"]
+
+
+# ------------------------------------------------------------------ quotas and floods
+def test_rotating_ids_from_one_address_get_one_clients_share(tmp_path):
+    with make_client(tmp_path) as c:
+        lab = c.app.state.lab
+        cap = lab.settings.max_sessions_per_address
+        for i in range(3 * cap):
+            r = c.post("/api/sessions", json={"policy": "human"}, headers=who(i))
+            assert r.status_code == 201, r.text
+        assert len(lab.sessions) == cap
+        other = TestClient(c.app, client=("10.0.0.9", 40000))
+        for i in range(cap):
+            assert other.post("/api/sessions", json={"policy": "human"}, headers=who(500 + i)).status_code == 201
+        assert len(lab.sessions) == 2 * cap
+
+
+@pytest.mark.parametrize("creates", [200, pytest.param(1600, marks=pytest.mark.slow)])
+def test_a_paused_player_finds_the_game_after_a_flood(tmp_path, creates):
+    """A player two moves into a game, then a flood of creates (the issue's 1,600, marked
+    slow: ~35 s here) from rotating ids on the same address (as on loopback): the game is
+    still there and playable."""
+    with make_client(tmp_path, max_sessions=64) as c:
+        r = c.post("/api/games", json={"policy": "bottom-left", "seed": 2, "player": "ann"}, headers=A)
+        g = r.json()
+        for _ in range(2):
+            h = g["human"]
+            a = h["mask"].index(True)
+            W = h["bin_size"][1]
+            g = c.post(
+                f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W}, headers=A
+            ).json()
+        for i in range(creates):
+            r = c.post("/api/sessions", json={"policy": "human"}, headers=who(i))
+            assert r.status_code == 201, r.text
+        r = c.get(f"/api/games/{g['id']}", headers=A)
+        assert r.status_code == 200 and r.json()["human"]["steps"] == 2
+        # games from a flood of rotating ids are capped per address too: refused, not evicting
+        codes = {
+            c.post("/api/games", json={"policy": "bottom-left"}, headers=who(5000 + i)).status_code
+            for i in range(40)
+        }
+        assert codes == {201, 429}
+        assert c.get(f"/api/games/{g['id']}", headers=A).status_code == 200
+
+
+# ------------------------------------------------------------------ fair play
+def test_an_op1s_game_shows_no_next_ore_and_no_server_seed_until_it_ends(tmp_path):
+    from test_app import play_game
+
+    with make_client(tmp_path) as c:
+        r = c.post("/api/games", json={"policy": "greedy-reward", "player": "ann"}, headers=A)
+        g = r.json()
+        for board in ("human", "agent"):
+            st = g[board]
+            assert st["next_ore"] is None and st["seed"] is None
+            assert {"next_ore", "seed"} <= set(st["withheld"])
+        assert g["human"]["ore"] is not None
+        # a seed the player chose is theirs to see; OP-2s shows the next ore
+        r = c.post("/api/games", json={"mode": "op2s", "seed": 4, "policy": "greedy-reward"}, headers=A)
+        st = r.json()["human"]
+        assert st["seed"] == 4 and st["next_ore"] is not None and st["withheld"] == []
+        # after the end everything is shown
+        done = play_game(c, headers=A, seed=None)
+        assert done["human"]["seed"] is not None and done["human"]["withheld"] == []
+
+
+# ------------------------------------------------------------------ slow clients
+def test_half_sent_requests_are_dropped(tmp_path):
+    port, vport = free_port(), free_port()
+    env = os.environ | {
+        "OREPACK_LAB_REQUEST_TIMEOUT_S": "1.5",
+        "OREPACK_LAB_VISER": "false",
+        "OMP_NUM_THREADS": "1",
+    }
+    p = subprocess.Popen(
+        lab_cmd(port, vport, tmp_path), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=1) as s:
+                    s.sendall(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n")
+                    if b"200" in s.recv(100):
+                        break
+            except OSError:
+                time.sleep(0.3)
+        else:
+            pytest.fail("the lab did not start")
+
+        def dropped_after(first: bytes) -> tuple[float, bytes]:
+            with socket.create_connection(("127.0.0.1", port), timeout=10) as s:
+                s.sendall(first)
+                t = time.perf_counter()
+                got = b""
+                while True:
+                    b = s.recv(4096)
+                    if not b:
+                        return time.perf_counter() - t, got
+                    got += b
+
+        dt, got = dropped_after(b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\nX-a: b")
+        assert dt < 5 and got == b""
+        body = b'POST /api/sessions HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\nContent-Length: 100\r\n\r\n{"policy"'
+        dt, got = dropped_after(body)
+        assert dt < 5 and got.startswith(b"HTTP/1.1 408"), got[:80]
+        # after a complete request and answer, a half-sent second one is dropped too
+        dt, got = dropped_after(
+            b"GET /api/health HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\nGET /api/health HTTP/1.1\r\n"
+        )
+        assert dt < 5 and got.count(b"HTTP/1.1 200") == 1
+    finally:
+        p.terminate()
+        p.wait(10)
