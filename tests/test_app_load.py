@@ -69,7 +69,8 @@ def test_a_flood_through_the_api_then_a_fresh_browser_starts_a_game(tmp_path):
             r = c.post("/api/sessions", json={"policy": "human", "seed": 1}, headers=who(i))
             assert r.status_code == 201, r.text
         lab = c.app.state.lab
-        assert len(lab.sessions) == lab.settings.max_sessions
+        # one address: its rotating ids share one client's quota (issue 20)
+        assert len(lab.sessions) == lab.settings.max_sessions_per_address
         fresh = TestClient(c.app)  # a new browser: it gets its cookie from this first call
         r = fresh.post("/api/games", json={"policy": "bottom-left", "player": "newcomer"})
         assert r.status_code == 201, r.text
@@ -123,7 +124,7 @@ def test_memory_stays_within_the_budget_rss_measured(tmp_path):
     takes RSS past the budget plus a fixed margin; when everything held is in use the create
     is refused with 429."""
     budget, margin = 200 * 2**20, 120 * 2**20
-    with make_client(tmp_path, memory_budget_bytes=budget) as c:
+    with make_client(tmp_path, memory_budget_bytes=budget, max_sessions_per_address=64) as c:
         lab = c.app.state.lab
         c.post("/api/sessions", json={"bin": "20x20", "policy": "human"}, headers=who(0))
         base = rss()
