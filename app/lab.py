@@ -54,7 +54,9 @@ class Lab:
 
     def __init__(self, settings: LabSettings):
         self.settings = settings
-        self.user_library = UserLibrary(settings.user_library_path)
+        self.user_library = UserLibrary(
+            settings.user_library_path, db_path=settings.db_path, max_ores=settings.max_user_ores
+        )
         self.catalog = Catalog(self.user_library, settings.checkpoints_dir)
         self.sessions = SessionStore(
             settings.max_sessions,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import unicodedata
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
@@ -33,6 +34,39 @@ Search = Annotated[
         "candidates (0: none; docs/agent.md)",
     ),
 ]
+
+
+# Scripts that are written together: Japanese (kanji and both kana), Korean (hangul and hanja).
+_SCRIPT_SETS = ({"CJK", "HIRAGANA", "KATAKANA"}, {"HANGUL", "CJK"})
+
+
+def _script(ch: str) -> str:
+    """The script of a letter, from its Unicode name (``LATIN SMALL LETTER A`` -> LATIN)."""
+    name = unicodedata.name(ch, "")
+    return name.split(" ", 1)[0] if name else "UNKNOWN"
+
+
+def player_name(v: str) -> str:
+    """A player name as the leaderboard shows it: NFKC-normalised (``𝕒𝕕𝕞𝕚𝕟`` and ``ａｄｍｉｎ``
+    are ``admin``), runs of white space as one space, printable, and its letters all of one
+    script (``аdmin`` with a Cyrillic ``а`` is refused: it would pass for ``admin``).
+
+    Raises:
+        ValueError: blank, unprintable, too long once normalised, or letters of two scripts.
+    """
+    v = " ".join(unicodedata.normalize("NFKC", v).split())
+    if not v or not v.isprintable():
+        raise ValueError("player name must be printable and not blank")
+    if len(v) > 40:
+        raise ValueError("player name is over 40 characters once normalised")
+    scripts = {_script(c) for c in v if c.isalpha()}
+    if len(scripts) > 1 and not any(scripts <= s for s in _SCRIPT_SETS):
+        raise ValueError(
+            "player name mixes letters of several scripts ("
+            + ", ".join(sorted(s.title() for s in scripts))
+            + "): write it in one script, so it cannot pass for another name"
+        )
+    return v
 
 
 class _Body(BaseModel):
@@ -79,10 +113,7 @@ class GameCreate(_Body):
     @field_validator("player")
     @classmethod
     def _player(cls, v: str) -> str:
-        v = " ".join(v.split())
-        if not v or not v.isprintable():
-            raise ValueError("player name must be printable and not blank")
-        return v
+        return player_name(v)
 
 
 class MoveRequest(_Body):

@@ -105,6 +105,8 @@ class LabSettings(BaseSettings):
     """A request whose headers, or whose body, take longer than this to arrive is dropped
     (the connection closed; a late body gets 408): half-sent requests do not hold
     connections (``app/timeouts.py``)."""
+    max_user_ores: int = Field(1000, ge=1)
+    """Most ores the user library holds (a save beyond is refused with 409)."""
     max_player_steps: int = Field(2000, ge=1)
     """Upper bound on the agent's moves in one game call (the env also truncates)."""
 

@@ -1,12 +1,11 @@
-"""Persistence: the leaderboard in SQLite and the user ore library as a library JSON file.
+"""Persistence: the leaderboard and the user ore library in SQLite (``lab.sqlite3``).
 
 SQLite runs in WAL mode with ``synchronous=FULL`` and every write in one transaction, so a
-finished game that was acknowledged survives a crash. The user library is written to a
-temporary file, flushed to disk and renamed over the old one (atomic on POSIX), so a crash
-leaves either the old or the new library, never half a file; it is an ordinary library file
-(``orepack evaluate --library DATA_DIR/user_library.json`` works on it). Its extra top-level
-``owners`` object maps each ore to a hash of the client that saved it (other readers ignore
-it); only that client, or the lab's operator, may delete the ore.
+finished game or a saved ore that was acknowledged survives a crash. The user library is also
+exported as a library JSON file after every change (``orepack evaluate --library
+DATA_DIR/user_library.json`` works on it); its extra top-level ``owners`` object maps each ore
+to a hash of the client that saved it (other readers ignore it); only that client, or the
+lab's operator, may delete the ore.
 """
 
 from __future__ import annotations
@@ -138,29 +137,81 @@ class Leaderboard:
 
 
 class UserLibrary:
-    """The ores users drew or photographed, persisted as ``user_library.json``.
+    """The ores users drew or photographed: a table of the lab's SQLite database
+    (``lab.sqlite3``, one transaction per save or delete, WAL, ``synchronous=FULL``), at most
+    ``max_ores`` of them, and exported as ``user_library.json``.
 
-    The file is an ordinary library (name ``user``, unit 40 mm, default bin 20x20). It does not
-    exist until the first ore is saved, because a library must hold at least one ore. Each ore
-    belongs to the client that saved it (``owners`` in the file, by
-    :func:`app.middleware.client_owner` hash).
+    The export is an ordinary library file (name ``user``, unit 40 mm, default bin 20x20) so
+    ``orepack evaluate --library DATA_DIR/user_library.json`` works on it; it is rewritten
+    (temporary file renamed over it) after every change, without an fsync: the database is
+    what survives a crash, and the export is written again from it when the lab starts. It
+    does not exist while the library is empty (a library holds at least one ore). A library
+    file found with an empty table (a lab before this one) is imported. Each ore belongs to
+    the client that saved it (its :func:`app.middleware.client_owner` hash, also the export's
+    ``owners`` object).
 
     Args:
-        path: the library file.
+        path: the export file.
         bin: default bin of the library; every saved ore must fit it in some rotation.
+        db_path: the database (default: ``lab.sqlite3`` beside ``path``).
+        max_ores: most ores the library holds.
     """
 
     MAX_SIDE = 20
     NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789-_. ")
 
-    def __init__(self, path: Path, bin: tuple[int, int] = (20, 20)):
+    def __init__(
+        self,
+        path: Path,
+        bin: tuple[int, int] = (20, 20),
+        db_path: Path | None = None,
+        max_ores: int = 1000,
+    ):
         self.path = path
         self.bin = bin
+        self.max_ores = max_ores
         self._lock = threading.Lock()
-        # The lab is the only writer, so the library is held in memory and the file is only
-        # read once; a corrupt file fails here with a clear message (the CLI exits with 2).
-        self._lib: Library | None = load_library(path) if path.exists() else None
-        self._owners: dict[str, str] = _read_owners(path) if self._lib is not None else {}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _clean_leftovers(path.parent)
+        self._db = sqlite3.connect(
+            db_path or path.parent / "lab.sqlite3", check_same_thread=False, isolation_level=None
+        )
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        self._db.executescript(_ORES_SCHEMA)
+        n = self._db.execute("SELECT COUNT(*) FROM ores").fetchone()[0]
+        if n == 0 and path.exists():
+            # a corrupt file fails here with a clear message (the CLI exits with 2)
+            old = load_library(path)
+            owners = _read_owners(path)
+            self._transaction(
+                [
+                    (
+                        "INSERT OR IGNORE INTO ores VALUES (?, ?, ?, ?, ?)",
+                        (o.id, "\n".join(o.rows), o.kind, owners.get(o.id), i),
+                    )
+                    for i, o in enumerate(old.ores)
+                ]
+            )
+        self._load()
+        self._export()
+
+    # ------------------------------------------------------------------ reading
+    def _load(self) -> None:
+        rows = self._db.execute("SELECT name, rows, kind, owner FROM ores ORDER BY seq").fetchall()
+        ores = tuple(Ore.from_rows(n, r.split("\n"), kind=k) for n, r, k, _ in rows)
+        self._owners = {n: o for n, _, _, o in rows if o is not None}
+        self._lib = (
+            Library(
+                name=USER_LIBRARY,
+                ores=ores,
+                unit_length_mm=40.0,
+                bins={"default": self.bin},
+                source=str(self.path),
+            )
+            if ores
+            else None
+        )
 
     def library(self) -> Library | None:
         """The current library, or None when no ore has been saved yet."""
@@ -184,6 +235,7 @@ class UserLibrary:
         """The owner hash of an ore (None: saved before owners were recorded, or no such ore)."""
         return self._owners.get(name)
 
+    # ------------------------------------------------------------------ writing
     def add(self, name: str, rows: Any, kind: str = "drawn", owner: str | None = None) -> Ore:
         """Validate and append an ore; returns it (trimmed to its tight box).
 
@@ -191,7 +243,8 @@ class UserLibrary:
             owner: who saved it (:func:`app.middleware.client_owner` of the client id).
 
         Raises:
-            OrepackError: bad name, bad rows, too large, or a name already taken.
+            OrepackError: bad name, bad rows, too large, or a name already taken (409), or
+                the library is full (409).
         """
         name = self.check_name(name)
         ore = Ore.from_rows(name, rows, kind=kind)
@@ -205,10 +258,22 @@ class UserLibrary:
             old = self._lib.ores if self._lib else ()
             if any(o.id == name for o in old):
                 raise Conflict(f"the user library already has an ore named {name!r}")
-            owners = dict(self._owners)
-            if owner is not None:
-                owners[name] = owner
-            self._write(old + (ore,), owners)
+            if len(old) >= self.max_ores:
+                raise Conflict(
+                    f"the user library is full ({self.max_ores} ores, "
+                    "OREPACK_LAB_MAX_USER_ORES); delete one of yours first"
+                )
+            seq = self._db.execute("SELECT COALESCE(MAX(seq), -1) + 1 FROM ores").fetchone()[0]
+            self._transaction(
+                [
+                    (
+                        "INSERT INTO ores VALUES (?, ?, ?, ?, ?)",
+                        (name, "\n".join(ore.rows), ore.kind, owner, seq),
+                    )
+                ]
+            )
+            self._load()
+            self._export()
         return ore
 
     def remove(
@@ -219,7 +284,7 @@ class UserLibrary:
         unowned_ok: bool = False,
     ) -> bool:
         """Delete an ore by name; False when there is none. Deleting the last ore deletes the
-        file (a library cannot be empty).
+        export (a library cannot be empty).
 
         Args:
             owner: the requesting client's owner hash; it must be the ore's owner.
@@ -231,11 +296,7 @@ class UserLibrary:
             Forbidden: the ore belongs to another client (or to no one recorded).
         """
         with self._lock:
-            if self._lib is None:
-                return False
-            old = self._lib.ores
-            new = tuple(o for o in old if o.id != name)
-            if len(new) == len(old):
+            if self._lib is None or all(o.id != name for o in self._lib.ores):
                 return False
             recorded = self._owners.get(name)
             mine = owner is not None and recorded == owner
@@ -244,44 +305,59 @@ class UserLibrary:
                     f"ore {name!r} was saved by another client; only that client (or the "
                     "lab's operator, with the token) may delete it"
                 )
-            owners = {k: v for k, v in self._owners.items() if k != name}
-            if new:
-                self._write(new, owners)
-            else:
-                self.path.unlink()
-                self._lib = None
-                self._owners = {}
+            self._transaction([("DELETE FROM ores WHERE name = ?", (name,))])
+            self._load()
+            self._export()
             return True
 
-    def _write(self, ores: tuple[Ore, ...], owners: dict[str, str]) -> None:
-        lib = Library(
-            name=USER_LIBRARY,
-            ores=ores,
-            unit_length_mm=40.0,
-            bins={"default": self.bin},
-            source=str(self.path),
-        )
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        ids = {o.id for o in ores}
-        owners = {k: v for k, v in owners.items() if k in ids}
-        text = json.dumps(lib.to_json() | {"owners": owners}, indent=1) + "\n"
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def _transaction(self, statements: list[tuple[str, tuple]]) -> None:
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            for sql, args in statements:
+                self._db.execute(sql, args)
+            self._db.execute("COMMIT")
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+
+    def _export(self) -> None:
+        """Write ``user_library.json`` from the table (renamed into place, no fsync)."""
+        if self._lib is None:
+            self.path.unlink(missing_ok=True)
+            return
+        text = json.dumps(self._lib.to_json() | {"owners": self._owners}, indent=1) + "\n"
         fd, tmp = tempfile.mkstemp(prefix=".user_library.", suffix=".tmp", dir=self.path.parent)
         try:
             with os.fdopen(fd, "w") as f:
                 f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
             os.replace(tmp, self.path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
             raise
-        self._lib = lib
-        self._owners = owners
-        dir_fd = os.open(self.path.parent, os.O_RDONLY)
+
+
+_ORES_SCHEMA = """
+CREATE TABLE IF NOT EXISTS ores (
+    name TEXT PRIMARY KEY,
+    rows TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    owner TEXT,
+    seq INTEGER NOT NULL
+);
+"""
+
+
+def _clean_leftovers(folder: Path) -> None:
+    """Remove the temporary files a killed lab left behind (``.user_library.*.tmp``)."""
+    for p in folder.glob(".user_library.*.tmp"):
         try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
+            p.unlink()
+        except OSError:
+            pass
 
 
 def _read_owners(path: Path) -> dict[str, str]:

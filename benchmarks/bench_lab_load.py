@@ -52,7 +52,10 @@ def start_lab(
         cwd=ROOT,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
-        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"} | (env or {}),
+        # every client of the benchmark comes from 127.0.0.1: lift the per-address quota
+        env=os.environ
+        | {"OREPACK_LAB_SIMULATOR": "false", "OREPACK_LAB_MAX_SESSIONS_PER_ADDRESS": "256"}
+        | (env or {}),
     )
     base = f"http://127.0.0.1:{port}"
     marks: dict[str, float] = {}

@@ -333,3 +333,46 @@ def test_half_sent_requests_are_dropped(tmp_path):
     finally:
         p.terminate()
         p.wait(10)
+
+
+# ------------------------------------------------------------------ names and ores
+def test_player_names_are_nfkc_and_of_one_script(tmp_path):
+    with make_client(tmp_path) as c:
+
+        def start(name: str):
+            return c.post(
+                "/api/games", json={"policy": "bottom-left", "seed": 1, "player": name}, headers=A
+            )
+
+        for fake in ("𝕒𝕕𝕞𝕚𝕟", "ａｄｍｉｎ", " admin "):
+            r = start(fake)
+            assert r.status_code == 201 and r.json()["player"] == "admin", r.text
+        r = start("аdmin")  # a Cyrillic а
+        assert r.status_code == 422 and "scripts" in r.text and "Cyrillic" in r.text
+        for ok in ("Иван", "山田はなこ", "Zoë 2"):
+            assert start(ok).status_code == 201, ok
+
+
+def test_user_ores_live_in_the_database_capped_and_leftovers_go(tmp_path):
+    (tmp_path / ".user_library.abc123.tmp").write_text("half a file")
+    with make_client(tmp_path, max_user_ores=3) as c:
+        assert not list(tmp_path.glob(".user_library.*.tmp"))
+        for i in range(3):
+            r = c.post("/api/ores", json={"name": f"o{i}", "rows": ["11"]}, headers=A)
+            assert r.status_code == 201
+        r = c.post("/api/ores", json={"name": "o3", "rows": ["11"]}, headers=A)
+        assert r.status_code == 409 and "full" in r.json()["detail"]
+    import sqlite3
+
+    db = sqlite3.connect(tmp_path / "lab.sqlite3")
+    assert [n for (n,) in db.execute("SELECT name FROM ores ORDER BY seq")] == ["o0", "o1", "o2"]
+    db.close()
+    # the export is rewritten from the database at start (a stale or missing one)
+    (tmp_path / "user_library.json").unlink()
+    with make_client(tmp_path) as c:
+        assert [o["id"] for o in c.get("/api/ores").json()["ores"]] == ["o0", "o1", "o2"]
+        assert (tmp_path / "user_library.json").exists()
+        assert c.delete("/api/ores/o1", headers=A).status_code == 204
+    from orepack.ores import load_library
+
+    assert load_library(tmp_path / "user_library.json").ids == ["o0", "o2"]
