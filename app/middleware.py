@@ -408,17 +408,26 @@ _DOCS_CSP = (
 
 class ClientIdMiddleware:
     """Give every client an id: the ``orepack_client`` cookie, else the ``X-Orepack-Client``
-    header (for scripts), else a new random id sent back as a cookie. Sessions and games
-    belong to the id that created them."""
+    header (for scripts), else one sent back as a cookie: a new random id for a browser
+    (a ``User-Agent`` starting ``Mozilla/``: it keeps the cookie), and for any other client
+    an id derived from its address and ``User-Agent`` (a keyed hash, secret to the lab), so
+    a script that keeps no cookies still finds what it created. Sessions and games belong
+    to the id that created them."""
 
     def __init__(self, app: ASGIApp):
         self.app = app
+        self._key = secrets.token_bytes(16)
+
+    def _derived(self, scope: Scope, agent: bytes) -> str:
+        addr = str((scope.get("client") or ("", 0))[0]).encode()
+        mac = hashlib.blake2b(addr + b"\0" + agent, key=self._key, digest_size=18)
+        return "s-" + mac.hexdigest()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        cid, new = None, False
+        cid, new, agent = None, False, b""
         for k, v in scope["headers"]:
             if k == CLIENT_HEADER and _ID.match(v.decode("latin-1")):
                 cid = v.decode("latin-1")
@@ -426,8 +435,14 @@ class ClientIdMiddleware:
                 m = _cookies(v).get(CLIENT_COOKIE)
                 if m is not None and _ID.match(m.value):
                     cid = m.value
+            elif k == b"user-agent" and not agent:
+                agent = v
         if cid is None:
-            cid, new = secrets.token_urlsafe(18), True
+            new = True
+            if agent.startswith(b"Mozilla/"):
+                cid = secrets.token_urlsafe(18)
+            else:
+                cid = self._derived(scope, agent)
         scope.setdefault("state", {})["client_id"] = cid
 
         csp = _DOCS_CSP if scope["path"] in _DOCS_PATHS else None

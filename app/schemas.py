@@ -5,7 +5,7 @@ from __future__ import annotations
 import unicodedata
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, field_validator
 
 __all__ = [
     "ErrorBody",
@@ -21,7 +21,19 @@ __all__ = [
     "OreOut",
 ]
 
-Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]
+def _integral(v: Any) -> Any:
+    """JSON has one number type: ``206.0`` is the integer 206 (as the JSON Schema of the API
+    says); ``206.5``, ``true`` and ``"206"`` stay refused."""
+    if isinstance(v, float) and v.is_integer():
+        return int(v)
+    return v
+
+
+#: an integer as JSON Schema means it: 206 or 206.0, never a bool or a string (the bounds go
+#: before the validator, so that the schema shows them as minimum/maximum)
+Int = Annotated[StrictInt, BeforeValidator(_integral)]
+
+Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1), BeforeValidator(_integral)]
 
 
 #: the agent's decision-time rollout search over its top N candidates (docs/agent.md)
@@ -33,6 +45,7 @@ Search = Annotated[
         description="the policy 'agent' only: decision-time rollout search over its top N "
         "candidates (0: none; docs/agent.md)",
     ),
+    BeforeValidator(_integral),
 ]
 
 
@@ -94,7 +107,9 @@ MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
 
 
 class StepRequest(_Body):
-    action: Annotated[StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1)] | None = Field(
+    action: Annotated[
+        StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1), BeforeValidator(_integral)
+    ] | None = Field(
         None,
         description="a = rotation*W + column (0..4W-1; 409 when masked); omit to let the "
         "policy decide",
@@ -117,18 +132,21 @@ class GameCreate(_Body):
 
 
 class MoveRequest(_Body):
-    rotation: StrictInt = Field(
-        ..., ge=0, le=3, description="0..3 (counter-clockwise quarter turns)"
-    )
-    column: StrictInt = Field(
+    rotation: Int = Field(..., ge=0, le=3, description="0..3 (counter-clockwise quarter turns)")
+    column: Int = Field(
         ..., ge=0, le=MAX_SIDE - 1, description="0..W-1, the column of the ore's left edge"
     )
 
 
 class OreCreate(_Body):
     name: str = Field(..., max_length=40)
-    rows: list[Annotated[str, Field(max_length=64)]] = Field(
-        ..., max_length=64, description="rows of '0'/'1'; the 1s must be one 4-connected piece"
+    rows: list[Annotated[str, Field(min_length=1, max_length=20, pattern="^[01]+$")]] = Field(
+        ...,
+        min_length=1,
+        max_length=20,
+        description="rows of '0'/'1', all of one length, at most 20x20 (the user library's "
+        "bin); at least one '1', and the 1s one 4-connected piece",
+        json_schema_extra={"contains": {"pattern": "1"}},
     )
     kind: Literal["drawn", "photo"] = "drawn"
 

@@ -376,3 +376,32 @@ def test_user_ores_live_in_the_database_capped_and_leftovers_go(tmp_path):
     from orepack.ores import load_library
 
     assert load_library(tmp_path / "user_library.json").ids == ["o0", "o2"]
+
+
+# ------------------------------------------------------------------ schema and behaviour
+def test_schema_valid_requests_are_served(tmp_path):
+    """What schemathesis found rejected though the schema allows it: integers sent as
+    ``206.0``; and what the schema now says of ore rows; a script without cookies keeps
+    its identity."""
+    with make_client(tmp_path) as c:
+        r = c.post("/api/sessions", json={"policy": "human", "seed": 206.0}, headers=A)
+        assert r.status_code == 201 and r.json()["state"]["seed"] == 206
+        sid = r.json()["id"]
+        a = r.json()["state"]["mask"].index(True)
+        r = c.post(f"/api/sessions/{sid}/step", json={"action": float(a)}, headers=A)
+        assert r.status_code == 200
+        for bad in (206.5, True, "206"):
+            r = c.post("/api/sessions", json={"policy": "human", "seed": bad}, headers=A)
+            assert r.status_code == 422, bad
+        schema = c.get("/openapi.json").json()["components"]["schemas"]["OreCreate"]
+        rows = schema["properties"]["rows"]
+        assert rows["minItems"] == 1 and rows["items"]["pattern"] == "^[01]+$"
+        assert rows["contains"] == {"pattern": "1"}
+        assert c.post("/api/ores", json={"name": "e", "rows": []}, headers=A).status_code == 422
+        # no cookie, no header, not a browser: the same identity on every request
+        script = TestClient(c.app, cookies=None)
+        sid = script.post("/api/sessions", json={"policy": "human"}).json()["id"]
+        script.cookies.clear()
+        assert script.get(f"/api/sessions/{sid}").status_code == 200
+        other = TestClient(c.app, headers={"User-Agent": "Mozilla/5.0"})
+        assert other.get(f"/api/sessions/{sid}").status_code == 404
