@@ -397,7 +397,7 @@ def test_bin_corners_not_found(floor_only):
         with pytest.raises(PerceptionError, match="bin corners not found"):
             perceive_bin(img, (10, 10))
     # an ore photo's marker (a black square in white paper) is not taken for a bin
-    with pytest.raises(PerceptionError, match="bin corners not found"):
+    with pytest.raises(PerceptionError, match="no bin floor in the photo.*reference marker"):
         perceive_bin(floor_only, (10, 10))
     with pytest.raises(OrepackError, match="LxW"):
         perceive_bin(floor_only, "10by10")
@@ -539,3 +539,21 @@ def test_pybullet_rendered_bin():
             pb.disconnect(cid)
         img = np.reshape(np.asarray(rgba, np.uint8), (hh, w, 4))[:, :, 2::-1].copy()
         np.testing.assert_array_equal(perceive_bin(img, (L, W)).matrix, M)
+
+
+def test_shipped_photos_refused_when_they_do_not_match():
+    """The README's example on the shipped 10x12 bin photo with --bin 20x20 returned a 20x20
+    matrix; the ore photo read as a bin returned an invented one (issue 20)."""
+    from pathlib import Path
+
+    figs = Path(__file__).parents[1] / "docs" / "figures"
+    bin_photo, ore_photo = (str(figs / n) for n in ("bin_photo.jpg", "ore_photo.jpg"))
+    assert perceive_bin(bin_photo, (10, 12)).matrix.shape == (10, 12)
+    with pytest.raises(PerceptionError, match="does not match a 20x20 bin.*ratio 0.8"):
+        perceive_bin(bin_photo, (20, 20))
+    for b in ((10, 12), (20, 20)):
+        with pytest.raises(PerceptionError, match="no bin floor in the photo"):
+            perceive_bin(ore_photo, b)
+    from orepack.cli import main
+
+    assert main(["perceive", bin_photo, "--kind", "bin", "--bin", "20x20"]) == 2

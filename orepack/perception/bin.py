@@ -47,6 +47,9 @@ __all__ = ["perceive_bin", "find_bin_floor"]
 DETECT_SIDE = 640
 #: Share of the band outside every side in the rim's colour that settles the floor at once.
 RIM_CLEAN = 0.98
+#: Largest ratio between the floor's measured aspect (rows/columns) and the bin's asked for:
+#: found floors are within 1 % of their bin's; a 10x12 floor read as 20x20 is off by 20 %.
+ASPECT_MATCH = 1.08
 #: Smallest cell (px) the working copy keeps for a bin that fills the frame.
 MIN_CELL_PX = 7
 #: Smallest share of the image the floor must cover.
@@ -341,7 +344,15 @@ def find_bin_floor(img: np.ndarray, bin: tuple[int, int]) -> np.ndarray:
             best = (score, r, sel)
         if score >= RIM_CLEAN:
             break  # a clean rim all round: no other outline can do better
-    return best[2].corners / s
+    sel = best[2]
+    got = _aspect(sel.corners)
+    if not 1 / ASPECT_MATCH <= got / want <= ASPECT_MATCH:
+        raise PerceptionError(
+            f"the bin floor in the photo does not match a {L}x{W} bin: its sides are in the "
+            f"ratio {got:.2f} (rows/columns), a {L}x{W} bin's are {want:.2f}; check --bin "
+            "(rows x columns of the floor as photographed)"
+        )
+    return sel.corners / s
 
 
 def _lab_f(bgr: np.ndarray) -> np.ndarray:
@@ -579,16 +590,30 @@ def _select_floor(
     return [quads[i] for i in order]
 
 
+def _refuse_ore_photo(img: np.ndarray) -> None:
+    """Refuse a photo that shows the ores' reference marker anywhere: an ore photo, whose
+    floor-like outlines are the paper or the table, not a bin."""
+    from .ore import MARKER_ID, _aruco
+
+    _, ids, _ = _aruco().detectMarkers(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))
+    if ids is not None and MARKER_ID in {int(i) for i in ids.ravel()}:
+        raise PerceptionError(
+            f"no bin floor in the photo: it shows the ores' reference marker (ArUco id "
+            f"{MARKER_ID}), so it is an ore photo (use --kind ore), not a photo of the bin"
+        )
+
+
 def _refuse_marker(img: np.ndarray, corners: np.ndarray) -> None:
     """An ArUco marker's black square inside its white paper looks like a floor in a rim;
     refuse that (an ore photo given as a bin photo) instead of reading its bits as ores."""
+    from .ore import _aruco
+
     x, y, w, h = cv2.boundingRect(corners.astype(np.float32))
     if w * h > 0.25 * img.shape[0] * img.shape[1]:
         return
     pad = int(0.3 * max(w, h))
     x0, y0 = max(0, x - pad), max(0, y - pad)
     roi = cv2.cvtColor(img[y0 : y + h + pad, x0 : x + w + pad], cv2.COLOR_BGR2GRAY)
-    from .ore import _aruco
 
     found, ids, _ = _aruco().detectMarkers(roi)
     floor = corners.astype(np.float32).reshape(-1, 1, 2)
@@ -706,6 +731,8 @@ def perceive_bin(
     L, W = parse_bin(bin)
     thr = check_threshold(threshold)
     img = load_image(image)
+    if img.ndim == 3:
+        _refuse_ore_photo(img)
     corners = find_bin_floor(img, (L, W))
     _refuse_marker(img, corners)
     n = max(3, min(int(samples), 4096 // max(L, W)))
