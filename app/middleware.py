@@ -1,6 +1,13 @@
 """Pure-ASGI middleware: who may use the lab (Host, Origin and token checks, also applied to
 the Viser websocket), client identity and request body limits. All cheap enough to run on
-every request, and none reads more than it must."""
+every request, and none reads more than it must.
+
+Why ASGI middleware and not FastAPI dependencies: these checks must run before anything
+else, on every path (pages, static files, the API docs, websockets, unknown routes), and
+refuse a request before its body is read or a route is matched; a dependency runs only on
+the routes that declare it, after the body has been parsed. The Viser websocket is served
+by Viser's own server, so :func:`guard_viser` applies the same :class:`Access` rules there.
+"""
 
 from __future__ import annotations
 

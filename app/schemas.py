@@ -148,7 +148,11 @@ class OreCreate(_Body):
         "bin); at least one '1', and the 1s one 4-connected piece",
         json_schema_extra={"contains": {"pattern": "1"}},
     )
-    kind: Literal["drawn", "photo"] = "drawn"
+    kind: Literal["drawn", "photo"] = Field(
+        "drawn",
+        description="how the ore was made: 'drawn' on the /draw grid or read from a 'photo' "
+        "(POST /api/ores/perceive); kept as the ore's kind in the library",
+    )
 
     @field_validator("name")
     @classmethod

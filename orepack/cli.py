@@ -186,7 +186,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse's own errors (a bad option value) as one line and exit status 2."""
 
     def error(self, message: str):  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message}")
+        self.exit(2, f"{self.prog}: error: {message}\n")
 
 
 # ---------------------------------------------------------------------------- the parser

@@ -27,7 +27,10 @@ __all__ = [
     "evaluate_ray",
 ]
 
-INSTALL_HINT = "pip install -c constraints.txt -e '.[ray]'"
+INSTALL_HINT = (
+    "pip install 'ray[default]>=2.9' (in a clone of orepack: "
+    "pip install -c constraints.txt -e '.[ray]')"
+)
 
 _ADDRESS = re.compile(r"^(auto|local|ray://[\w.\-]+:\d+|[\w.\-]+:\d+)$")
 

@@ -37,7 +37,7 @@ is placed (the paper's definition of ``M_i``), ``l_i x w_i`` the box of the rota
   (``paper_fit``).
 * ``x_i``: the paper puts the origin at the upper-left corner and says ``-phi * x_i``
   "encourages a lower position", while its landing rule drops an ore as close to the bottom as
-  it goes. Taken literally in our frame (x grows toward the bottom, DESIGN.md) the term would
+  it goes. Taken literally in our frame (x grows toward the bottom, docs/architecture.md, *Conventions*) the term would
   push ores *up*, against both. We read ``x_i`` in the frame the sentence implies, x counted
   from the bottom: ``x_i = L - (x + h_k)``, the free rows between the ore's box and the bottom
   wall (0 when it touches it) (``paper_height``).

@@ -259,13 +259,11 @@ def cli_sim(args: argparse.Namespace) -> int:
 
     def episode(e: int, n: int) -> None:
         expected["steps"] = n
-        if not args.json:
-            print(f"episode {e + 1}/{args.episodes}: about {n} steps expected", file=sys.stderr)
+        print(f"episode {e + 1}/{args.episodes}: about {n} steps expected", file=sys.stderr)
 
     def notice(st: SimStep) -> None:
-        # progress on stderr: step i of the expected ~n (stdout keeps the result)
-        if args.json:
-            return
+        # progress on stderr, with --json too: step i of the expected ~n (stdout keeps the
+        # result alone)
         print(
             f"  step {st.index + 1}/~{expected['steps']}: {st.ore_id} -> k={st.rotation} "
             f"y={st.column} x={st.row}  acc {st.bin_accuracy:.0%}  err "
