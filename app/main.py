@@ -120,6 +120,7 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
 
     for r in (meta.router, sessions.router, games.router, ores.router, pages.router):
         app.include_router(r)
+    _serve_patched_redoc(app)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     # Middleware runs outermost-last: the body limit sees the raw request first.
     app.add_middleware(ClientIdMiddleware)
@@ -132,6 +133,37 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
     # outermost: a refused Host, Origin or missing token costs nothing else
     app.add_middleware(AccessMiddleware, access=access)
     return app
+
+
+REDOC_CDN_LOGO = "https://cdn.redoc.ly/redoc/logo-mini.svg"
+
+
+def _serve_patched_redoc(app: Any) -> None:
+    """Serve fastapi-offline's ReDoc bundle with its attribution logo taken from the lab
+    (``/static/favicon.svg``) instead of ReDoc's CDN: the docs' CSP (``img-src 'self'``)
+    refused the CDN image and every visit to /redoc logged a CSP error. The route goes
+    before the static mount that would serve the file unpatched."""
+    from pathlib import Path
+
+    import fastapi_offline
+    from fastapi import Response
+    from starlette.routing import Route
+
+    src = Path(fastapi_offline.__file__).parent / "static" / "redoc.standalone.js"
+    cache: dict[str, bytes] = {}
+
+    async def redoc_js(request: Any) -> Response:
+        if "js" not in cache:
+            cache["js"] = src.read_bytes().replace(REDOC_CDN_LOGO.encode(), b"/static/favicon.svg")
+        return Response(
+            cache["js"],
+            media_type="text/javascript",
+            headers={"cache-control": "public, max-age=86400"},
+        )
+
+    app.router.routes.insert(
+        0, Route("/static/docs/redoc.standalone.js", redoc_js, include_in_schema=False)
+    )
 
 
 def _allowed_methods(request: Any) -> str:

@@ -405,3 +405,12 @@ def test_schema_valid_requests_are_served(tmp_path):
         assert script.get(f"/api/sessions/{sid}").status_code == 200
         other = TestClient(c.app, headers={"User-Agent": "Mozilla/5.0"})
         assert other.get(f"/api/sessions/{sid}").status_code == 404
+
+
+def test_redoc_takes_its_logo_from_the_lab(tmp_path):
+    with make_client(tmp_path) as c:
+        js = c.get("/static/docs/redoc.standalone.js")
+        assert js.status_code == 200 and b"cdn.redoc.ly/redoc/logo-mini.svg" not in js.content
+        assert b"/static/favicon.svg" in js.content and len(js.content) > 500_000
+        csp = c.get("/redoc").headers["content-security-policy"]
+        assert "img-src 'self' data:" in csp and "cdn" not in csp
