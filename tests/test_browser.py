@@ -388,3 +388,36 @@ def test_token_url_opens_the_pages_and_the_viser_view(token_lab, browser):
     frame = page.frame_locator("#frame")
     frame.get_by_text("New episode").wait_for()
     ctx.close()
+
+
+LAYOUT = """() => {
+  const vw = document.documentElement.clientWidth;
+  const nav = document.querySelector('.nav');
+  const links = [...nav.querySelectorAll('a')].map(a => a.getBoundingClientRect());
+  return {
+    vw, sw: document.documentElement.scrollWidth,
+    nav_clipped: nav.scrollWidth > nav.clientWidth || links.some(r => r.right > vw || r.left < 0),
+    links: links.length,
+  };
+}"""
+
+
+def test_pages_fit_a_390_px_phone(lab, browser):
+    """/play at a 390 px viewport scrolled sideways and the nav clipped (issue 20): every page
+    now fits the width, the nav wraps, and a game starts with boards that fit."""
+    ctx = browser.new_context(viewport={"width": 390, "height": 844})
+    pg = ctx.new_page()
+    try:
+        for path in ("/play", "/", "/draw", "/leaderboard"):
+            pg.goto(lab["base"] + path)
+            pg.locator(".nav a").first.wait_for()
+            if path == "/play":
+                pg.locator("#policy option").first.wait_for(state="attached")
+                pg.select_option("#policy", "bottom-left")
+                pg.click("#start")
+                pg.wait_for_function("() => window.orepackGame && window.orepackGame.human")
+            out = pg.evaluate(LAYOUT)
+            assert out["sw"] <= out["vw"] == 390, (path, out)
+            assert not out["nav_clipped"] and out["links"] >= 4, (path, out)
+    finally:
+        ctx.close()

@@ -48,7 +48,9 @@ function reset(n, keep = false) {
   const old = grid;
   N = n;
   grid = Array.from({ length: N }, (_, i) => Array.from({ length: N }, (_, j) => (keep && old[i] && old[i][j]) || 0));
-  cs = Math.max(14, Math.floor(360 / N));
+  // 360 px, narrower on a phone (the card's padding and the page's margins)
+  const px = Math.min(360, document.documentElement.clientWidth - 72);
+  cs = Math.max(10, Math.floor(px / N));
   draw();
 }
 

@@ -147,6 +147,11 @@ async function start() {
 }
 
 // ---------------------------------------------------------------- preview from NFM + mask
+// boards up to 460 px, narrower on a phone (the card's padding and the page's margins)
+function boardSide() {
+  return Math.max(120, Math.min(460, document.documentElement.clientWidth - 64));
+}
+
 function rotationRows(state, kk) { return state.ore.rotations[kk]; }
 
 function preview() {
@@ -169,8 +174,9 @@ function preview() {
 // ---------------------------------------------------------------- drawing
 function drawEmpty() {
   const empty = { bin_size: [20, 20], bin: Array(20).fill("0".repeat(20)), placements: [] };
-  drawBoard($("human"), empty, { top: HINT });
-  drawBoard($("agent"), empty, { top: HINT });
+  const side = boardSide();
+  drawBoard($("human"), empty, { top: HINT, maxW: side, maxH: side });
+  drawBoard($("agent"), empty, { top: HINT, maxW: side, maxH: side });
   drawOre($("cur"), ["0"], "#cbd5e1", 120);
   drawOre($("nxt"), ["0"], "#cbd5e1", 80);
 }
@@ -180,10 +186,11 @@ function render() {
   window.orepackGame = game; // for scripts and the browser tests
   const h = game.human, a = game.agent;
   const pv = preview();
-  const cs = drawBoard($("human"), h, { ids, top: HINT, ghost: pv, maxW: 460, maxH: 460 });
+  const side = boardSide();
+  const cs = drawBoard($("human"), h, { ids, top: HINT, ghost: pv, maxW: side, maxH: side });
   drawHints($("human"), h, cs);
   const last = a.placements.length ? a.placements[a.placements.length - 1].cells : [];
-  drawBoard($("agent"), a, { ids, top: HINT, highlight: last, maxW: 460, maxH: 460 });
+  drawBoard($("agent"), a, { ids, top: HINT, highlight: last, maxW: side, maxH: side });
   $("h-pd").textContent = pct(h.pd);
   $("a-pd").textContent = pct(a.pd);
   $("h-bar").style.width = `${100 * h.pd}%`;
