@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import unicodedata
 from typing import Annotated, Any, Literal
 
@@ -86,6 +87,21 @@ class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+def _policy_pattern() -> str:
+    """The policy names the API takes: the library's policies, ``human``, the file name of a
+    checkpoint of the user folder (404 when there is none), or empty for the default."""
+    from orepack.policies import POLICY_NAMES
+
+    names = [*POLICY_NAMES, "human"]
+    assert all(re.fullmatch(r"[a-z0-9-]+", n) for n in names)  # no escaping needed
+    names = "|".join(names)
+    # empty (like null): the lab's default
+    return rf"^(|{names}|[A-Za-z0-9][A-Za-z0-9._-]{{0,100}}\.(json|safetensors))$"
+
+
+POLICY_PATTERN = _policy_pattern()
+
+
 class SessionCreate(_Body):
     library: str = Field("library1", max_length=64, description="sample library or 'user'")
     instance: str | None = Field(
@@ -96,6 +112,8 @@ class SessionCreate(_Body):
     policy: str | None = Field(
         None,
         max_length=120,
+        # in the schema only: the lab's own check names what is available
+        json_schema_extra={"pattern": POLICY_PATTERN},
         description="policy name, a checkpoint file of the user folder, 'human', or null for "
         "the lab's default",
     )
@@ -121,7 +139,9 @@ class GameCreate(_Body):
     instance: str | None = Field("S-5-1", max_length=64)
     mode: Literal["op1s", "op2s"] = "op1s"
     seed: Seed | None = None
-    policy: str | None = Field(None, max_length=120)
+    policy: str | None = Field(
+        None, max_length=120, json_schema_extra={"pattern": POLICY_PATTERN}
+    )
     search: Search = 0
     player: str = Field("player", min_length=1, max_length=40)
 
@@ -139,7 +159,14 @@ class MoveRequest(_Body):
 
 
 class OreCreate(_Body):
-    name: str = Field(..., max_length=40)
+    name: str = Field(
+        ...,
+        min_length=1,
+        max_length=40,
+        # in the schema only: the lab's own checks say which character is wrong
+        json_schema_extra={"pattern": r"^[A-Za-z0-9 ._-]*[A-Za-z0-9_-][A-Za-z0-9 ._-]*$"},
+        description="letters, digits, '-', '_', '.' and spaces; not only dots and spaces",
+    )
     rows: list[Annotated[str, Field(min_length=1, max_length=20, pattern="^[01]+$")]] = Field(
         ...,
         min_length=1,

@@ -157,9 +157,13 @@ class Session:
         if isinstance(action, bool) or not isinstance(action, int | np.integer):
             raise OrepackError(f"'action' must be an integer in 0..{4 * self.W - 1}")
         a = int(action)
-        if not 0 <= a < 4 * self.W:
-            raise OrepackError(
-                f"action {a} out of range 0..{4 * self.W - 1} (a = rotation*W + column)"
+        if a < 0:
+            raise OrepackError(f"action {a} out of range 0..{4 * self.W - 1}")
+        if a >= 4 * self.W:
+            # valid for the API (0..2047), not for this session's bin: a state conflict
+            raise Conflict(
+                f"action {a} out of range 0..{4 * self.W - 1} for this {self.W}-column bin "
+                "(a = rotation*W + column)"
             )
         if self.done:
             raise Conflict("the episode is over; reset the session or start a new one")
@@ -311,8 +315,14 @@ class Game:
                 raise OrepackError(f"'{name}' must be an integer")
         if not 0 <= rotation < 4:
             raise OrepackError(f"rotation {rotation} out of range 0..3")
-        if not 0 <= column < self.human.W:
+        if column < 0:
             raise OrepackError(f"column {column} out of range 0..{self.human.W - 1}")
+        if column >= self.human.W:
+            # valid for the API (0..511), not for this game's bin: a state conflict
+            raise Conflict(
+                f"column {column} out of range 0..{self.human.W - 1} for this "
+                f"{self.human.W}-column bin"
+            )
         if self.human.done:
             raise Conflict("your episode is over; start a new game")
         self.human.step(rotation * self.human.W + column)

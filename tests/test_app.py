@@ -151,7 +151,7 @@ def test_person_moves_and_refusals_leave_the_board_unchanged(client):
     W = st["bin_size"][1]
     for body, code in (
         ({"action": bad}, 409),
-        ({"action": 4 * W}, 422),
+        ({"action": 4 * W}, 409),  # within the API's range, not this bin's
         ({"action": -1}, 422),
         ({"action": "3"}, 422),
         ({"action": True}, 422),
@@ -343,7 +343,7 @@ def test_game_same_stream_and_refusals(client):
     for body, code in (
         ({"rotation": bad // W, "column": bad % W}, 409),
         ({"rotation": 4, "column": 0}, 422),
-        ({"rotation": 0, "column": W}, 422),
+        ({"rotation": 0, "column": W}, 409),  # within the API's range, not this bin's
         ({"rotation": 0}, 422),
         ({"rotation": "0", "column": 0}, 422),
     ):
