@@ -414,3 +414,47 @@ def test_redoc_takes_its_logo_from_the_lab(tmp_path):
         assert b"/static/favicon.svg" in js.content and len(js.content) > 500_000
         csp = c.get("/redoc").headers["content-security-policy"]
         assert "img-src 'self' data:" in csp and "cdn" not in csp
+
+
+MEASURE = """
+import json, resource, sys
+import torch
+torch.set_num_threads(1)
+from orepack_lab.sessions import Session
+from orepack.ores import load_library
+from orepack.policies import make_policy
+policy, side = sys.argv[1], int(sys.argv[2])
+mode = "op2s" if policy == "lookahead" else "op1s"
+lib = load_library("library1")
+def rss():
+    return int(open("/proc/self/statm").read().split()[1]) * 4096
+# the one-time costs of a process (imports, kernels) on a small bin first, as the lab at start
+Session(lib, "S-20-1", mode, make_policy(policy, library="library1", mode=mode), policy, 0, "o").state()
+before = rss()
+pol = make_policy(policy, library="library1", mode=mode, bin=(side, side))
+s = Session(lib, "S-20-1", mode, pol, policy, 0, "o", bin=(side, side))
+for _ in range(2):
+    s.step()
+    s.state()
+peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+print(json.dumps({"grown": peak - before}))
+"""
+
+
+@pytest.mark.parametrize("policy", ["lookahead", pytest.param("agent", marks=pytest.mark.slow)])
+def test_a_session_grows_the_process_by_less_than_its_charge(policy):
+    """Measured, not assumed: a 64x64 session (built, two steps, its JSON) in a fresh process
+    grows the peak RSS by less than :func:`app.costs.session_cost` charges (measured here:
+    lookahead 108.5 MiB against 135.9 charged, agent 17.6 against 22.8)."""
+    r = subprocess.run(
+        [sys.executable, "-c", MEASURE, policy, "64"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=os.environ | {"OMP_NUM_THREADS": "1"},
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    import json
+
+    grown = json.loads(r.stdout.strip().splitlines()[-1])["grown"]
+    assert 0 < grown <= costs.session_cost(policy, 64, 64).bytes, grown / 2**20
