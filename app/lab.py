@@ -14,9 +14,9 @@ from typing import TYPE_CHECKING, Any
 from orepack.errors import OrepackError
 from orepack.ores import Library, resolve_instance
 
+from . import costs
 from .catalog import HUMAN, Catalog
 from .errors import LabStartupError, Unavailable
-from . import costs
 from .session_store import Reservation, SessionStore
 from .sessions import Game, Session
 from .settings import LabSettings

@@ -532,9 +532,7 @@ class BodyLimitMiddleware:
                 if not msg.get("more_body", False):
                     break
         if late.cancelled_caught:
-            await _refuse(
-                send, 408, f"the request body did not arrive within {self.timeout_s:g} s"
-            )
+            await _refuse(send, 408, f"the request body did not arrive within {self.timeout_s:g} s")
             return
         replay = [{"type": "http.request", "body": b"".join(chunks), "more_body": False}]
 

@@ -22,6 +22,7 @@ __all__ = [
     "OreOut",
 ]
 
+
 def _integral(v: Any) -> Any:
     """JSON has one number type: ``206.0`` is the integer 206 (as the JSON Schema of the API
     says); ``206.5``, ``true`` and ``"206"`` stay refused."""
@@ -125,9 +126,9 @@ MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
 
 
 class StepRequest(_Body):
-    action: Annotated[
-        StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1), BeforeValidator(_integral)
-    ] | None = Field(
+    action: (
+        Annotated[StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1), BeforeValidator(_integral)] | None
+    ) = Field(
         None,
         description="a = rotation*W + column (0..4W-1; 409 when masked); omit to let the "
         "policy decide",
@@ -139,9 +140,7 @@ class GameCreate(_Body):
     instance: str | None = Field("S-5-1", max_length=64)
     mode: Literal["op1s", "op2s"] = "op1s"
     seed: Seed | None = None
-    policy: str | None = Field(
-        None, max_length=120, json_schema_extra={"pattern": POLICY_PATTERN}
-    )
+    policy: str | None = Field(None, max_length=120, json_schema_extra={"pattern": POLICY_PATTERN})
     search: Search = 0
     player: str = Field("player", min_length=1, max_length=40)
 
@@ -269,8 +268,7 @@ class SessionState(BaseModel):
     policy: str = Field(description="who plays: the policy, with ' + search N' when it searches")
     search: int = Field(description="the agent's decision-time search over its top N (0: none)")
     seed: int | None = Field(
-        description="seed of the ore stream (in a game: null until it ends when the server "
-        "drew it)"
+        description="seed of the ore stream (in a game: null until it ends when the server drew it)"
     )
     bin: list[str] = Field(description="L rows of W characters 0/1 (x = 0 is the top)")
     ore: OreOut | None = Field(description="the current ore (null when the episode is over)")

@@ -127,9 +127,7 @@ class SessionStore:
     def _kept(self, item: Session | Game, now: float) -> bool:
         """A game in progress, touched within ``game_keep_s``: others' creates never evict it
         (a player thinking over a move keeps the game through a flood)."""
-        return (
-            isinstance(item, Game) and not item.done and now - item.last_used < self.game_keep_s
-        )
+        return isinstance(item, Game) and not item.done and now - item.last_used < self.game_keep_s
 
     def _victim(self, keys: list[str], spare_games: bool) -> str | None:
         """The first of ``keys`` (least recently used first) that may go: not in use, and,

@@ -96,7 +96,9 @@ def test_a_refusal_builds_nothing(tmp_path, monkeypatch):
             n = len(built)
             for i in range(10):
                 r = c.post(
-                    "/api/sessions", json={"bin": "512x512", "policy": "human"}, headers=who(100 + i)
+                    "/api/sessions",
+                    json={"bin": "512x512", "policy": "human"},
+                    headers=who(100 + i),
                 )
                 assert r.status_code == 429 and "in use" in r.json()["detail"]
                 r = c.post("/api/games", json={"policy": "bottom-left"}, headers=who(100 + i))

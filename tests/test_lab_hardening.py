@@ -231,7 +231,12 @@ def test_rotating_ids_from_one_address_get_one_clients_share(tmp_path):
         assert len(lab.sessions) == cap
         other = TestClient(c.app, client=("10.0.0.9", 40000))
         for i in range(cap):
-            assert other.post("/api/sessions", json={"policy": "human"}, headers=who(500 + i)).status_code == 201
+            assert (
+                other.post(
+                    "/api/sessions", json={"policy": "human"}, headers=who(500 + i)
+                ).status_code
+                == 201
+            )
         assert len(lab.sessions) == 2 * cap
 
 
@@ -241,7 +246,9 @@ def test_a_paused_player_finds_the_game_after_a_flood(tmp_path, creates):
     slow: ~35 s here) from rotating ids on the same address (as on loopback): the game is
     still there and playable."""
     with make_client(tmp_path, max_sessions=64) as c:
-        r = c.post("/api/games", json={"policy": "bottom-left", "seed": 2, "player": "ann"}, headers=A)
+        r = c.post(
+            "/api/games", json={"policy": "bottom-left", "seed": 2, "player": "ann"}, headers=A
+        )
         g = r.json()
         for _ in range(2):
             h = g["human"]
@@ -277,7 +284,9 @@ def test_an_op1s_game_shows_no_next_ore_and_no_server_seed_until_it_ends(tmp_pat
             assert {"next_ore", "seed"} <= set(st["withheld"])
         assert g["human"]["ore"] is not None
         # a seed the player chose is theirs to see; OP-2s shows the next ore
-        r = c.post("/api/games", json={"mode": "op2s", "seed": 4, "policy": "greedy-reward"}, headers=A)
+        r = c.post(
+            "/api/games", json={"mode": "op2s", "seed": 4, "policy": "greedy-reward"}, headers=A
+        )
         st = r.json()["human"]
         assert st["seed"] == 4 and st["next_ore"] is not None and st["withheld"] == []
         # after the end everything is shown
