@@ -190,3 +190,25 @@ def test_client_view_agent_search(view):
     view.g_policy.value = "greedy-reward"  # the search is the agent's: off, and greyed out
     view.new_session()
     assert view.session.search == 0 and view.g_search.disabled
+
+
+def test_a_tab_session_is_charged_and_a_costly_setup_refused(view):
+    """A Viser tab on a 256x256 bin with lookahead took gigabytes outside the budget (issue
+    20): its session is now charged like a REST session, and one over the limits is refused
+    with a notification naming what fits, the old session kept."""
+    from orepack_lab import costs
+
+    store = view.lab.sessions
+    s = view.session
+    assert store.used_bytes == costs.session_cost(s.policy_name, *s.bin).bytes
+    view.g_mode.value = "op2s"
+    view._on_mode()
+    before, used = view.session, store.used_bytes
+    view.g_bin.value = "256x256"
+    view.g_policy.value = "lookahead"  # (its callback may start the setup already)
+    view.new_session()
+    assert view.session is before and store.used_bytes == used
+    title, body = view.client.notes[-1]
+    assert title == "Cannot start this setup" and "bins up to" in body, body
+    view.close()
+    assert store.used_bytes == 0  # closing the tab gives its room back
