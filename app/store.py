@@ -198,9 +198,13 @@ class UserLibrary:
 
     # ------------------------------------------------------------------ reading
     def _load(self) -> None:
+        """Read the table (at start; later changes update the held library in place)."""
         rows = self._db.execute("SELECT name, rows, kind, owner FROM ores ORDER BY seq").fetchall()
         ores = tuple(Ore.from_rows(n, r.split("\n"), kind=k) for n, r, k, _ in rows)
         self._owners = {n: o for n, _, _, o in rows if o is not None}
+        self._hold(ores)
+
+    def _hold(self, ores: tuple[Ore, ...]) -> None:
         self._lib = (
             Library(
                 name=USER_LIBRARY,
@@ -272,7 +276,9 @@ class UserLibrary:
                     )
                 ]
             )
-            self._load()
+            if owner is not None:
+                self._owners[name] = owner
+            self._hold(old + (ore,))
             self._export()
         return ore
 
@@ -306,7 +312,8 @@ class UserLibrary:
                     "lab's operator, with the token) may delete it"
                 )
             self._transaction([("DELETE FROM ores WHERE name = ?", (name,))])
-            self._load()
+            self._owners.pop(name, None)
+            self._hold(tuple(o for o in self._lib.ores if o.id != name))
             self._export()
             return True
 
@@ -329,7 +336,8 @@ class UserLibrary:
         if self._lib is None:
             self.path.unlink(missing_ok=True)
             return
-        text = json.dumps(self._lib.to_json() | {"owners": self._owners}, indent=1) + "\n"
+        # compact: json's C encoder (indent would take the pure-Python one, ~10x slower)
+        text = json.dumps(self._lib.to_json() | {"owners": self._owners}) + "\n"
         fd, tmp = tempfile.mkstemp(prefix=".user_library.", suffix=".tmp", dir=self.path.parent)
         try:
             with os.fdopen(fd, "w") as f:
