@@ -1,6 +1,13 @@
 """Pure-ASGI middleware: who may use the lab (Host, Origin and token checks, also applied to
 the Viser websocket), client identity and request body limits. All cheap enough to run on
-every request, and none reads more than it must."""
+every request, and none reads more than it must.
+
+Why ASGI middleware and not FastAPI dependencies: these checks must run before anything
+else, on every path (pages, static files, the API docs, websockets, unknown routes), and
+refuse a request before its body is read or a route is matched; a dependency runs only on
+the routes that declare it, after the body has been parsed. The Viser websocket is served
+by Viser's own server, so :func:`guard_viser` applies the same :class:`Access` rules there.
+"""
 
 from __future__ import annotations
 
@@ -19,6 +26,7 @@ from http.cookies import SimpleCookie
 from typing import Any
 from urllib.parse import parse_qsl, urlencode, urlsplit
 
+import anyio
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 __all__ = [
@@ -407,17 +415,26 @@ _DOCS_CSP = (
 
 class ClientIdMiddleware:
     """Give every client an id: the ``orepack_client`` cookie, else the ``X-Orepack-Client``
-    header (for scripts), else a new random id sent back as a cookie. Sessions and games
-    belong to the id that created them."""
+    header (for scripts), else one sent back as a cookie: a new random id for a browser
+    (a ``User-Agent`` starting ``Mozilla/``: it keeps the cookie), and for any other client
+    an id derived from its address and ``User-Agent`` (a keyed hash, secret to the lab), so
+    a script that keeps no cookies still finds what it created. Sessions and games belong
+    to the id that created them."""
 
     def __init__(self, app: ASGIApp):
         self.app = app
+        self._key = secrets.token_bytes(16)
+
+    def _derived(self, scope: Scope, agent: bytes) -> str:
+        addr = str((scope.get("client") or ("", 0))[0]).encode()
+        mac = hashlib.blake2b(addr + b"\0" + agent, key=self._key, digest_size=18)
+        return "s-" + mac.hexdigest()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
-        cid, new = None, False
+        cid, new, agent = None, False, b""
         for k, v in scope["headers"]:
             if k == CLIENT_HEADER and _ID.match(v.decode("latin-1")):
                 cid = v.decode("latin-1")
@@ -425,8 +442,14 @@ class ClientIdMiddleware:
                 m = _cookies(v).get(CLIENT_COOKIE)
                 if m is not None and _ID.match(m.value):
                     cid = m.value
+            elif k == b"user-agent" and not agent:
+                agent = v
         if cid is None:
-            cid, new = secrets.token_urlsafe(18), True
+            new = True
+            if agent.startswith(b"Mozilla/"):
+                cid = secrets.token_urlsafe(18)
+            else:
+                cid = self._derived(scope, agent)
         scope.setdefault("state", {})["client_id"] = cid
 
         csp = _DOCS_CSP if scope["path"] in _DOCS_PATHS else None
@@ -452,7 +475,8 @@ class ClientIdMiddleware:
 
 
 class BodyLimitMiddleware:
-    """Refuse a request body over its limit with 413, before the app parses any of it.
+    """Refuse a request body over its limit with 413, before the app parses any of it, and
+    one that does not arrive within ``timeout_s`` with 408.
 
     A declared ``Content-Length`` over the limit is refused at once; a body without one is
     read up to the limit and refused as soon as it goes over, then replayed to the app.
@@ -463,10 +487,17 @@ class BodyLimitMiddleware:
         per_path: path -> limit (the image upload gets its 10 MB plus multipart overhead).
     """
 
-    def __init__(self, app: ASGIApp, default: int, per_path: dict[str, int] | None = None):
+    def __init__(
+        self,
+        app: ASGIApp,
+        default: int,
+        per_path: dict[str, int] | None = None,
+        timeout_s: float | None = None,
+    ):
         self.app = app
         self.default = default
         self.per_path = per_path or {}
+        self.timeout_s = timeout_s
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] in ("GET", "HEAD", "OPTIONS"):
@@ -485,18 +516,24 @@ class BodyLimitMiddleware:
                     return
         chunks: list[bytes] = []
         size = 0
-        while True:
-            msg = await receive()
-            if msg["type"] == "http.disconnect":
-                return
-            body = msg.get("body", b"")
-            size += len(body)
-            if size > limit:
-                await _refuse(send, 413, f"request body is over {limit} bytes")
-                return
-            chunks.append(body)
-            if not msg.get("more_body", False):
-                break
+        # the whole body must arrive within timeout_s (a declared body that never comes
+        # would hold the connection forever)
+        with anyio.move_on_after(self.timeout_s) as late:
+            while True:
+                msg = await receive()
+                if msg["type"] == "http.disconnect":
+                    return
+                body = msg.get("body", b"")
+                size += len(body)
+                if size > limit:
+                    await _refuse(send, 413, f"request body is over {limit} bytes")
+                    return
+                chunks.append(body)
+                if not msg.get("more_body", False):
+                    break
+        if late.cancelled_caught:
+            await _refuse(send, 408, f"the request body did not arrive within {self.timeout_s:g} s")
+            return
         replay = [{"type": "http.request", "body": b"".join(chunks), "more_body": False}]
 
         async def replay_receive() -> Message:

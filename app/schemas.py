@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import re
+import unicodedata
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, field_validator
 
 __all__ = [
     "ErrorBody",
@@ -20,7 +22,20 @@ __all__ = [
     "OreOut",
 ]
 
-Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]
+
+def _integral(v: Any) -> Any:
+    """JSON has one number type: ``206.0`` is the integer 206 (as the JSON Schema of the API
+    says); ``206.5``, ``true`` and ``"206"`` stay refused."""
+    if isinstance(v, float) and v.is_integer():
+        return int(v)
+    return v
+
+
+#: an integer as JSON Schema means it: 206 or 206.0, never a bool or a string (the bounds go
+#: before the validator, so that the schema shows them as minimum/maximum)
+Int = Annotated[StrictInt, BeforeValidator(_integral)]
+
+Seed = Annotated[StrictInt, Field(ge=0, le=2**31 - 1), BeforeValidator(_integral)]
 
 
 #: the agent's decision-time rollout search over its top N candidates (docs/agent.md)
@@ -32,11 +47,60 @@ Search = Annotated[
         description="the policy 'agent' only: decision-time rollout search over its top N "
         "candidates (0: none; docs/agent.md)",
     ),
+    BeforeValidator(_integral),
 ]
+
+
+# Scripts that are written together: Japanese (kanji and both kana), Korean (hangul and hanja).
+_SCRIPT_SETS = ({"CJK", "HIRAGANA", "KATAKANA"}, {"HANGUL", "CJK"})
+
+
+def _script(ch: str) -> str:
+    """The script of a letter, from its Unicode name (``LATIN SMALL LETTER A`` -> LATIN)."""
+    name = unicodedata.name(ch, "")
+    return name.split(" ", 1)[0] if name else "UNKNOWN"
+
+
+def player_name(v: str) -> str:
+    """A player name as the leaderboard shows it: NFKC-normalised (``𝕒𝕕𝕞𝕚𝕟`` and ``ａｄｍｉｎ``
+    are ``admin``), runs of white space as one space, printable, and its letters all of one
+    script (``аdmin`` with a Cyrillic ``а`` is refused: it would pass for ``admin``).
+
+    Raises:
+        ValueError: blank, unprintable, too long once normalised, or letters of two scripts.
+    """
+    v = " ".join(unicodedata.normalize("NFKC", v).split())
+    if not v or not v.isprintable():
+        raise ValueError("player name must be printable and not blank")
+    if len(v) > 40:
+        raise ValueError("player name is over 40 characters once normalised")
+    scripts = {_script(c) for c in v if c.isalpha()}
+    if len(scripts) > 1 and not any(scripts <= s for s in _SCRIPT_SETS):
+        raise ValueError(
+            "player name mixes letters of several scripts ("
+            + ", ".join(sorted(s.title() for s in scripts))
+            + "): write it in one script, so it cannot pass for another name"
+        )
+    return v
 
 
 class _Body(BaseModel):
     model_config = ConfigDict(extra="forbid")
+
+
+def _policy_pattern() -> str:
+    """The policy names the API takes: the library's policies, ``human``, the file name of a
+    checkpoint of the user folder (404 when there is none), or empty for the default."""
+    from orepack.policies import POLICY_NAMES
+
+    names = [*POLICY_NAMES, "human"]
+    assert all(re.fullmatch(r"[a-z0-9-]+", n) for n in names)  # no escaping needed
+    names = "|".join(names)
+    # empty (like null): the lab's default
+    return rf"^(|{names}|[A-Za-z0-9][A-Za-z0-9._-]{{0,100}}\.(json|safetensors))$"
+
+
+POLICY_PATTERN = _policy_pattern()
 
 
 class SessionCreate(_Body):
@@ -49,6 +113,8 @@ class SessionCreate(_Body):
     policy: str | None = Field(
         None,
         max_length=120,
+        # in the schema only: the lab's own check names what is available
+        json_schema_extra={"pattern": POLICY_PATTERN},
         description="policy name, a checkpoint file of the user folder, 'human', or null for "
         "the lab's default",
     )
@@ -60,7 +126,9 @@ MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
 
 
 class StepRequest(_Body):
-    action: Annotated[StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1)] | None = Field(
+    action: (
+        Annotated[StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1), BeforeValidator(_integral)] | None
+    ) = Field(
         None,
         description="a = rotation*W + column (0..4W-1; 409 when masked); omit to let the "
         "policy decide",
@@ -72,34 +140,45 @@ class GameCreate(_Body):
     instance: str | None = Field("S-5-1", max_length=64)
     mode: Literal["op1s", "op2s"] = "op1s"
     seed: Seed | None = None
-    policy: str | None = Field(None, max_length=120)
+    policy: str | None = Field(None, max_length=120, json_schema_extra={"pattern": POLICY_PATTERN})
     search: Search = 0
     player: str = Field("player", min_length=1, max_length=40)
 
     @field_validator("player")
     @classmethod
     def _player(cls, v: str) -> str:
-        v = " ".join(v.split())
-        if not v or not v.isprintable():
-            raise ValueError("player name must be printable and not blank")
-        return v
+        return player_name(v)
 
 
 class MoveRequest(_Body):
-    rotation: StrictInt = Field(
-        ..., ge=0, le=3, description="0..3 (counter-clockwise quarter turns)"
-    )
-    column: StrictInt = Field(
+    rotation: Int = Field(..., ge=0, le=3, description="0..3 (counter-clockwise quarter turns)")
+    column: Int = Field(
         ..., ge=0, le=MAX_SIDE - 1, description="0..W-1, the column of the ore's left edge"
     )
 
 
 class OreCreate(_Body):
-    name: str = Field(..., max_length=40)
-    rows: list[Annotated[str, Field(max_length=64)]] = Field(
-        ..., max_length=64, description="rows of '0'/'1'; the 1s must be one 4-connected piece"
+    name: str = Field(
+        ...,
+        min_length=1,
+        max_length=40,
+        # in the schema only: the lab's own checks say which character is wrong
+        json_schema_extra={"pattern": r"^[A-Za-z0-9 ._-]*[A-Za-z0-9_-][A-Za-z0-9 ._-]*$"},
+        description="letters, digits, '-', '_', '.' and spaces; not only dots and spaces",
     )
-    kind: Literal["drawn", "photo"] = "drawn"
+    rows: list[Annotated[str, Field(min_length=1, max_length=20, pattern="^[01]+$")]] = Field(
+        ...,
+        min_length=1,
+        max_length=20,
+        description="rows of '0'/'1', all of one length, at most 20x20 (the user library's "
+        "bin); at least one '1', and the 1s one 4-connected piece",
+        json_schema_extra={"contains": {"pattern": "1"}},
+    )
+    kind: Literal["drawn", "photo"] = Field(
+        "drawn",
+        description="how the ore was made: 'drawn' on the /draw grid or read from a 'photo' "
+        "(POST /api/ores/perceive); kept as the ore's kind in the library",
+    )
 
     @field_validator("name")
     @classmethod
@@ -188,12 +267,14 @@ class SessionState(BaseModel):
     mode: str
     policy: str = Field(description="who plays: the policy, with ' + search N' when it searches")
     search: int = Field(description="the agent's decision-time search over its top N (0: none)")
-    seed: int
+    seed: int | None = Field(
+        description="seed of the ore stream (in a game: null until it ends when the server drew it)"
+    )
     bin: list[str] = Field(description="L rows of W characters 0/1 (x = 0 is the top)")
     ore: OreOut | None = Field(description="the current ore (null when the episode is over)")
     next_ore: OreOut | None
     nfm: list[list[list[float]]] | None = Field(description="4 x L x W no-fit matrices")
-    mask: list[bool] = Field(description="4W booleans, a = rotation * W + column")
+    mask: list[bool] | None = Field(description="4W booleans, a = rotation * W + column")
     probabilities: list[float] | None = Field(
         description="the policy's pending decision over the 4W actions (learned / random)"
     )
@@ -219,6 +300,11 @@ class SessionState(BaseModel):
     dangerous: int
     steps: int
     done: bool
+    withheld: list[str] | None = Field(
+        None,
+        description="games only: the fields left out (null) until the game ends: the "
+        "server's seed, the next ore in OP-1s, the agent's ore while its board is ahead",
+    )
 
 
 class SessionOut(BaseModel):

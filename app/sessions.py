@@ -157,9 +157,13 @@ class Session:
         if isinstance(action, bool) or not isinstance(action, int | np.integer):
             raise OrepackError(f"'action' must be an integer in 0..{4 * self.W - 1}")
         a = int(action)
-        if not 0 <= a < 4 * self.W:
-            raise OrepackError(
-                f"action {a} out of range 0..{4 * self.W - 1} (a = rotation*W + column)"
+        if a < 0:
+            raise OrepackError(f"action {a} out of range 0..{4 * self.W - 1}")
+        if a >= 4 * self.W:
+            # valid for the API (0..2047), not for this session's bin: a state conflict
+            raise Conflict(
+                f"action {a} out of range 0..{4 * self.W - 1} for this {self.W}-column bin "
+                "(a = rotation*W + column)"
             )
         if self.done:
             raise Conflict("the episode is over; reset the session or start a new one")
@@ -258,6 +262,22 @@ class Session:
         return out
 
 
+# the fields of a board's state that show its current ore and the decision pending on it
+_PENDING = (
+    "ore",
+    "nfm",
+    "mask",
+    "landing",
+    "probabilities",
+    "value",
+    "scores",
+    "action",
+    "placement",
+    "pending_cells",
+    "decision_ms",
+)
+
+
 @dataclass
 class Game:
     """Human versus agent: two boards on the same ore stream (same seed).
@@ -276,6 +296,7 @@ class Game:
     max_agent_steps: int = 2000
     id: str = field(default_factory=new_id)
     recorded: bool = False
+    seed_chosen: bool = True  # the client gave the seed (else the server drew it)
 
     def __post_init__(self):
         self.lock = threading.Lock()
@@ -294,8 +315,14 @@ class Game:
                 raise OrepackError(f"'{name}' must be an integer")
         if not 0 <= rotation < 4:
             raise OrepackError(f"rotation {rotation} out of range 0..3")
-        if not 0 <= column < self.human.W:
+        if column < 0:
             raise OrepackError(f"column {column} out of range 0..{self.human.W - 1}")
+        if column >= self.human.W:
+            # valid for the API (0..511), not for this game's bin: a state conflict
+            raise Conflict(
+                f"column {column} out of range 0..{self.human.W - 1} for this "
+                f"{self.human.W}-column bin"
+            )
         if self.human.done:
             raise Conflict("your episode is over; start a new game")
         self.human.step(rotation * self.human.W + column)
@@ -311,10 +338,41 @@ class Game:
             n += 1
 
     def state(self) -> dict[str, Any]:
-        return {
-            "id": self.id,
-            "player": self.player,
-            "done": self.done,
-            "human": self.human.state(),
-            "agent": self.agent.state(),
-        }
+        """Both boards as the player may see them: until the game ends, nothing of the ore
+        stream the player's mode does not show (:meth:`withheld`)."""
+        h, a = self.human.state(), self.agent.state()
+        hide_h, hide_a = self.withheld()
+        for st, names in ((h, hide_h), (a, hide_a)):
+            for k in names:
+                st[k] = None
+            st["withheld"] = names
+        return {"id": self.id, "player": self.player, "done": self.done, "human": h, "agent": a}
+
+    def withheld(self) -> tuple[list[str], list[str]]:
+        """The state fields of the human's and the agent's board left out until the game
+        ends (fair play: what a player may know in its mode, and nothing else).
+
+        * The seed the server drew: the whole stream follows from it.
+        * OP-1s: the next ore, on both boards.
+        * The agent's current (OP-2s: and next) ore, with its pending decision, while the
+          agent's board is ahead of the human's in the stream (it set aside more ores):
+          that ore is still to come for the human.
+        """
+        if self.done:
+            return [], []
+        h: list[str] = []
+        a: list[str] = []
+        if not self.seed_chosen:
+            h.append("seed")
+            a.append("seed")
+        op1s = self.human.mode == "op1s"
+        if op1s:
+            h.append("next_ore")
+            a.append("next_ore")
+        ahead = self.agent.consumed - self.human.consumed
+        if ahead > 0:
+            if not op1s:
+                a.append("next_ore")
+            if op1s or ahead > 1:
+                a += [k for k in _PENDING if k not in a]
+        return h, a
