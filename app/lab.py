@@ -20,6 +20,7 @@ from .session_store import SessionStore, session_cost
 from .sessions import Game, Session
 from .settings import LabSettings
 from .store import GameRecord, Leaderboard, UserLibrary
+from .studies import Studies
 
 if TYPE_CHECKING:
     from .view import LabViser
@@ -47,6 +48,7 @@ class Lab:
             budget_bytes=settings.memory_budget_bytes,
         )
         self.leaderboard: Leaderboard | None = None
+        self.studies: Studies | None = None  # game records, analyses, studies (same database)
         self.viser: LabViser | None = None  # set by the lifespan when the view starts
         self.viser_error: str | None = None
         self.started_at: float | None = None
@@ -61,6 +63,7 @@ class Lab:
         t = time.perf_counter()
         self.settings.data_dir.mkdir(parents=True, exist_ok=True)
         self.leaderboard = Leaderboard(self.settings.db_path)
+        self.studies = Studies(self.settings.db_path)
         self.catalog.probe_policies()
         self.started_at = time.time()
         log.info("lab ready in %.2f s", time.perf_counter() - t)
@@ -73,6 +76,9 @@ class Lab:
         if self.leaderboard is not None:
             self.leaderboard.close()
             self.leaderboard = None
+        if self.studies is not None:
+            self.studies.close()
+            self.studies = None
 
     @property
     def limiter(self) -> Any:
@@ -275,6 +281,8 @@ class Lab:
         if self.leaderboard is None:
             raise Unavailable("the leaderboard is not open")
         h, a = g.human, g.agent
+        if self.studies is not None:  # its moves first: a game on the leaderboard has them
+            self.studies.record_game(g)
         self.leaderboard.add(
             GameRecord(
                 id=g.id,

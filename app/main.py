@@ -57,7 +57,7 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
 
     from .lab import Lab
     from .middleware import AccessMiddleware, BodyLimitMiddleware, ClientIdMiddleware, access_of
-    from .routers import games, meta, ores, pages, sessions
+    from .routers import analysis, games, meta, ores, pages, sessions, studies
     from .routers.pages import STATIC_DIR
 
     settings = settings or LabSettings()
@@ -120,6 +120,8 @@ def create_app(settings: LabSettings | None = None, announce: bool = False) -> F
 
     for r in (meta.router, sessions.router, games.router, ores.router, pages.router):
         app.include_router(r)
+    app.include_router(analysis.router)
+    app.include_router(studies.router)
     app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
     # Middleware runs outermost-last: the body limit sees the raw request first.
     app.add_middleware(ClientIdMiddleware)

@@ -75,6 +75,13 @@ class GameCreate(_Body):
     policy: str | None = Field(None, max_length=120)
     search: Search = 0
     player: str = Field("player", min_length=1, max_length=40)
+    study: str | None = Field(
+        None,
+        min_length=1,
+        max_length=64,
+        description="a study's id: the participant's next seed of that study (the study sets "
+        "library, instance, mode, seed, policy and search; leave them out)",
+    )
 
     @field_validator("player")
     @classmethod

@@ -19,10 +19,15 @@ router = APIRouter(prefix="/api", tags=["games"])
     "/games",
     status_code=201,
     response_model=None,
-    responses={201: {"model": GameOut}} | error_responses(400, 404, 413, 422, 429),
+    responses={201: {"model": GameOut}} | error_responses(400, 404, 409, 413, 422, 429),
 )
 async def create_game(body: GameCreate, lab: LabDep, client: ClientDep) -> Response:
-    """Both boards start on the same ore stream (same seed): ``{"id", "human", "agent"}``."""
+    """Both boards start on the same ore stream (same seed): ``{"id", "human", "agent"}``.
+    With ``study``: the participant's next seed of that study (routers/studies.py)."""
+    if body.study is not None:
+        from .studies import create_study_game
+
+        return await create_study_game(body, lab, client)
 
     def work() -> Response:
         g = lab.new_game(

@@ -1,0 +1,99 @@
+"""The analysis of a finished game (``GET /api/games/{id}/analysis``) and its replay page."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response
+from fastapi.responses import FileResponse
+
+from ..analysis_jobs import jobs_of
+from ..deps import LabDep, fast_json
+from ..errors import NotFound, Unavailable
+from ..schemas import error_responses
+from .pages import STATIC_DIR
+
+router = APIRouter(tags=["analysis"])
+
+
+def game_json(rec: dict[str, Any]) -> dict[str, Any]:
+    """A game record as the API shows it (no owner, no library file)."""
+    keys = (
+        "id",
+        "study",
+        "player",
+        "library",
+        "instance",
+        "bin",
+        "mode",
+        "policy",
+        "search",
+        "seed",
+        "human_pd",
+        "agent_pd",
+        "human",
+        "agent",
+        "seconds",
+        "finished_at",
+    )
+    return {k: rec[k] for k in keys}
+
+
+def analysis_view(lab: Any, rec: dict[str, Any], start: bool = True) -> tuple[int, dict]:
+    """``(status code, body)`` of a game's analysis: 200 with ``status: "done"`` from the
+    cache, else 202 with ``status: "running"`` and its progress (started when ``start``),
+    or 200 with ``status: "failed"`` and the reason."""
+    done = lab.studies.analysis(rec["id"])
+    body: dict[str, Any] = {"game": game_json(rec)}
+    total = len(rec["human"]["placements"])
+    if done is not None:
+        return 200, body | done | {
+            "status": "done",
+            "progress": {"done": total, "total": total, "queued": 0},
+        }
+    jobs = jobs_of(lab)
+    job = jobs.job(rec["id"])
+    if job is None and start:
+        job = jobs.submit(rec)
+    if job is not None and job.status == "failed":
+        return 200, body | {"status": "failed", "error": job.error, "moves": [], "accuracy": None}
+    return 202, body | {
+        "status": "running",
+        "progress": {
+            "done": job.done if job else 0,
+            "total": total,
+            "queued": jobs.position(rec["id"]) if job else 0,
+        },
+        "moves": list(job.moves) if job else [],
+        "accuracy": None,
+    }
+
+
+@router.get(
+    "/api/games/{game_id}/analysis",
+    response_model=None,
+    responses={200: {"description": "done (or failed)"}, 202: {"description": "running"}}
+    | error_responses(404, 413, 422, 429, 503),
+)
+async def game_analysis(game_id: str, lab: LabDep) -> Response:
+    """The move-by-move analysis of a finished game by the agent's rollout search
+    (docs/lab.md, *Analysis*): started on the first request, in the background;
+    ``status`` is ``"running"`` (HTTP 202, with ``progress`` and the moves analysed so far)
+    until ``"done"`` (200, cached in the database). Any finished game, against any policy."""
+    if lab.studies is None:
+        raise Unavailable("the database is not open")
+    rec = lab.studies.game(game_id)
+    if rec is None:
+        raise NotFound(
+            f"no finished game {game_id!r} with its moves (a game is analysed once it is over; "
+            "games finished before the lab kept moves cannot be)"
+        )
+    code, body = analysis_view(lab, rec)
+    return fast_json(body, code)
+
+
+@router.get("/replay/{game_id}", include_in_schema=False)
+def replay_page(game_id: str) -> FileResponse:
+    return FileResponse(
+        STATIC_DIR / "replay.html", media_type="text/html", headers={"Cache-Control": "no-cache"}
+    )

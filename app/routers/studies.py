@@ -1,0 +1,232 @@
+"""Studies: the same seeds in the same order for every participant against the same agent,
+one game per seed; their results (JSON and CSV) and the study page."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Request, Response
+from fastapi.responses import FileResponse
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
+
+from orepack.errors import OrepackError
+
+from ..analysis_jobs import jobs_of
+from ..catalog import HUMAN
+from ..deps import ClientDep, LabDep, blocking, fast_json
+from ..errors import Conflict, LabFull, NotFound, TooLarge, Unavailable
+from ..middleware import client_owner
+from ..schemas import GameCreate, Search, error_responses
+from ..sessions import Game
+from ..studies import Studies, curves, per_seed, result_rows, results_csv, summarize
+from .pages import STATIC_DIR
+
+router = APIRouter(tags=["studies"])
+
+MAX_SEEDS = 100
+
+
+class StudyCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(..., min_length=1, max_length=80)
+    library: str = Field("library1", max_length=64, description="sample library or 'user'")
+    instance: str | None = Field("S-5-1", max_length=64)
+    mode: str = Field("op1s", pattern="^(op1s|op2s)$")
+    seeds: list[Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]] = Field(
+        ..., min_length=1, max_length=MAX_SEEDS, description="the seeds, in the order played"
+    )
+    policy: str | None = Field(None, max_length=120, description="null: the lab's default")
+    search: Search = 0
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        v = " ".join(v.split())
+        if not v or not v.isprintable():
+            raise ValueError("study name must be printable and not blank")
+        return v
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds(cls, v: list[int]) -> list[int]:
+        if len(set(v)) != len(v):
+            raise ValueError("seeds must be distinct (one game per seed)")
+        return v
+
+
+def _studies(lab: Any) -> Studies:
+    if lab.studies is None:
+        raise Unavailable("the database is not open")
+    return lab.studies
+
+
+def _operator(request: Request) -> bool:
+    return bool(request.scope.get("state", {}).get("token_bearer"))
+
+
+@router.post(
+    "/api/studies",
+    status_code=201,
+    response_model=None,
+    responses=error_responses(400, 404, 413, 422),
+)
+async def create_study(body: StudyCreate, lab: LabDep, client: ClientDep) -> Response:
+    """A study on a fixed setup and seeds: ``201 {"id", "name", ...}``; share
+    ``/study/{id}``. Only this client may delete it."""
+    st = _studies(lab)
+    lib, iid, size = lab.resolve(body.library, body.instance, None)
+    policy = body.policy or lab.default_policy(body.mode)
+    if policy == HUMAN:
+        raise OrepackError("the agent of a study needs a policy, not 'human'")
+
+    def work() -> Response:
+        lab.catalog.make(policy, lib, body.mode, size, body.search)  # refuses what cannot play
+        s = st.create_study(
+            body.name,
+            client_owner(client),
+            lib.name,
+            iid,
+            body.mode,
+            list(body.seeds),
+            policy,
+            body.search,
+        )
+        return fast_json(s.to_json(client_owner(client)) | {"url": f"/study/{s.id}"}, 201)
+
+    return await blocking(lab, work, bin_size=size)
+
+
+@router.get("/api/studies", responses=error_responses(503))
+def my_studies(lab: LabDep, client: ClientDep) -> list[dict[str, Any]]:
+    """The studies this client created."""
+    me = client_owner(client)
+    return [s.to_json(me) for s in _studies(lab).studies_of(me)]
+
+
+@router.get("/api/studies/{study_id}", responses=error_responses(404, 503))
+def get_study(study_id: str, lab: LabDep, client: ClientDep) -> dict[str, Any]:
+    """A study (anyone with its id): its setup, its participants and how far each got."""
+    st = _studies(lab)
+    s = st.study(study_id)
+    return s.to_json(client_owner(client)) | {
+        "participants": st.participants(study_id),
+        "url": f"/study/{s.id}",
+    }
+
+
+@router.delete("/api/studies/{study_id}", status_code=204, responses=error_responses(403, 404))
+def delete_study(study_id: str, lab: LabDep, client: ClientDep, request: Request) -> Response:
+    """Delete a study (its creator only, or the operator with the token; 403 for anyone
+    else). Its games stay on the leaderboard."""
+    _studies(lab).delete_study(study_id, client_owner(client), _operator(request))
+    return Response(status_code=204)
+
+
+def _results(lab: Any, study_id: str) -> tuple[Any, list[dict[str, Any]], list[dict]]:
+    st = _studies(lab)
+    s = st.study(study_id)
+    recs = st.study_records(study_id)
+    rows = result_rows(recs, st.accuracies([r["id"] for r in recs]))
+    return s, recs, rows
+
+
+@router.get("/api/studies/{study_id}/results", responses=error_responses(404, 503))
+async def study_results(study_id: str, lab: LabDep, client: ClientDep) -> Response:
+    """One row per finished game and the summary, per participant and pooled (docs/lab.md,
+    *Results*); the games not analysed yet are queued for analysis (their ``accuracy`` is
+    null until then)."""
+    s, recs, rows = _results(lab, study_id)
+    jobs = jobs_of(lab)
+    pending = 0
+    for r, row in zip(recs, rows, strict=True):
+        if row["accuracy"] is None:
+            pending += 1
+            try:
+                jobs.submit(r)
+            except (LabFull, TooLarge):
+                pass
+    players = list(dict.fromkeys(r["player"] for r in rows))
+    body = {
+        "study": s.to_json(client_owner(client)),
+        "rows": rows,
+        "summary": {
+            "pooled": summarize(rows),
+            "participants": [
+                {"player": p} | summarize([r for r in rows if r["player"] == p]) for p in players
+            ],
+        },
+        "curves": curves(recs),
+        "per_seed": per_seed(rows, s.seeds),
+        "analysis_pending": pending,
+    }
+    return fast_json(body)
+
+
+@router.get(
+    "/api/studies/{study_id}/results.csv",
+    response_class=Response,
+    responses={200: {"content": {"text/csv": {}}}} | error_responses(404, 503),
+)
+def study_results_csv(study_id: str, lab: LabDep) -> Response:
+    """The rows of the results as CSV (``game, player, seed_index, seed, human_pd,
+    agent_pd, difference, moves, seconds_per_move, accuracy``)."""
+    s, _, rows = _results(lab, study_id)
+    return Response(
+        results_csv(rows),
+        media_type="text/csv; charset=utf-8",
+        headers={"Content-Disposition": f'attachment; filename="study-{s.id}.csv"'},
+    )
+
+
+async def create_study_game(body: GameCreate, lab: Any, client: str) -> Response:
+    """``POST /api/games {"study", "player"}``: the participant's next seed of the study
+    (201), or its unfinished game on that seed while the lab holds it (200); 409 after the
+    last seed or for a name another participant plays under."""
+    extra = body.model_fields_set - {"study", "player"}
+    if extra:
+        raise OrepackError(
+            f"with 'study', leave out {', '.join(sorted(extra))}: the study sets the game"
+        )
+    st = _studies(lab)
+    s = st.study(str(body.study))
+    size = lab.resolve(s.library, s.instance, None)[2]
+    me = client_owner(client)
+
+    def work() -> Response:
+        with st.claim_lock(s.id, body.player):
+            st.join(s.id, body.player, me)
+            idx, open_games = st.progress(s.id, body.player)
+            if idx >= len(s.seeds):
+                raise Conflict(
+                    f"{body.player!r} has played all {len(s.seeds)} seeds of study {s.name!r}"
+                )
+            info = {"id": s.id, "name": s.name, "seed_index": idx, "seeds": len(s.seeds)}
+            for gid in open_games:
+                try:
+                    g = lab.sessions.get(gid, client, Game)
+                except NotFound:
+                    continue
+                with g.lock:
+                    return fast_json(g.state() | {"study": info}, 200)
+            g = lab.new_game(
+                client, body.player, s.library, s.instance, s.mode, s.policy, s.seeds[idx], s.search
+            )
+            g.study = s.id
+            st.add_study_game(s.id, body.player, idx, g.id)
+            if g.recorded:  # over at its start: recorded before it was tied to the study
+                st.set_study(g.id, s.id)
+            with g.lock:
+                return fast_json(g.state() | {"study": info}, 201)
+
+    return await blocking(lab, work, bin_size=size)
+
+
+@router.get("/study/{study_id}", include_in_schema=False)
+def study_page(study_id: str) -> FileResponse:
+    return FileResponse(
+        STATIC_DIR / "study.html", media_type="text/html", headers={"Cache-Control": "no-cache"}
+    )
+
+
+__all__ = ["router", "create_study_game", "StudyCreate"]

@@ -1,0 +1,508 @@
+"""Game records, analyses and studies in the lab's SQLite database (``lab.sqlite3``, beside the
+leaderboard's ``games`` table; same WAL + ``synchronous=FULL``, one transaction per write).
+
+* ``game_records``: every finished game's moves (both boards' placements and PD histories),
+  its setup and its study, written in the same hook that writes the leaderboard row (first),
+  so a game on the leaderboard has its record; it is what an analysis re-plays.
+* ``analyses``: the cached analysis of a game (:mod:`orepack.analysis`), by game id.
+* ``studies``, ``study_players``, ``study_games``: a study's fixed setup and seeds, who plays
+  it (a player name belongs to the client that first used it in the study), and the games
+  started for each participant and seed.
+
+The results of a study (:func:`summarize`) are computed from the records: one row per
+finished game, the paired difference human - agent with its 95 % t-interval, the human
+win share, per participant and pooled.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import sqlite3
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orepack.experiments.statistics import t_quantile
+
+from .errors import Conflict, Forbidden, NotFound
+from .sessions import Game, new_id
+
+__all__ = ["Studies", "Study", "summarize", "results_csv", "RESULT_COLUMNS"]
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS game_records (
+    id TEXT PRIMARY KEY,
+    study TEXT,
+    player TEXT NOT NULL,
+    library TEXT NOT NULL,
+    library_json TEXT,
+    instance TEXT,
+    bin TEXT NOT NULL,
+    mode TEXT NOT NULL,
+    policy TEXT NOT NULL,
+    search INTEGER NOT NULL,
+    seed INTEGER NOT NULL,
+    human_pd REAL NOT NULL,
+    agent_pd REAL NOT NULL,
+    human TEXT NOT NULL,
+    agent TEXT NOT NULL,
+    seconds REAL NOT NULL,
+    finished_at REAL NOT NULL
+);
+CREATE INDEX IF NOT EXISTS game_records_by_study ON game_records (study, finished_at);
+CREATE TABLE IF NOT EXISTS analyses (
+    game_id TEXT PRIMARY KEY,
+    result TEXT NOT NULL,
+    created_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS studies (
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    owner TEXT NOT NULL,
+    library TEXT NOT NULL,
+    instance TEXT,
+    mode TEXT NOT NULL,
+    seeds TEXT NOT NULL,
+    policy TEXT NOT NULL,
+    search INTEGER NOT NULL,
+    created_at REAL NOT NULL
+);
+CREATE TABLE IF NOT EXISTS study_players (
+    study TEXT NOT NULL,
+    player TEXT NOT NULL,
+    owner TEXT NOT NULL,
+    joined_at REAL NOT NULL,
+    PRIMARY KEY (study, player)
+);
+CREATE TABLE IF NOT EXISTS study_games (
+    game_id TEXT PRIMARY KEY,
+    study TEXT NOT NULL,
+    player TEXT NOT NULL,
+    seed_index INTEGER NOT NULL,
+    started_at REAL NOT NULL,
+    finished INTEGER NOT NULL DEFAULT 0
+);
+CREATE INDEX IF NOT EXISTS study_games_by_player ON study_games (study, player, seed_index);
+"""
+
+
+@dataclass(frozen=True)
+class Study:
+    """A study: every participant plays ``seeds`` in order, one game each, against
+    ``policy`` (+ ``search``) on ``library`` / ``instance`` in ``mode``."""
+
+    id: str
+    name: str
+    owner: str
+    library: str
+    instance: str | None
+    mode: str
+    seeds: tuple[int, ...]
+    policy: str
+    search: int
+    created_at: float
+
+    def to_json(self, me: str | None = None) -> dict[str, Any]:
+        d = asdict(self)
+        d.pop("owner")
+        d["seeds"] = list(self.seeds)
+        d["mine"] = me is not None and me == self.owner
+        d["label"] = f"{self.policy} + search {self.search}" if self.search else self.policy
+        return d
+
+
+class Studies:
+    """The tables above on the lab's database file (their own connection; SQLite serialises
+    the writers of both connections)."""
+
+    def __init__(self, path: Path):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._db = sqlite3.connect(
+            path, check_same_thread=False, isolation_level=None, timeout=30.0
+        )
+        self._lock = threading.Lock()
+        self._claims: dict[tuple[str, str], threading.Lock] = {}
+        with self._lock:
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            self._db.executescript(_SCHEMA)
+
+    def close(self) -> None:
+        with self._lock:
+            self._db.close()
+
+    def _write(self, *statements: tuple[str, list[Any]]) -> None:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                for sql, args in statements:
+                    self._db.execute(sql, args)
+                self._db.execute("COMMIT")
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+
+    def _rows(self, sql: str, args: list[Any] | tuple = ()) -> list[sqlite3.Row]:
+        with self._lock:
+            cur = self._db.execute(sql, list(args))
+            cols = [c[0] for c in cur.description]
+            return [dict(zip(cols, r, strict=True)) for r in cur.fetchall()]
+
+    # ------------------------------------------------------------------ game records
+    def record_game(self, g: Game) -> None:
+        """Keep a finished game's moves (idempotent on its id); a study game is marked
+        finished for its participant in the same transaction."""
+        h, a = g.human, g.agent
+        study = getattr(g, "study", None)
+        lib_json = json.dumps(h.library.to_json()) if h.library.name == "user" else None
+
+        def board(s: Any) -> str:
+            return json.dumps(
+                {"placements": s.placements, "pd_history": [round(v, 6) for v in s.pd_history]}
+            )
+
+        cols = (
+            "id, study, player, library, library_json, instance, bin, mode, policy, search, "
+            "seed, human_pd, agent_pd, human, agent, seconds, finished_at"
+        )
+        args = [
+            g.id,
+            study,
+            g.player,
+            h.library.name,
+            lib_json,
+            h.instance,
+            f"{h.bin[0]}x{h.bin[1]}",
+            h.mode,
+            a.label,
+            int(a.search),
+            int(h.seed),
+            float(h.info["pd"]),
+            float(a.info["pd"]),
+            board(h),
+            board(a),
+            max(0.0, time.monotonic() - g.created),
+            time.time(),
+        ]
+        stmts = [
+            (f"INSERT OR IGNORE INTO game_records ({cols}) VALUES ({', '.join('?' * 17)})", args)
+        ]
+        if study:
+            stmts.append(("UPDATE study_games SET finished = 1 WHERE game_id = ?", [g.id]))
+        self._write(*stmts)
+
+    def set_study(self, game_id: str, study: str) -> None:
+        """Attach a record written before its game was tied to its study (a game over at
+        its start)."""
+        self._write(
+            ("UPDATE game_records SET study = ? WHERE id = ?", [study, game_id]),
+            ("UPDATE study_games SET finished = 1 WHERE game_id = ?", [game_id]),
+        )
+
+    def game(self, game_id: str) -> dict[str, Any] | None:
+        rows = self._rows("SELECT * FROM game_records WHERE id = ?", [game_id])
+        if not rows:
+            return None
+        r = rows[0]
+        r["human"], r["agent"] = json.loads(r["human"]), json.loads(r["agent"])
+        return r
+
+    # ------------------------------------------------------------------ analyses
+    def analysis(self, game_id: str) -> dict[str, Any] | None:
+        rows = self._rows("SELECT result FROM analyses WHERE game_id = ?", [game_id])
+        return json.loads(rows[0]["result"]) if rows else None
+
+    def save_analysis(self, game_id: str, result: dict[str, Any]) -> None:
+        self._write(
+            (
+                "INSERT OR REPLACE INTO analyses (game_id, result, created_at) VALUES (?, ?, ?)",
+                [game_id, json.dumps(result), time.time()],
+            )
+        )
+
+    def accuracies(self, game_ids: list[str]) -> dict[str, float | None]:
+        if not game_ids:
+            return {}
+        q = ", ".join("?" * len(game_ids))
+        rows = self._rows(f"SELECT game_id, result FROM analyses WHERE game_id IN ({q})", game_ids)
+        return {r["game_id"]: json.loads(r["result"]).get("accuracy") for r in rows}
+
+    # ------------------------------------------------------------------ studies
+    def create_study(
+        self,
+        name: str,
+        owner: str,
+        library: str,
+        instance: str | None,
+        mode: str,
+        seeds: list[int],
+        policy: str,
+        search: int,
+    ) -> Study:
+        s = Study(
+            new_id(),
+            name,
+            owner,
+            library,
+            instance,
+            mode,
+            tuple(seeds),
+            policy,
+            search,
+            time.time(),
+        )
+        self._write(
+            (
+                "INSERT INTO studies (id, name, owner, library, instance, mode, seeds, policy, "
+                "search, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                [
+                    s.id,
+                    s.name,
+                    s.owner,
+                    s.library,
+                    s.instance,
+                    s.mode,
+                    json.dumps(list(s.seeds)),
+                    s.policy,
+                    s.search,
+                    s.created_at,
+                ],
+            )
+        )
+        return s
+
+    def study(self, study_id: str) -> Study:
+        """Raises NotFound for an unknown id."""
+        rows = self._rows("SELECT * FROM studies WHERE id = ?", [study_id])
+        if not rows:
+            raise NotFound(f"no study {study_id!r}")
+        r = rows[0]
+        r["seeds"] = tuple(json.loads(r["seeds"]))
+        return Study(**r)
+
+    def studies_of(self, owner: str) -> list[Study]:
+        ids = self._rows("SELECT id FROM studies WHERE owner = ? ORDER BY created_at", [owner])
+        return [self.study(r["id"]) for r in ids]
+
+    def delete_study(self, study_id: str, owner: str, operator: bool = False) -> None:
+        """Only its creator (or the lab's operator) may delete a study; its games stay on
+        the leaderboard.
+
+        Raises:
+            NotFound, Forbidden."""
+        s = self.study(study_id)
+        if not operator and s.owner != owner:
+            raise Forbidden(
+                f"study {study_id!r} was created by another client; only that client (or the "
+                "lab's operator, with the token) may delete it"
+            )
+        self._write(
+            ("DELETE FROM studies WHERE id = ?", [study_id]),
+            ("DELETE FROM study_players WHERE study = ?", [study_id]),
+            ("DELETE FROM study_games WHERE study = ?", [study_id]),
+            ("UPDATE game_records SET study = NULL WHERE study = ?", [study_id]),
+        )
+
+    def claim_lock(self, study_id: str, player: str) -> threading.Lock:
+        """The lock that serialises starting the games of one participant."""
+        with self._lock:
+            return self._claims.setdefault((study_id, player), threading.Lock())
+
+    def join(self, study_id: str, player: str, owner: str) -> None:
+        """Make ``player`` a participant of the study for ``owner`` (a name belongs to the
+        client that first played under it in this study).
+
+        Raises:
+            Conflict: another client plays under that name in this study."""
+        rows = self._rows(
+            "SELECT owner FROM study_players WHERE study = ? AND player = ?", [study_id, player]
+        )
+        if rows and rows[0]["owner"] != owner:
+            raise Conflict(
+                f"the name {player!r} is taken in this study by another participant; "
+                "choose another name"
+            )
+        if not rows:
+            self._write(
+                (
+                    "INSERT OR IGNORE INTO study_players (study, player, owner, joined_at) "
+                    "VALUES (?, ?, ?, ?)",
+                    [study_id, player, owner, time.time()],
+                )
+            )
+
+    def progress(self, study_id: str, player: str) -> tuple[int, list[str]]:
+        """``(next seed index, unfinished game ids on it)`` of a participant: the first seed
+        without a finished game."""
+        rows = self._rows(
+            "SELECT game_id, seed_index, finished FROM study_games WHERE study = ? AND player = ?",
+            [study_id, player],
+        )
+        done = {r["seed_index"] for r in rows if r["finished"]}
+        nxt = 0
+        while nxt in done:
+            nxt += 1
+        open_ = [r["game_id"] for r in rows if r["seed_index"] == nxt and not r["finished"]]
+        return nxt, open_
+
+    def add_study_game(self, study_id: str, player: str, seed_index: int, game_id: str) -> None:
+        self._write(
+            (
+                "INSERT INTO study_games (game_id, study, player, seed_index, started_at) "
+                "VALUES (?, ?, ?, ?, ?)",
+                [game_id, study_id, player, seed_index, time.time()],
+            )
+        )
+
+    def participants(self, study_id: str) -> list[dict[str, Any]]:
+        rows = self._rows(
+            "SELECT p.player AS player, COUNT(DISTINCT CASE WHEN g.finished = 1 "
+            "THEN g.seed_index END) AS done FROM study_players p LEFT JOIN study_games g "
+            "ON g.study = p.study AND g.player = p.player WHERE p.study = ? "
+            "GROUP BY p.player ORDER BY MIN(p.joined_at)",
+            [study_id],
+        )
+        return rows
+
+    def study_records(self, study_id: str) -> list[dict[str, Any]]:
+        """The finished games of a study (with their seed index), in the order played."""
+        rows = self._rows(
+            "SELECT r.*, g.seed_index AS seed_index FROM game_records r JOIN study_games g "
+            "ON g.game_id = r.id WHERE r.study = ? ORDER BY r.finished_at",
+            [study_id],
+        )
+        for r in rows:
+            r["human"], r["agent"] = json.loads(r["human"]), json.loads(r["agent"])
+        return rows
+
+
+# ---------------------------------------------------------------------------- results
+RESULT_COLUMNS = (
+    "game",
+    "player",
+    "seed_index",
+    "seed",
+    "human_pd",
+    "agent_pd",
+    "difference",
+    "moves",
+    "seconds_per_move",
+    "accuracy",
+)
+
+
+def result_rows(records: list[dict[str, Any]], acc: dict[str, float | None]) -> list[dict]:
+    """One row per finished game (:data:`RESULT_COLUMNS`): PDs as fractions, ``difference``
+    = human_pd - agent_pd, ``moves`` the human's placements, ``seconds_per_move`` the game's
+    wall time (start to end) over them, ``accuracy`` from its analysis (None until done)."""
+    out = []
+    for r in records:
+        n = len(r["human"]["placements"])
+        out.append(
+            {
+                "game": r["id"],
+                "player": r["player"],
+                "seed_index": r["seed_index"],
+                "seed": r["seed"],
+                "human_pd": round(r["human_pd"], 6),
+                "agent_pd": round(r["agent_pd"], 6),
+                "difference": round(r["human_pd"] - r["agent_pd"], 6),
+                "moves": n,
+                "seconds_per_move": round(r["seconds"] / n, 3) if n else None,
+                "accuracy": acc.get(r["id"]),
+            }
+        )
+    return out
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """``n``, the means, the paired difference human - agent (mean, SD and its 95 %
+    t-interval ``mean +- t(0.975, n-1) SD / sqrt(n)``; None below 2 games), the human win
+    share (a tie counts one half) and the mean accuracy of the analysed games."""
+    n = len(rows)
+    if not n:
+        return {"n": 0}
+    h = np.array([r["human_pd"] for r in rows], dtype=np.float64)
+    a = np.array([r["agent_pd"] for r in rows], dtype=np.float64)
+    d = np.array([r["difference"] for r in rows], dtype=np.float64)
+    acc = [r["accuracy"] for r in rows if r.get("accuracy") is not None]
+    out: dict[str, Any] = {
+        "n": n,
+        "human_mean": float(h.mean()),
+        "agent_mean": float(a.mean()),
+        "difference_mean": float(d.mean()),
+        "difference_sd": float(d.std(ddof=1)) if n > 1 else None,
+        "ci95": None,
+        "human_win_share": float(((d > 0) + 0.5 * (d == 0)).mean()),
+        "accuracy_mean": float(np.mean(acc)) if acc else None,
+        "analysed": len(acc),
+    }
+    if n > 1:
+        half = t_quantile(n - 1) * float(d.std(ddof=1)) / math.sqrt(n)
+        out["ci95"] = [float(d.mean() - half), float(d.mean() + half)]
+    return out
+
+
+def curves(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """PD over moves: the humans' median and 25-75 % band and the agent's mean, a finished
+    board holding its final PD; and the difference per seed."""
+    if not records:
+        return {"moves": [], "human_median": [], "human_lo": [], "human_hi": [], "agent": []}
+    hs = [r["human"]["pd_history"] for r in records]
+    ags = [r["agent"]["pd_history"] for r in records]
+    n = max(len(x) for x in hs + ags)
+
+    def pad(x: list[float]) -> list[float]:
+        return list(x) + [x[-1]] * (n - len(x))
+
+    H = np.array([pad(x) for x in hs])
+    A = np.array([pad(x) for x in ags])
+    r6 = lambda v: [round(float(t), 6) for t in v]  # noqa: E731
+    return {
+        "moves": list(range(n)),
+        "human_median": r6(np.median(H, axis=0)),
+        "human_lo": r6(np.quantile(H, 0.25, axis=0)),
+        "human_hi": r6(np.quantile(H, 0.75, axis=0)),
+        "agent": r6(A.mean(axis=0)),
+    }
+
+
+def per_seed(rows: list[dict[str, Any]], seeds: tuple[int, ...]) -> list[dict[str, Any]]:
+    out = []
+    for i, s in enumerate(seeds):
+        d = [r["difference"] for r in rows if r["seed_index"] == i]
+        out.append(
+            {
+                "seed_index": i,
+                "seed": s,
+                "differences": d,
+                "mean": float(np.mean(d)) if d else None,
+            }
+        )
+    return out
+
+
+def _cell(v: Any) -> Any:
+    """A CSV cell: empty for None; a text starting like a spreadsheet formula gets a ``'``."""
+    if v is None:
+        return ""
+    if isinstance(v, str) and v[:1] in ("=", "+", "-", "@", "\t", "\r"):
+        return "'" + v
+    return v
+
+
+def results_csv(rows: list[dict[str, Any]]) -> str:
+    """The rows as CSV (:data:`RESULT_COLUMNS`, a header line first)."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(RESULT_COLUMNS), lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _cell(r[k]) for k in RESULT_COLUMNS})
+    return buf.getvalue()

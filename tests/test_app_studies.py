@@ -1,0 +1,292 @@
+"""Analysis of finished games, studies and their results through the lab's API (TestClient)."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+
+import numpy as np
+import pytest
+import torch
+from fastapi.testclient import TestClient
+
+from orepack.analysis import game_accuracy, grade_of
+from orepack.experiments.statistics import t_quantile
+from orepack_lab.main import create_app
+from orepack_lab.settings import LabSettings
+
+A = {"X-Orepack-Client": "client-aaaaaaaa"}
+B = {"X-Orepack-Client": "client-bbbbbbbb"}
+C = {"X-Orepack-Client": "client-cccccccc"}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(autouse=True)
+def cheap_analysis(monkeypatch):
+    """A cheap search for these tests (the lab's settings are measured in test_analysis.py)."""
+    monkeypatch.setenv("OREPACK_LAB_ANALYSIS_CANDIDATES", "2")
+    monkeypatch.setenv("OREPACK_LAB_ANALYSIS_ROLLOUTS", "4")
+    monkeypatch.setenv("OREPACK_LAB_ANALYSIS_HORIZON", "3")
+
+
+def make_client(tmp_path) -> TestClient:
+    return TestClient(create_app(LabSettings(data_dir=tmp_path, viser=False)))
+
+
+def play(c: TestClient, g: dict, headers=A, pick=None) -> dict:
+    """Play a started game to its end: the first allowed move, or ``pick(state)``."""
+    for _ in range(1000):
+        if g["done"]:
+            return g
+        h = g["human"]
+        W = h["bin_size"][1]
+        a = pick(h) if pick else h["mask"].index(True)
+        r = c.post(
+            f"/api/games/{g['id']}/move",
+            json={"rotation": a // W, "column": a % W},
+            headers=headers,
+        )
+        assert r.status_code == 200, r.text
+        g = r.json()
+    raise AssertionError("the game did not end")
+
+
+def last_allowed(h: dict) -> int:
+    return len(h["mask"]) - 1 - h["mask"][::-1].index(True)
+
+
+def wait_analysis(c: TestClient, gid: str, timeout: float = 120) -> dict:
+    end = time.monotonic() + timeout
+    seen_running = False
+    while time.monotonic() < end:
+        r = c.get(f"/api/games/{gid}/analysis")
+        body = r.json()
+        if body["status"] == "done":
+            assert r.status_code == 200
+            body["seen_running"] = seen_running
+            return body
+        assert body["status"] == "running" and r.status_code == 202, body
+        p = body["progress"]
+        assert 0 <= p["done"] <= p["total"] and len(body["moves"]) == p["done"]
+        seen_running = True
+        time.sleep(0.2)
+    raise AssertionError("the analysis did not finish")
+
+
+def test_a_finished_game_is_analysed_in_the_background_and_cached(tmp_path):
+    with make_client(tmp_path) as c:
+        r = c.post(
+            "/api/games",
+            json={"library": "library1", "instance": "S-5-1", "seed": 3, "policy": "greedy-reward"},
+            headers=A,
+        )
+        g = r.json()
+        # not finished yet: there is nothing to analyse
+        assert c.get(f"/api/games/{g['id']}/analysis").status_code == 404
+        g = play(c, g)
+        n = len(g["human"]["placements"])
+        res = wait_analysis(c, g["id"])
+        assert res["seen_running"]
+        assert len(res["moves"]) == n  # one entry per human placement
+        for m, p in zip(res["moves"], g["human"]["placements"], strict=True):
+            assert (m["human"]["rotation"], m["human"]["column"]) == (p["rotation"], p["column"])
+            assert m["human"]["cells"] == p["cells"]
+            assert m["loss"] >= 0 and m["best"]["q"] >= m["human"]["q"]
+            assert m["grade"] == grade_of(m["loss"])
+        assert res["accuracy"] == pytest.approx(
+            game_accuracy([m["loss"] for m in res["moves"]]), abs=0.01
+        )
+        assert res["settings"] == {
+            "candidates": 2,
+            "rollouts": 4,
+            "horizon": 3,
+            "base": "greedy-contact",
+        }
+        game = res["game"]
+        assert game["player"] == "player" and game["policy"] == "greedy-reward"
+        assert game["agent"]["placements"] == g["agent"]["placements"]
+        assert game["human"]["pd_history"] == pytest.approx(g["human"]["pd_history"], abs=1e-5)
+        # anyone may read a finished game's analysis; the second answer comes from the cache
+        r2 = c.get(f"/api/games/{g['id']}/analysis", headers=B)
+        assert r2.status_code == 200 and r2.json()["moves"] == res["moves"]
+        assert c.get("/api/games/nope/analysis").status_code == 404
+        assert c.get(f"/replay/{g['id']}").status_code == 200
+        # the leaderboard row and the record are the same game
+        row = c.get("/api/leaderboard").json()[0]
+        assert row["id"] == g["id"] and row["human_pd"] == pytest.approx(game["human_pd"])
+    with make_client(tmp_path) as c:  # cached in the database: done at once after a restart
+        r = c.get(f"/api/games/{g['id']}/analysis")
+        assert r.status_code == 200 and r.json()["moves"] == res["moves"]
+
+
+def test_analysis_of_an_op2s_game_against_another_policy(tmp_path):
+    with make_client(tmp_path) as c:
+        r = c.post(
+            "/api/games",
+            json={"mode": "op2s", "instance": "S-10-1", "seed": 8, "policy": "lookahead"},
+            headers=A,
+        )
+        g = play(c, r.json(), pick=last_allowed)
+        res = wait_analysis(c, g["id"])
+        assert len(res["moves"]) == len(g["human"]["placements"]) > 0
+        assert res["game"]["mode"] == "op2s"
+
+
+def study_body(**kw) -> dict:
+    return {
+        "name": "pilot",
+        "library": "library1",
+        "instance": "S-5-1",
+        "mode": "op1s",
+        "seeds": [11, 12, 13],
+        "policy": "greedy-reward",
+        "search": 0,
+    } | kw
+
+
+def test_study_refusals_and_ownership(tmp_path):
+    with make_client(tmp_path) as c:
+        for bad, word in (
+            ({"seeds": []}, "seeds"),
+            ({"seeds": [1, 1]}, "distinct"),
+            ({"seeds": [-1]}, "seeds"),
+            ({"name": "  "}, "name"),
+            ({"library": "nope"}, "library"),
+            ({"instance": "S-99"}, "instance"),
+            ({"policy": "human"}, "human"),
+            ({"policy": "nope"}, "policy"),
+            ({"policy": "greedy-reward", "search": 4}, "search"),
+            ({"mode": "op3s"}, "mode"),
+            ({"extra": 1}, "extra"),
+        ):
+            r = c.post("/api/studies", json=study_body(**bad), headers=A)
+            assert r.status_code == 422, (bad, r.text)
+            assert word in r.json()["detail"], (bad, r.json())
+        r = c.post("/api/studies", json=study_body(), headers=A)
+        assert r.status_code == 201, r.text
+        s = r.json()
+        assert s["mine"] and s["seeds"] == [11, 12, 13] and s["url"] == f"/study/{s['id']}"
+        assert c.get(f"/api/studies/{s['id']}", headers=B).json()["mine"] is False
+        assert [x["id"] for x in c.get("/api/studies", headers=A).json()] == [s["id"]]
+        assert c.get("/api/studies", headers=B).json() == []
+        assert c.get(f"/study/{s['id']}").status_code == 200
+        # with a study the study sets the game
+        r = c.post("/api/games", json={"study": s["id"], "player": "x", "seed": 1}, headers=B)
+        assert r.status_code == 422 and "seed" in r.json()["detail"]
+        assert (
+            c.post("/api/games", json={"study": "nope", "player": "x"}, headers=B).status_code
+            == 404
+        )
+        # a name belongs to the client that first played under it in the study
+        assert (
+            c.post("/api/games", json={"study": s["id"], "player": "eve"}, headers=B).status_code
+            == 201
+        )
+        r = c.post("/api/games", json={"study": s["id"], "player": "eve"}, headers=C)
+        assert r.status_code == 409 and "taken" in r.json()["detail"]
+        # only the creator deletes it
+        r = c.delete(f"/api/studies/{s['id']}", headers=B)
+        assert r.status_code == 403 and "another client" in r.json()["detail"]
+        assert c.delete(f"/api/studies/{s['id']}", headers=A).status_code == 204
+        assert c.get(f"/api/studies/{s['id']}").status_code == 404
+        assert c.delete(f"/api/studies/{s['id']}", headers=A).status_code == 404
+
+
+def _csv_rows(text: str) -> list[dict]:
+    return list(csv.DictReader(io.StringIO(text)))
+
+
+def _check_summary(summary: dict, rows: list[dict]) -> None:
+    """The summary recomputed from CSV rows."""
+    h = np.array([float(r["human_pd"]) for r in rows])
+    a = np.array([float(r["agent_pd"]) for r in rows])
+    d = h - a
+    assert [float(r["difference"]) for r in rows] == pytest.approx(d.tolist(), abs=2e-6)
+    n = len(rows)
+    assert summary["n"] == n
+    assert summary["human_mean"] == pytest.approx(h.mean(), abs=1e-6)
+    assert summary["agent_mean"] == pytest.approx(a.mean(), abs=1e-6)
+    assert summary["difference_mean"] == pytest.approx(d.mean(), abs=1e-6)
+    half = t_quantile(n - 1) * d.std(ddof=1) / math.sqrt(n)
+    assert summary["ci95"] == pytest.approx([d.mean() - half, d.mean() + half], abs=1e-6)
+    assert summary["human_win_share"] == pytest.approx(((d > 0) + 0.5 * (d == 0)).mean())
+
+
+def test_a_study_of_3_seeds_by_two_participants_and_its_results_survive_a_restart(tmp_path):
+    with make_client(tmp_path) as c:
+        s = c.post("/api/studies", json=study_body(), headers=A).json()
+        sid = s["id"]
+        played: dict[str, list[dict]] = {"ann": [], "bob": []}
+        for player, headers, pick in (("ann", A, None), ("bob", B, last_allowed)):
+            for i in range(3):
+                r = c.post("/api/games", json={"study": sid, "player": player}, headers=headers)
+                assert r.status_code == 201, r.text
+                g = r.json()
+                assert g["study"]["seed_index"] == i and g["human"]["seed"] == s["seeds"][i]
+                assert g["agent"]["policy"] == "greedy-reward" and g["human"]["instance"] == "S-5-1"
+                if i == 1:  # the same unfinished game again while the lab holds it
+                    r = c.post("/api/games", json={"study": sid, "player": player}, headers=headers)
+                    assert r.status_code == 200 and r.json()["id"] == g["id"]
+                played[player].append(play(c, g, headers, pick))
+            r = c.post("/api/games", json={"study": sid, "player": player}, headers=headers)
+            assert r.status_code == 409 and "all 3 seeds" in r.json()["detail"]
+        # the same seeds in the same order, and the same agent game on each seed
+        for i in range(3):
+            a, b = played["ann"][i], played["bob"][i]
+            assert a["human"]["seed"] == b["human"]["seed"] == s["seeds"][i]
+            assert a["agent"]["placements"] == b["agent"]["placements"]
+        parts = {
+            p["player"]: p["done"] for p in c.get(f"/api/studies/{sid}").json()["participants"]
+        }
+        assert parts == {"ann": 3, "bob": 3}
+        res = c.get(f"/api/studies/{sid}/results").json()
+        rows = res["rows"]
+        assert len(rows) == 6
+        games = {g["id"]: g for p in played.values() for g in p}
+        for r in rows:
+            g = games[r["game"]]
+            assert r["player"] == g["player"] and r["seed"] == g["human"]["seed"]
+            assert r["human_pd"] == pytest.approx(g["human"]["pd"], abs=1e-6)
+            assert r["agent_pd"] == pytest.approx(g["agent"]["pd"], abs=1e-6)
+            assert r["moves"] == len(g["human"]["placements"]) and r["seconds_per_move"] > 0
+        text = c.get(f"/api/studies/{sid}/results.csv").text
+        csv_rows = _csv_rows(text)
+        assert [r["game"] for r in csv_rows] == [r["game"] for r in rows]
+        _check_summary(res["summary"]["pooled"], csv_rows)
+        for part in res["summary"]["participants"]:
+            _check_summary(part, [r for r in csv_rows if r["player"] == part["player"]])
+        # plots: the per-seed differences and PD over moves
+        for ps in res["per_seed"]:
+            mine = [
+                float(r["difference"]) for r in csv_rows if int(r["seed_index"]) == ps["seed_index"]
+            ]
+            assert ps["differences"] == pytest.approx(mine, abs=1e-6) and len(mine) == 2
+        cur = res["curves"]
+        assert len(cur["moves"]) == len(cur["human_median"]) == len(cur["agent"])
+        assert all(
+            lo <= m <= hi
+            for lo, m, hi in zip(cur["human_lo"], cur["human_median"], cur["human_hi"], strict=True)
+        )
+        # the results queued the games' analyses; once done, accuracy is in the rows
+        for gid in games:
+            wait_analysis(c, gid)
+        res = c.get(f"/api/studies/{sid}/results").json()
+        assert res["analysis_pending"] == 0
+        assert all(r["accuracy"] is not None for r in res["rows"])
+        before = res
+    with make_client(tmp_path) as c:  # a new lab on the same folder
+        res = c.get(f"/api/studies/{sid}/results").json()
+        assert res["rows"] == before["rows"] and res["summary"] == before["summary"]
+        r = c.post("/api/games", json={"study": sid, "player": "ann"}, headers=A)
+        assert r.status_code == 409
+        r = c.post("/api/games", json={"study": sid, "player": "cy"}, headers=C)
+        assert r.status_code == 201 and r.json()["human"]["seed"] == 11
