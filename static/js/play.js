@@ -13,6 +13,7 @@ let y = 0; // column of the ore's left edge
 let busy = false;
 let chart = null;
 let ids = [];
+let study = null; // ?study=ID: the games are that study's seeds, in order (routers/studies.py)
 
 init();
 
@@ -21,6 +22,7 @@ async function init() {
   const params = new URLSearchParams(location.search);
   $("player").value = localStorage.getItem("orepack.player") || "";
   $("seed").value = params.get("seed") || randomSeed();
+  if (params.get("study")) await setupStudy(params.get("study"), params.get("player"));
   try {
     const [libs, pols, info] = await Promise.all([
       api("GET", "/api/libraries"), api("GET", "/api/policies"), api("GET", "/api/lab"),
@@ -110,11 +112,25 @@ function fillInstances(want) {
   if (want !== undefined && want !== null && [...sel.options].some((o) => o.value === want)) sel.value = want;
 }
 
+// a study sets the game: only the player's name is asked for
+async function setupStudy(id, player) {
+  if (player) $("player").value = player;
+  for (const f of ["library", "instance", "mode", "policy", "search", "seed"]) $(f).closest("label").classList.add("hidden");
+  $("start").textContent = "Play your next seed";
+  try {
+    const s = await api("GET", `/api/studies/${encodeURIComponent(id)}`);
+    study = { id: s.id, name: s.name, seeds: s.seeds.length };
+    $("setup-msg").innerHTML = `<div class="msg info">Study <a href="/study/${encodeURIComponent(s.id)}">${escapeHtml(s.name)}</a>: ${s.seeds.length} seeds in a fixed order against ${escapeHtml(s.label)} (${escapeHtml(s.library)} ${escapeHtml(s.instance || "all ores")}, ${s.mode}).</div>`;
+  } catch (e) {
+    $("setup-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
+  }
+}
+
 async function start() {
   const player = $("player").value.trim() || "anonymous";
   localStorage.setItem("orepack.player", player);
   const seed = parseInt($("seed").value, 10);
-  const body = {
+  const body = study ? { player, study: study.id } : {
     player,
     library: $("library").value,
     instance: $("instance").value || null,
@@ -124,16 +140,17 @@ async function start() {
     seed: Number.isFinite(seed) && seed >= 0 ? seed : randomSeed(),
   };
   $("start").disabled = true;
-  $("setup-msg").innerHTML = "";
+  if (!study) $("setup-msg").innerHTML = "";
   try {
     game = await api("POST", "/api/games", body);
+    if (study && game.study) study.index = game.study.seed_index;
   } catch (e) {
     $("setup-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
     return;
   } finally {
     $("start").disabled = false;
   }
-  const lib = libraries.find((l) => l.name === body.library);
+  const lib = libraries.find((l) => l.name === game.human.library);
   ids = lib ? lib.ores.map((o) => o.id) : [];
   k = 0;
   y = Math.floor((game.human.bin_size[1] - 1) / 2);
@@ -230,10 +247,11 @@ function showEnd() {
   const over = $("h-over");
   over.innerHTML = `<div><div style="font-size:18px;font-weight:700;margin-bottom:6px">${verdict}</div>
     <div class="mono" style="margin-bottom:10px">you ${pct(h)} · agent ${pct(a)}</div>
-    <div class="row" style="justify-content:center"><button class="btn primary" id="again">Play again</button>
-    <a class="btn" href="/leaderboard">Leaderboard</a></div></div>`;
+    <div class="row" style="justify-content:center">${study && study.index + 1 >= study.seeds ? "" : `<button class="btn primary" id="again">${study ? "Next seed" : "Play again"}</button>`}
+    <a class="btn" id="replay" href="/replay/${encodeURIComponent(game.id)}">Replay with analysis</a>
+    ${study ? `<a class="btn" href="/study/${encodeURIComponent(study.id)}">Study results</a>` : `<a class="btn" href="/leaderboard">Leaderboard</a>`}</div></div>`;
   over.classList.remove("hidden");
-  $("again").onclick = () => { $("seed").value = randomSeed(); start(); };
+  if ($("again")) $("again").onclick = () => { if (!study) $("seed").value = randomSeed(); start(); };
   setStatus("h-status", "Game over: recorded on the leaderboard.", "ok");
   loadTop();
 }
