@@ -16,9 +16,10 @@ from ..catalog import HUMAN
 from ..deps import ClientDep, LabDep, blocking, fast_json
 from ..errors import Conflict, LabFull, NotFound, TooLarge, Unavailable
 from ..middleware import client_owner
+from ..results import curves, per_seed, result_rows, results_csv, summarize
 from ..schemas import GameCreate, Search, error_responses
 from ..sessions import Game
-from ..studies import Studies, curves, per_seed, result_rows, results_csv, summarize
+from ..studies import Studies
 from .pages import STATIC_DIR
 
 router = APIRouter(tags=["studies"])
@@ -97,14 +98,14 @@ async def create_study(body: StudyCreate, lab: LabDep, client: ClientDep) -> Res
     return await blocking(lab, work, bin_size=size)
 
 
-@router.get("/api/studies", responses=error_responses(503))
+@router.get("/api/studies", responses=error_responses(422, 503))
 def my_studies(lab: LabDep, client: ClientDep) -> list[dict[str, Any]]:
     """The studies this client created."""
     me = client_owner(client)
     return [s.to_json(me) for s in _studies(lab).studies_of(me)]
 
 
-@router.get("/api/studies/{study_id}", responses=error_responses(404, 503))
+@router.get("/api/studies/{study_id}", responses=error_responses(404, 422, 503))
 def get_study(study_id: str, lab: LabDep, client: ClientDep) -> dict[str, Any]:
     """A study (anyone with its id): its setup, its participants and how far each got."""
     st = _studies(lab)
@@ -115,7 +116,9 @@ def get_study(study_id: str, lab: LabDep, client: ClientDep) -> dict[str, Any]:
     }
 
 
-@router.delete("/api/studies/{study_id}", status_code=204, responses=error_responses(403, 404))
+@router.delete(
+    "/api/studies/{study_id}", status_code=204, responses=error_responses(403, 404, 422, 503)
+)
 def delete_study(study_id: str, lab: LabDep, client: ClientDep, request: Request) -> Response:
     """Delete a study (its creator only, or the operator with the token; 403 for anyone
     else). Its games stay on the leaderboard."""
@@ -131,7 +134,7 @@ def _results(lab: Any, study_id: str) -> tuple[Any, list[dict[str, Any]], list[d
     return s, recs, rows
 
 
-@router.get("/api/studies/{study_id}/results", responses=error_responses(404, 503))
+@router.get("/api/studies/{study_id}/results", responses=error_responses(404, 422, 503))
 async def study_results(study_id: str, lab: LabDep, client: ClientDep) -> Response:
     """One row per finished game and the summary, per participant and pooled (docs/lab.md,
     *Results*); the games not analysed yet are queued for analysis (their ``accuracy`` is
@@ -166,7 +169,7 @@ async def study_results(study_id: str, lab: LabDep, client: ClientDep) -> Respon
 @router.get(
     "/api/studies/{study_id}/results.csv",
     response_class=Response,
-    responses={200: {"content": {"text/csv": {}}}} | error_responses(404, 503),
+    responses={200: {"content": {"text/csv": {}}}} | error_responses(404, 422, 503),
 )
 def study_results_csv(study_id: str, lab: LabDep) -> Response:
     """The rows of the results as CSV (``game, player, seed_index, seed, human_pd,
