@@ -39,6 +39,8 @@ class AnalysisSettings(BaseSettings):
     """sampled ore futures per move (the same for every placement)"""
     horizon: str = Field("auto", pattern="^(auto|end|[1-9][0-9]*)$")
     """the playouts' horizon: auto (as the agent's search), end, or a number of placements"""
+    chunk: int = Field(8, ge=1, le=64)
+    """moves analysed in one batch, one piece of the lab's work (fewer batched steps)"""
     max_queue: int = Field(32, ge=1)
     """analyses waiting at most; more are refused with 429"""
     max_moves: int = Field(2000, ge=1)
@@ -149,8 +151,8 @@ class AnalysisJobs:
 
             ga = await blocking(lab, build, bin_size=size)
             while not ga.finished:
-                job.moves.append(await blocking(lab, ga.step, bin_size=size))
-                job.done += 1
+                job.moves += await blocking(lab, ga.step, self.settings.chunk, bin_size=size)
+                job.done = len(job.moves)
             result = ga.result()
             if lab.studies is not None:
                 lab.studies.save_analysis(job.game_id, result)

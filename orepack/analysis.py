@@ -47,6 +47,7 @@ __all__ = [
     "grade_of",
     "move_accuracy",
     "rollout_values",
+    "rollout_values_many",
 ]
 
 #: (grade, the loss in PD points it stays under); the last one has no upper bound
@@ -116,10 +117,25 @@ def rollout_values(
     :class:`orepack.agent.rollouts.Rollouts`), all N x M playouts in one batch. Row ``i``'s
     mean is candidate ``i``'s rollout value, as :class:`orepack.agent.policy.AgentPolicy`'s
     search computes it."""
-    N = after.shape[0]
-    M = streams.shape[0]
-    pd = rollouts.run(after.repeat_interleave(M, dim=0), streams.repeat(N, 1), horizon)
-    return pd.reshape(N, M)
+    return rollout_values_many(rollouts, [(after, streams)], horizon)[0]
+
+
+def rollout_values_many(
+    rollouts: Any, items: Sequence[tuple[torch.Tensor, torch.Tensor]], horizon: int | None
+) -> list[torch.Tensor]:
+    """:func:`rollout_values` of several states at once: ``items`` are ``(after (N_i, L, W),
+    streams (M_i, T))`` pairs (each state's placements on that state's own futures); all
+    their playouts are one batch of ``Rollouts.run`` (its playouts are independent of each
+    other, so the values are those of one call per state)."""
+    afters = [a.repeat_interleave(st.shape[0], dim=0) for a, st in items]
+    streams = [st.repeat(a.shape[0], 1) for a, st in items]
+    pd = rollouts.run(torch.cat(afters), torch.cat(streams), horizon)
+    out, k = [], 0
+    for a, st in items:
+        n = a.shape[0] * st.shape[0]
+        out.append(pd[k : k + n].reshape(a.shape[0], st.shape[0]))
+        k += n
+    return out
 
 
 def _place_json(p: Any, q: float) -> dict[str, Any]:
@@ -181,11 +197,27 @@ class GameAnalysis:
     def finished(self) -> bool:
         return len(self.moves) >= self.total
 
-    def step(self) -> dict[str, Any]:
-        """Analyse the next move, then play it; returns its entry (see :func:`analyse_game`)."""
-        i = len(self.moves)
-        if i >= self.total:
-            raise OrepackError("every move of the game is analysed")
+    def step(self, n: int = 1) -> list[dict[str, Any]]:
+        """Analyse the next ``n`` moves (fewer at the end of the game), playing each; returns
+        their entries (see :func:`analyse_game`). The playouts of all ``n`` moves are one
+        batch (each move on its own futures), so a larger ``n`` pays the batched steps'
+        overhead once for several moves; the entries do not depend on ``n``."""
+        todo = []
+        with torch.inference_mode():
+            while len(todo) < n and len(self.moves) + len(todo) < self.total:
+                todo.append(self._prepare(len(self.moves) + len(todo)))
+            if not todo:
+                raise OrepackError("every move of the game is analysed")
+            pds = rollout_values_many(
+                self.roll, [(t["after"], t["streams"]) for t in todo], self.horizon
+            )
+        out = [self._entry(t, pd) for t, pd in zip(todo, pds, strict=True)]
+        self.moves += out
+        return out
+
+    def _prepare(self, i: int) -> dict[str, Any]:
+        """Move ``i``'s placements (the network's top candidates and the player's), their
+        after-states and the move's futures; then the move is played."""
         a = self.actions[i]
         obs, info = self.obs, self.info
         W = self.env.bin_size[1]
@@ -194,38 +226,51 @@ class GameAnalysis:
                 f"move {i}: action {a} is not allowed in the game's state (the record does "
                 "not match the game's seed and setup)"
             )
-        with torch.inference_mode():
-            d = self.agent.decide(obs, info)  # the network's ranking of its candidates
-            probs = np.asarray(d.probabilities)
-            ranked = [int(x) for x in np.argsort(-probs, kind="stable") if probs[x] > 0]
-            acts = ranked[: self.config.candidates]
-            if a not in acts:
-                acts.append(a)
-            places = [placement_of(obs, info, x) for x in acts]
-            base = np.asarray(obs["bin"], dtype=np.float32)
-            after = np.repeat(base[None], len(acts), axis=0)
-            for n, p in enumerate(places):
-                for x, y in p.cells:
-                    after[n, x, y] = 1.0
-            nm = info.get("next_ore_matrix") if self.mode == "op2s" else None
-            bank = self.agent.bank
-            first = bank.index(nm) if nm is not None else -1
-            first = first if 0 <= first < len(bank.pool) else -1
-            rng = np.random.default_rng([self.seed, i, 0xA7A])
-            streams = sample_streams(rng, len(bank.pool), self.config.rollouts, self.T, first)
-            pd = rollout_values(self.roll, torch.from_numpy(after), streams, self.horizon)
+        d = self.agent.decide(obs, info)  # the network's ranking of its candidates
+        probs = np.asarray(d.probabilities)
+        ranked = [int(x) for x in np.argsort(-probs, kind="stable") if probs[x] > 0]
+        acts = ranked[: self.config.candidates]
+        if a not in acts:
+            acts.append(a)
+        places = [placement_of(obs, info, x) for x in acts]
+        base = np.asarray(obs["bin"], dtype=np.float32)
+        after = np.repeat(base[None], len(acts), axis=0)
+        for k, p in enumerate(places):
+            for x, y in p.cells:
+                after[k, x, y] = 1.0
+        nm = info.get("next_ore_matrix") if self.mode == "op2s" else None
+        bank = self.agent.bank
+        first = bank.index(nm) if nm is not None else -1
+        first = first if 0 <= first < len(bank.pool) else -1
+        rng = np.random.default_rng([self.seed, i, 0xA7A])
+        streams = sample_streams(rng, len(bank.pool), self.config.rollouts, self.T, first)
+        prep = {
+            "move": i,
+            "ore": info["ore"],
+            "pd": float(info["pd"]),
+            "acts": acts,
+            "places": places,
+            "h": acts.index(a),
+            "after": torch.from_numpy(after),
+            "streams": streams,
+        }
+        self.obs, _, _, _, self.info = self.env.step(a)
+        return prep
+
+    @staticmethod
+    def _entry(t: dict[str, Any], pd: torch.Tensor) -> dict[str, Any]:
+        places, h = t["places"], t["h"]
         q = pd.double().mean(dim=1).numpy()
-        h = acts.index(a)
         b = int(np.argmax(q))  # the first of equal values: the network's order
         if q[h] >= q[b]:
             b = h
         diff = (pd[b] - pd[h]).double().numpy()
         loss = round(100.0 * float(q[b] - q[h]), 4)
         se = 100.0 * float(diff.std(ddof=1) / math.sqrt(len(diff))) if len(diff) > 1 else 0.0
-        entry = {
-            "move": i,
-            "ore": info["ore"],
-            "pd_before": round(float(info["pd"]), 6),
+        return {
+            "move": t["move"],
+            "ore": t["ore"],
+            "pd_before": round(t["pd"], 6),
             "human": _place_json(places[h], q[h]),
             "best": _place_json(places[b], q[b]),
             "loss": loss,
@@ -236,9 +281,6 @@ class GameAnalysis:
                 for p, v in zip(places, q, strict=True)
             ],
         }
-        self.moves.append(entry)
-        self.obs, _, _, _, self.info = self.env.step(a)
-        return entry
 
     def result(self) -> dict[str, Any]:
         """``{"moves", "accuracy", "mean_loss", "largest", "grades", "settings"}`` of the moves
@@ -275,8 +317,9 @@ def analyse_game(
     actions: Sequence[int],
     config: AnalysisConfig | None = None,
     checkpoint: str | None = None,
+    chunk: int = 8,
 ) -> dict[str, Any]:
-    """Analyse a whole game (see the module's docstring and :meth:`GameAnalysis.result`).
+    """Analyse a whole game, ``chunk`` moves a batch (see the module's docstring and :meth:`GameAnalysis.result`).
 
     Each move's entry: ``move`` (0-based index of the player's placement), ``ore``,
     ``pd_before``, ``human`` and ``best`` (``rotation, column, row, cells, q``: q the
@@ -286,5 +329,5 @@ def analyse_game(
     """
     ga = GameAnalysis(library, instance, bin, mode, seed, actions, config, checkpoint)
     while not ga.finished:
-        ga.step()
+        ga.step(chunk)
     return ga.result()

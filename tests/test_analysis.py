@@ -123,7 +123,9 @@ def test_every_placement_is_analysed_on_common_futures(mode):
         obs, _, _, _, info = env.step(acts[i])
     # deterministic: the same game gives the same analysis
     ga = GameAnalysis("library1", "S-10-1", None, mode, seed, acts, FAST)
-    assert [ga.step() for _ in range(3)] == moves[:3]
+    # and one move a batch gives what 8 moves a batch gave (analyse_game's default)
+    assert [ga.step()[0] for _ in range(3)] == moves[:3]
+    assert ga.step(100) == moves[3:]
 
 
 def test_a_record_that_does_not_match_is_refused():
@@ -131,7 +133,7 @@ def test_a_record_that_does_not_match_is_refused():
     ga = GameAnalysis("library1", "S-5-1", None, "op1s", 3, acts, FAST)  # another seed
     with pytest.raises(OrepackError, match="not allowed"):
         for _ in acts:
-            ga.step()
+            ga.step(2)
     with pytest.raises(OrepackError, match="candidates"):
         AnalysisConfig(candidates=0).check()
 
@@ -168,7 +170,7 @@ def test_a_planted_bad_move_is_a_mistake_or_blunder():
     j = max(gaps, key=lambda i: gaps[i][1])
     acts = acts[:j] + [gaps[j][0]]
     ga = GameAnalysis("library1", inst, size, mode, seed, acts)
-    moves = [ga.step() for _ in acts]
+    moves = ga.step(len(acts))
     bad = moves[j]
     assert bad["grade"] in ("mistake", "blunder"), (bad["loss"], bad["se"], gaps[j])
     assert bad["loss"] == max(m["loss"] for m in moves)

@@ -36,7 +36,6 @@ async function load(first) {
     setStatus(e.message, "err");
     return;
   }
-  window.orepackReplay = data; // for scripts and the browser tests
   if (first) {
     try {
       const libs = await api("GET", "/api/libraries");
@@ -48,6 +47,7 @@ async function load(first) {
   summary();
   fillMoves();
   show(Math.min(i, Math.max(0, total() - 1)));
+  window.orepackReplay = data; // for scripts and the browser tests (set once drawn)
   if (data.status === "running") {
     const p = data.progress;
     setStatus(`Analysing: ${p.done} of ${p.total} moves` + (p.queued ? ` (${p.queued} analyses before this one)` : "") + "…", "");

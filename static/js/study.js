@@ -118,13 +118,13 @@ async function loadResults() {
     $("view-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
     return;
   }
-  window.orepackResults = r; // for scripts and the browser tests
   $("results").hidden = false;
   $("plots").hidden = !r.rows.length;
   summaryTable(r.summary);
   rowsTable(r.rows);
   if (r.rows.length) { pdPlot(r.curves); seedPlot(r.per_seed); }
   $("pending").textContent = r.analysis_pending ? `analysing ${r.analysis_pending} game(s)…` : "";
+  window.orepackResults = r; // for scripts and the browser tests (set once drawn)
   clearTimeout(poll);
   if (r.analysis_pending) poll = setTimeout(loadResults, 3000);
 }
