@@ -74,7 +74,7 @@ POLICY_COSTS: dict[str, PolicyCost] = {
     "greedy-contact": PolicyCost(ms=6.5, cell_us=0.2),
     "greedy-reward": PolicyCost(ms=6.5, cell_us=0.2),
     # every allowed after-state, built in chunks of Lookahead.CHUNK_CELLS cells
-    "lookahead": PolicyCost(fixed_bytes=128 * _MiB, ms=30.0, cell_us=5.0, cand_cell_ns=250.0),
+    "lookahead": PolicyCost(fixed_bytes=192 * _MiB, ms=30.0, cell_us=5.0, cand_cell_ns=250.0),
     "lookahead-contact": PolicyCost(cand_cell_bytes=15.0, ms=8.0, cell_us=1.0, cand_cell_ns=8.0),
     # the pool average of the next ore's terms (the pool of library1, 24 ores)
     "expectimax-contact": PolicyCost(cell_bytes=5500.0, ms=7.0, cell_us=3.0),

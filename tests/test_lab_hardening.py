@@ -454,7 +454,7 @@ print(json.dumps({"grown": peak - before}))
 def test_a_session_grows_the_process_by_less_than_its_charge(policy):
     """Measured, not assumed: a 64x64 session (built, two steps, its JSON) in a fresh process
     grows the peak RSS by less than :func:`app.costs.session_cost` charges (measured here:
-    lookahead 108.5 MiB against 135.9 charged, agent 17.6 against 22.8)."""
+    lookahead 106 to 119 MiB, once 165, against 199.9 charged, agent 17.6 against 22.8)."""
     r = subprocess.run(
         [sys.executable, "-c", MEASURE, policy, "64"],
         capture_output=True,
