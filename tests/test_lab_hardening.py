@@ -426,7 +426,7 @@ def test_redoc_takes_its_logo_from_the_lab(tmp_path):
 
 
 MEASURE = """
-import json, resource, sys
+import json, sys
 import torch
 torch.set_num_threads(1)
 from orepack_lab.sessions import Session
@@ -439,13 +439,15 @@ def rss():
     return int(open("/proc/self/statm").read().split()[1]) * 4096
 # the one-time costs of a process (imports, kernels) on a small bin first, as the lab at start
 Session(lib, "S-20-1", mode, make_policy(policy, library="library1", mode=mode), policy, 0, "o").state()
+# the peak from here on only (VmHWM reset), so no transient of the start is counted
+open("/proc/self/clear_refs", "w").write("5")
 before = rss()
 pol = make_policy(policy, library="library1", mode=mode, bin=(side, side))
 s = Session(lib, "S-20-1", mode, pol, policy, 0, "o", bin=(side, side))
 for _ in range(2):
     s.step()
     s.state()
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+peak = [int(x.split()[1]) * 1024 for x in open("/proc/self/status") if x.startswith("VmHWM")][0]
 print(json.dumps({"grown": peak - before}))
 """
 
