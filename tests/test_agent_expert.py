@@ -17,6 +17,7 @@ from orepack.agent.expert import (
     train_expert,
 )
 from orepack.agent.policy import DEFAULT_AGENT
+from orepack.errors import OrepackError
 from orepack.generate import train_seed
 
 TINY = ExpertConfig(
@@ -110,3 +111,27 @@ def test_cli_expert_bad_seed_exits_2(tmp_path, capsys):
     assert "--seed must be from 0 to 999" in capsys.readouterr().err
     assert cli.main([*argv[:2], "ppo", *argv[3:-2]]) == 2
     assert "--expert is for --algo agent only" in capsys.readouterr().err
+
+
+def test_an_agent_checkpoint_file_is_a_policy_with_or_without_search(tmp_path):
+    """``--policy PATH.json`` takes an agent checkpoint (an expert-iteration round's file) as it
+    takes the paper learners' ones, ``--search`` included; the decisions are the agent's."""
+    from orepack.agent.policy import DEFAULT_AGENT, make_agent
+    from orepack.env import OrePackEnv
+    from orepack.policies import make_policy
+
+    path = str(DEFAULT_AGENT)
+    env = OrePackEnv(library="library1", instance="S-10-1", mode="op1s")
+    obs, info = env.reset(seed=3)
+    by_file = make_policy(path, library="library1", instance="S-10-1", mode="op1s")
+    by_name = make_agent("library1", "S-10-1", None, "op1s", checkpoint=str(DEFAULT_AGENT))
+    for _ in range(5):
+        a = by_file.decide(obs, info).action
+        assert a == by_name.decide(obs, info).action
+        obs, _, done, _, info = env.step(a)
+    searched = make_policy(path, library="library1", instance="S-10-1", mode="op1s", search=2)
+    assert searched.decide(obs, info).action in set(np.flatnonzero(obs["action_mask"]))
+    bad = tmp_path / "x.json"
+    bad.write_text("{}")
+    with pytest.raises(OrepackError):
+        make_policy(str(bad), library="library1", instance="S-10-1", mode="op1s", search=2)

@@ -11,7 +11,7 @@ Recipe (:class:`ExpertConfig`; docs/agent.md, "Expert iteration"):
   whole episodes, the next ore shown with probability ``p_known`` (OP-2s inputs and playouts
   that start with it) or hidden (OP-1s);
 * **labels** (:func:`label_task`): at each visited state the network's top ``search``
-  candidates (6 of its 12) are each played out by greedy-contact on the same
+  candidates (4 of its 12) are each played out by greedy-contact on the same
   ``rollouts`` sampled ore futures (:class:`~orepack.playouts.Rollouts`, to the end of
   the episode); their mean final PDs ``q`` are the soft targets, the search's choice (best
   ``q``, kept to the network's choice unless better by more than ``margin``) the hard one and
@@ -57,19 +57,19 @@ LIB1_INSTANCES = ("S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-
 
 @dataclass
 class ExpertConfig:
-    rounds: int = 6
+    rounds: int = 12
     """expert-iteration rounds after round 0 (the init checkpoint)"""
-    tasks_per_round: int = 8
+    tasks_per_round: int = 6
     """fresh generated tasks per round"""
     library1_per_round: int = 2
     """library-1 instances per round (in turn)"""
     envs: int = 2
     """bins (whole episodes) per task"""
-    search: int = 6
+    search: int = 4
     """candidates searched per state (the network's top ones of its 12)"""
-    rollouts: int = 4
+    rollouts: int = 16
     """sampled ore futures per searched candidate (common to all candidates of a state)"""
-    margin: float = 0.005
+    margin: float = 0.002
     """the search leaves the network's choice only for a gain of more than this"""
     explore: float = 0.1
     """probability of playing a move sampled from the network instead of the search's"""
@@ -85,7 +85,7 @@ class ExpertConfig:
     keep_rounds: int = 3
     """labels of the last rounds distilled on"""
     batch: int = 64
-    lr: float = 1e-3
+    lr: float = 3e-4
     max_cells: int = 700
     """generated training bins of at most this many cells (cost grows with the cells)"""
     seed: int = 0

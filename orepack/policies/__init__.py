@@ -6,6 +6,7 @@ turn a name (or a checkpoint path) into a policy.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -74,7 +75,8 @@ def make_policy(
     Raises:
         OrepackError: unknown name, unusable checkpoint, or a mode the policy cannot play.
     """
-    if (search or search_options) and name not in AGENT:
+    agent_file = _agent_checkpoint(name)
+    if (search or search_options) and name not in AGENT and agent_file is None:
         raise OrepackError(f"--search is for the policy 'agent', not {name!r}")
     if name in HEURISTICS:
         pol = HEURISTICS[name](reward=reward)
@@ -82,7 +84,7 @@ def make_policy(
         from .search import POLICIES as _search
 
         pol = _search[name](library=library, instance=instance, bin=bin, reward=reward)
-    elif name in AGENT:
+    elif name in AGENT or agent_file is not None:
         from ..agent.policy import make_agent
 
         pol = make_agent(
@@ -91,6 +93,7 @@ def make_policy(
             bin=bin,
             mode=mode,
             search=search,
+            checkpoint=agent_file,
             notice=notice,
             **(search_options or {}),
         )
@@ -119,6 +122,25 @@ def make_policy(
         for note in getattr(pol, "notes", ()):  # e.g. another bin size or library hash
             notice(note)
     return pol
+
+
+def _agent_checkpoint(name: str) -> str | None:
+    """``name`` without its suffix when it is an agent checkpoint file (``NAME.json`` whose
+    format is :data:`orepack.agent.checkpoint.FORMAT`, or its ``.safetensors``), else None."""
+    if not name.endswith((".json", ".safetensors")):
+        return None
+    meta = Path(name).with_suffix(".json")
+    try:
+        head = json.loads(meta.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # the learned-policy loader reports what is wrong with it
+    from ..agent.checkpoint import FORMAT
+
+    return (
+        str(meta.with_suffix(""))
+        if isinstance(head, dict) and head.get("format") == FORMAT
+        else None
+    )
 
 
 def _extra_policies() -> dict[str, Callable[..., Policy]]:

@@ -1,0 +1,115 @@
+"""What an expert-iteration run's labels hold: the search's gaps, and how much of the search's
+choice a network picks up (docs/agent.md, "Expert iteration").
+
+A random ``--val`` share of every round's labelled states is held out; on it, for a network,
+``agree`` is the share of states where the network's best searched candidate is the search's
+choice and ``regret`` the mean of ``100 (max q - q[network's pick])`` in PD points (against a
+noisy maximum, so part of it is noise). Then, with ``--epochs N``, the other states are
+distilled offline into ``--init`` (the recipe's loss, ``orepack.agent.expert.distil``) and
+the two numbers are reported every other epoch::
+
+    .venv/bin/python benchmarks/expert_labels.py --run runs/exit-r16 --epochs 10 --lr 1e-3
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from orepack.agent.checkpoint import load_agent, save_agent  # noqa: E402
+from orepack.agent.expert import LABEL_FIELDS, ExpertConfig, _load_labels, distil  # noqa: E402
+from orepack.agent.policy import DEFAULT_AGENT  # noqa: E402
+
+
+def split(groups: list[dict], share: float, seed: int) -> tuple[list[dict], list[dict]]:
+    """Each label group's states, a random ``share`` to the second list."""
+    rng = np.random.default_rng(seed)
+    train, val = [], []
+    for g in groups:
+        m = rng.random(len(g["count"])) < share
+        for sel, dst in ((~m, train), (m, val)):
+            dst.append({**{f: g[f][sel] for f in LABEL_FIELDS}, "shape": g["shape"]})
+    return train, val
+
+
+def gaps(groups: list[dict]) -> np.ndarray:
+    """Best minus second-best ``q`` (PD points) of the states with two or more searched."""
+    q = np.concatenate([g["q"] for g in groups if len(g["count"])])
+    q = q[np.isfinite(q).sum(axis=1) >= 2]
+    s = np.sort(np.where(np.isfinite(q), q, -np.inf), axis=1)[:, ::-1]
+    return 100 * (s[:, 0] - s[:, 1])
+
+
+def agreement(net, val: list[dict]) -> tuple[float, float]:
+    """``(agree, regret)`` of ``net`` on the held-out states (module docstring)."""
+    net.eval()
+    agree, regret = [], []
+    with torch.inference_mode():
+        for g in val:
+            for i in range(len(g["count"])):
+                n = int(g["count"][i])
+                q = g["q"][i, :n]
+                ok = np.isfinite(q)
+                if ok.sum() < 2:
+                    continue
+                maps = torch.from_numpy(g["maps"][i, :n]).float() / 255
+                feats = torch.from_numpy(g["feats"][i, :n])
+                logits, _ = net(maps, feats, torch.zeros(n, dtype=torch.long), 1)
+                a = int(np.argmax(np.where(ok, logits.numpy(), -np.inf)))
+                agree.append(a == int(g["choice"][i]))
+                regret.append(100 * (np.nanmax(q) - q[a]))
+    return float(np.mean(agree)), float(np.mean(regret))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--run", required=True, help="an expert-iteration run folder")
+    ap.add_argument("--init", default=None, help="the network (default: the embedded agent)")
+    ap.add_argument("--val", type=float, default=0.1)
+    ap.add_argument("--epochs", type=int, default=0, help="offline distillation epochs")
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--out", default=None, help="save the distilled network here")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    run = Path(a.run)
+    rounds = sorted(int(p.stem.split("-")[1]) for p in run.glob("labels-*.npz"))
+    groups = [g for r in rounds for g in _load_labels(run / f"labels-{r}.npz")]
+    groups = [g for g in groups if len(g["count"])]
+    gp = gaps(groups)
+    print(
+        f"{len(rounds)} rounds, {int(sum(len(g['count']) for g in groups))} states; best - "
+        f"second q: median {np.median(gp):.2f} points, over 0.5 at {np.mean(gp > 0.5):.0%}"
+    )
+    train, val = split(groups, a.val, 0)
+    net, meta = load_agent(a.init or DEFAULT_AGENT)
+    ag, rg = agreement(net, val)
+    print(f"held out {sum(len(g['count']) for g in val)} states: agree {ag:.3f}, regret {rg:.3f}")
+    if a.epochs:
+        cfg = ExpertConfig(epochs=1, lr=a.lr)
+        opt = torch.optim.Adam(net.parameters(), lr=a.lr)
+        for e in range(a.epochs):
+            t = time.time()
+            loss = distil(net, opt, train, cfg, np.random.default_rng([1, e]))
+            if e % 2 == 1 or e == a.epochs - 1:
+                ag, rg = agreement(net, val)
+                print(
+                    f"epoch {e + 1}: loss_pi {loss['loss_pi']:.3f}, agree {ag:.3f}, regret "
+                    f"{rg:.3f} ({time.time() - t:.0f} s)",
+                    flush=True,
+                )
+        if a.out:
+            meta = {**meta, "train": {"recipe": "offline-distil", "run": str(run), "lr": a.lr}}
+            save_agent(a.out, net, meta)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
