@@ -300,8 +300,11 @@ class Lab:
         seed: int | None,
         search: int = 0,
         address: str | None = None,
+        seed_shown: bool | None = None,
     ) -> Game:
         """Build a game (a human and an agent board on the same ore stream) and hold it.
+        ``seed_shown``: whether the players may see the seed before the end (default: when
+        they chose it; a study's seed is the experimenter's and stays hidden).
 
         Raises:
             LabFull, TooLarge: as :meth:`new_session`.
@@ -309,7 +312,7 @@ class Lab:
         if (policy or self.default_policy(mode)) == HUMAN:
             raise OrepackError("the agent of a game needs a policy, not 'human'")
         lib, iid, size = self.resolve(library, instance, None)
-        chosen = seed is not None
+        chosen = seed is not None if seed_shown is None else seed_shown
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
         what = f"a {size[0]}x{size[1]} game"
         cost = self.charge([(HUMAN, 0), (policy, search)], mode, size, what)

@@ -100,11 +100,15 @@ class Study:
     search: int
     created_at: float
 
-    def to_json(self, me: str | None = None) -> dict[str, Any]:
+    def to_json(self, me: str | None = None, operator: bool = False) -> dict[str, Any]:
+        """The study as its creator (or the operator) sees it; to anyone else ``seeds`` is
+        null (``n_seeds`` says how many): a participant who knew a seed could work out its
+        whole ore stream before playing it."""
         d = asdict(self)
         d.pop("owner")
-        d["seeds"] = list(self.seeds)
         d["mine"] = me is not None and me == self.owner
+        d["seeds"] = list(self.seeds) if d["mine"] or operator else None
+        d["n_seeds"] = len(self.seeds)
         d["label"] = f"{self.policy} + search {self.search}" if self.search else self.policy
         return d
 
@@ -204,6 +208,37 @@ class Studies:
         r = rows[0]
         r["human"], r["agent"] = json.loads(r["human"]), json.loads(r["agent"])
         return r
+
+    def study_game_ids(self, ids: list[str]) -> set[str]:
+        """Those of ``ids`` that are games of a study."""
+        if not ids:
+            return set()
+        q = ", ".join("?" * len(ids))
+        rows = self._rows(
+            f"SELECT id FROM game_records WHERE study IS NOT NULL AND id IN ({q})", list(ids)
+        )
+        return {r["id"] for r in rows}
+
+    def may_see(self, rec: dict[str, Any], me: str | None, operator: bool = False) -> bool:
+        """Whether client ``me`` may see a finished game's moves and seed: any game outside
+        a study; a study's game to the study's creator, the operator, and the clients of the
+        participants who have finished that seed themselves (its own player included), so
+        no participant learns a seed's ores before playing it."""
+        if rec.get("study") is None or operator:
+            return True
+        try:
+            s = self.study(rec["study"])
+        except NotFound:
+            return True  # the study was deleted: its games are ordinary games
+        if me is not None and me == s.owner:
+            return True
+        rows = self._rows(
+            "SELECT 1 FROM study_games g JOIN study_games h ON h.study = g.study AND "
+            "h.seed_index = g.seed_index JOIN study_players p ON p.study = h.study AND "
+            "p.player = h.player WHERE g.game_id = ? AND h.finished = 1 AND p.owner = ? LIMIT 1",
+            [rec["id"], me or ""],
+        )
+        return bool(rows)
 
     # ------------------------------------------------------------------ analyses
     def analysis(self, game_id: str) -> dict[str, Any] | None:

@@ -64,11 +64,11 @@ def last_allowed(h: dict) -> int:
     return len(h["mask"]) - 1 - h["mask"][::-1].index(True)
 
 
-def wait_analysis(c: TestClient, gid: str, timeout: float = 120) -> dict:
+def wait_analysis(c: TestClient, gid: str, timeout: float = 120, headers=A) -> dict:
     end = time.monotonic() + timeout
     seen_running = False
     while time.monotonic() < end:
-        r = c.get(f"/api/games/{gid}/analysis")
+        r = c.get(f"/api/games/{gid}/analysis", headers=headers)
         body = r.json()
         if body["status"] == "done":
             assert r.status_code == 200
@@ -231,12 +231,24 @@ def test_a_study_of_3_seeds_by_two_participants_and_its_results_survive_a_restar
                 r = c.post("/api/games", json={"study": sid, "player": player}, headers=headers)
                 assert r.status_code == 201, r.text
                 g = r.json()
-                assert g["study"]["seed_index"] == i and g["human"]["seed"] == s["seeds"][i]
+                # the experimenter's seed is not shown until the game ends (fair play)
+                assert g["study"]["seed_index"] == i and g["human"]["seed"] is None
+                assert "seed" in g["human"]["withheld"] and "seed" in g["agent"]["withheld"]
                 assert g["agent"]["policy"] == "greedy-reward" and g["human"]["instance"] == "S-5-1"
                 if i == 1:  # the same unfinished game again while the lab holds it
                     r = c.post("/api/games", json={"study": sid, "player": player}, headers=headers)
                     assert r.status_code == 200 and r.json()["id"] == g["id"]
+                if player == "bob":  # ann's game on this seed opens to bob once he played it
+                    ann_game = played["ann"][i]["id"]
+                    r = c.get(f"/api/games/{ann_game}/analysis", headers=B)
+                    assert r.status_code == 403 and "played that seed" in r.json()["detail"]
+                    board = c.get("/api/leaderboard?limit=500").json()
+                    mine = [x for x in board if x["id"] == ann_game]
+                    assert mine and mine[0]["seed"] is None and mine[0]["study_game"]
                 played[player].append(play(c, g, headers, pick))
+                if player == "bob":
+                    r = c.get(f"/api/games/{ann_game}/analysis", headers=B)
+                    assert r.status_code in (200, 202), r.text
             r = c.post("/api/games", json={"study": sid, "player": player}, headers=headers)
             assert r.status_code == 409 and "all 3 seeds" in r.json()["detail"]
         # the same seeds in the same order, and the same agent game on each seed
@@ -245,10 +257,18 @@ def test_a_study_of_3_seeds_by_two_participants_and_its_results_survive_a_restar
             assert a["human"]["seed"] == b["human"]["seed"] == s["seeds"][i]
             assert a["agent"]["placements"] == b["agent"]["placements"]
         parts = {
-            p["player"]: p["done"] for p in c.get(f"/api/studies/{sid}").json()["participants"]
+            p["player"]: p["done"]
+            for p in c.get(f"/api/studies/{sid}", headers=A).json()["participants"]
         }
         assert parts == {"ann": 3, "bob": 3}
-        res = c.get(f"/api/studies/{sid}/results").json()
+        # the seeds to the study's creator only: a participant sees how many and which index
+        seen_by_bob = c.get(f"/api/studies/{sid}", headers=B).json()
+        assert seen_by_bob["seeds"] is None and seen_by_bob["n_seeds"] == 3
+        theirs = c.get(f"/api/studies/{sid}/results", headers=B).json()
+        assert all(r["seed"] is None for r in theirs["rows"] + theirs["per_seed"])
+        their_csv = _csv_rows(c.get(f"/api/studies/{sid}/results.csv", headers=B).text)
+        assert len(their_csv) == 6 and all(r["seed"] == "" for r in their_csv)
+        res = c.get(f"/api/studies/{sid}/results", headers=A).json()
         rows = res["rows"]
         assert len(rows) == 6
         games = {g["id"]: g for p in played.values() for g in p}
@@ -258,7 +278,7 @@ def test_a_study_of_3_seeds_by_two_participants_and_its_results_survive_a_restar
             assert r["human_pd"] == pytest.approx(g["human"]["pd"], abs=1e-6)
             assert r["agent_pd"] == pytest.approx(g["agent"]["pd"], abs=1e-6)
             assert r["moves"] == len(g["human"]["placements"]) and r["seconds_per_move"] > 0
-        text = c.get(f"/api/studies/{sid}/results.csv").text
+        text = c.get(f"/api/studies/{sid}/results.csv", headers=A).text
         csv_rows = _csv_rows(text)
         assert [r["game"] for r in csv_rows] == [r["game"] for r in rows]
         _check_summary(res["summary"]["pooled"], csv_rows)
@@ -279,14 +299,15 @@ def test_a_study_of_3_seeds_by_two_participants_and_its_results_survive_a_restar
         # the results queued the games' analyses; once done, accuracy is in the rows
         for gid in games:
             wait_analysis(c, gid)
-        res = c.get(f"/api/studies/{sid}/results").json()
+        res = c.get(f"/api/studies/{sid}/results", headers=A).json()
         assert res["analysis_pending"] == 0
         assert all(r["accuracy"] is not None for r in res["rows"])
         before = res
     with make_client(tmp_path) as c:  # a new lab on the same folder
-        res = c.get(f"/api/studies/{sid}/results").json()
+        res = c.get(f"/api/studies/{sid}/results", headers=A).json()
         assert res["rows"] == before["rows"] and res["summary"] == before["summary"]
         r = c.post("/api/games", json={"study": sid, "player": "ann"}, headers=A)
         assert r.status_code == 409
         r = c.post("/api/games", json={"study": sid, "player": "cy"}, headers=C)
-        assert r.status_code == 201 and r.json()["human"]["seed"] == 11
+        assert r.status_code == 201 and r.json()["study"]["seed_index"] == 0
+        assert r.json()["human"]["seed"] is None

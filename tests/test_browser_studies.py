@@ -123,7 +123,8 @@ def test_study_play_results_replay_pages_and_a_kill_9(tmp_path, offline):
         assert page.locator("#seed").is_hidden()
         page.click("#start")
         page.wait_for_function("() => window.orepackGame && window.orepackGame.human")
-        assert page.evaluate("() => window.orepackGame.human.seed") == 21
+        # the study's seed (21) stays hidden until the game ends (fair play)
+        assert page.evaluate("() => window.orepackGame.human.seed") is None
         info = page.evaluate(PICK)  # one move by clicking, as a person plays
         b = info["best"]
         for _ in range(b["k"] % 4):
@@ -184,16 +185,18 @@ def test_study_play_results_replay_pages_and_a_kill_9(tmp_path, offline):
         # the leaderboard links the game to its replay
         page.goto(base + "/leaderboard")
         page.locator(f'#table a[href="/replay/{gid}"]').wait_for()
-        before = httpx.get(f"{base}/api/studies/{sid}/results").json()
+        me = _client_cookie(ctx)  # the study's creator and the game's player
+        before = httpx.get(f"{base}/api/studies/{sid}/results", cookies=me).json()
+        assert before["rows"][0]["seed"] == 21
         assert not errors, errors
         assert not outside, outside
     finally:
         stop(proc, signal.SIGKILL)  # killed: nothing is flushed on the way out
     proc, base = start_lab(tmp_path / "lab")
     try:
-        after = httpx.get(f"{base}/api/studies/{sid}/results").json()
+        after = httpx.get(f"{base}/api/studies/{sid}/results", cookies=me).json()
         assert after["rows"] == before["rows"] and after["summary"] == before["summary"]
-        r = httpx.get(f"{base}/api/games/{gid}/analysis")
+        r = httpx.get(f"{base}/api/games/{gid}/analysis", cookies=me)
         assert r.status_code == 200 and r.json()["status"] == "done"
     finally:
         stop(proc)

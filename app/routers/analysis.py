@@ -4,14 +4,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
 
 from ..analysis_jobs import jobs_of
-from ..deps import LabDep, fast_json
-from ..errors import NotFound, Unavailable
+from ..deps import ClientDep, LabDep, fast_json
+from ..errors import Forbidden, NotFound, Unavailable
+from ..middleware import client_owner
 from ..schemas import error_responses
 from .pages import STATIC_DIR
+from .studies import _operator
 
 router = APIRouter(tags=["analysis"])
 
@@ -73,9 +75,9 @@ def analysis_view(lab: Any, rec: dict[str, Any], start: bool = True) -> tuple[in
     "/api/games/{game_id}/analysis",
     response_model=None,
     responses={200: {"description": "done (or failed)"}, 202: {"description": "running"}}
-    | error_responses(404, 413, 422, 429, 503),
+    | error_responses(403, 404, 413, 422, 429, 503),
 )
-async def game_analysis(game_id: str, lab: LabDep) -> Response:
+async def game_analysis(game_id: str, lab: LabDep, client: ClientDep, request: Request) -> Response:
     """The move-by-move analysis of a finished game by the agent's rollout search
     (docs/lab.md, *Analysis*): started on the first request, in the background;
     ``status`` is ``"running"`` (HTTP 202, with ``progress`` and the moves analysed so far)
@@ -87,6 +89,11 @@ async def game_analysis(game_id: str, lab: LabDep) -> Response:
         raise NotFound(
             f"no finished game {game_id!r} with its moves (a game is analysed once it is over; "
             "games finished before the lab kept moves cannot be)"
+        )
+    if not lab.studies.may_see(rec, client_owner(client), _operator(request)):
+        raise Forbidden(
+            "this game belongs to a study: its moves open to the study's creator and to the "
+            "participants who have played that seed themselves"
         )
     code, body = analysis_view(lab, rec)
     return fast_json(body, code)

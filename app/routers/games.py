@@ -95,4 +95,7 @@ def leaderboard(
     setting they played."""
     if lab.leaderboard is None:
         raise Unavailable("the leaderboard is not open")
-    return [asdict(r) for r in lab.leaderboard.top(limit, library, instance)]
+    rows = [asdict(r) for r in lab.leaderboard.top(limit, library, instance)]
+    # a study game's seed stays off the board: its ores are the study's (routers/studies.py)
+    hidden = lab.studies.study_game_ids([r["id"] for r in rows]) if lab.studies else set()
+    return [r | {"seed": None, "study_game": True} if r["id"] in hidden else r for r in rows]

@@ -106,11 +106,12 @@ def my_studies(lab: LabDep, client: ClientDep) -> list[dict[str, Any]]:
 
 
 @router.get("/api/studies/{study_id}", responses=error_responses(404, 422, 503))
-def get_study(study_id: str, lab: LabDep, client: ClientDep) -> dict[str, Any]:
-    """A study (anyone with its id): its setup, its participants and how far each got."""
+def get_study(study_id: str, lab: LabDep, client: ClientDep, request: Request) -> dict[str, Any]:
+    """A study (anyone with its id): its setup, its participants and how far each got (the
+    seeds to its creator only)."""
     st = _studies(lab)
     s = st.study(study_id)
-    return s.to_json(client_owner(client)) | {
+    return s.to_json(client_owner(client), _operator(request)) | {
         "participants": st.participants(study_id),
         "url": f"/study/{s.id}",
     }
@@ -126,20 +127,29 @@ def delete_study(study_id: str, lab: LabDep, client: ClientDep, request: Request
     return Response(status_code=204)
 
 
-def _results(lab: Any, study_id: str) -> tuple[Any, list[dict[str, Any]], list[dict]]:
+def _results(
+    lab: Any, study_id: str, client: str, request: Request
+) -> tuple[Any, list[dict[str, Any]], list[dict], bool]:
+    """The study, its records, its rows and whether this client may see the seeds (its
+    creator, the operator); for anyone else the rows' ``seed`` is null."""
     st = _studies(lab)
     s = st.study(study_id)
     recs = st.study_records(study_id)
     rows = result_rows(recs, st.accuracies([r["id"] for r in recs]))
-    return s, recs, rows
+    seen = s.to_json(client_owner(client), _operator(request))["seeds"] is not None
+    if not seen:
+        rows = [r | {"seed": None} for r in rows]
+    return s, recs, rows, seen
 
 
 @router.get("/api/studies/{study_id}/results", responses=error_responses(404, 422, 503))
-async def study_results(study_id: str, lab: LabDep, client: ClientDep) -> Response:
+async def study_results(
+    study_id: str, lab: LabDep, client: ClientDep, request: Request
+) -> Response:
     """One row per finished game and the summary, per participant and pooled (docs/lab.md,
     *Results*); the games not analysed yet are queued for analysis (their ``accuracy`` is
     null until then)."""
-    s, recs, rows = _results(lab, study_id)
+    s, recs, rows, seen = _results(lab, study_id, client, request)
     jobs = jobs_of(lab)
     pending = 0
     for r, row in zip(recs, rows, strict=True):
@@ -151,7 +161,7 @@ async def study_results(study_id: str, lab: LabDep, client: ClientDep) -> Respon
                 pass
     players = list(dict.fromkeys(r["player"] for r in rows))
     body = {
-        "study": s.to_json(client_owner(client)),
+        "study": s.to_json(client_owner(client), _operator(request)),
         "rows": rows,
         "summary": {
             "pooled": summarize(rows),
@@ -160,7 +170,7 @@ async def study_results(study_id: str, lab: LabDep, client: ClientDep) -> Respon
             ],
         },
         "curves": curves(recs),
-        "per_seed": per_seed(rows, s.seeds),
+        "per_seed": [p | ({} if seen else {"seed": None}) for p in per_seed(rows, s.seeds)],
         "analysis_pending": pending,
     }
     return fast_json(body)
@@ -171,10 +181,11 @@ async def study_results(study_id: str, lab: LabDep, client: ClientDep) -> Respon
     response_class=Response,
     responses={200: {"content": {"text/csv": {}}}} | error_responses(404, 422, 503),
 )
-def study_results_csv(study_id: str, lab: LabDep) -> Response:
+def study_results_csv(study_id: str, lab: LabDep, client: ClientDep, request: Request) -> Response:
     """The rows of the results as CSV (``game, player, seed_index, seed, human_pd,
-    agent_pd, difference, moves, seconds_per_move, accuracy``)."""
-    s, _, rows = _results(lab, study_id)
+    agent_pd, difference, moves, seconds_per_move, accuracy``; ``seed`` empty but for the
+    study's creator)."""
+    s, _, rows, _ = _results(lab, study_id, client, request)
     return Response(
         results_csv(rows),
         media_type="text/csv; charset=utf-8",
@@ -224,6 +235,7 @@ async def create_study_game(
                 s.seeds[idx],
                 s.search,
                 address=address,
+                seed_shown=False,  # the experimenter's seed: the stream follows from it
             )
             g.study = s.id
             st.add_study_game(s.id, body.player, idx, g.id)

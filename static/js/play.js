@@ -119,8 +119,8 @@ async function setupStudy(id, player) {
   $("start").textContent = "Play your next seed";
   try {
     const s = await api("GET", `/api/studies/${encodeURIComponent(id)}`);
-    study = { id: s.id, name: s.name, seeds: s.seeds.length };
-    $("setup-msg").innerHTML = `<div class="msg info">Study <a href="/study/${encodeURIComponent(s.id)}">${escapeHtml(s.name)}</a>: ${s.seeds.length} seeds in a fixed order against ${escapeHtml(s.label)} (${escapeHtml(s.library)} ${escapeHtml(s.instance || "all ores")}, ${s.mode}).</div>`;
+    study = { id: s.id, name: s.name, seeds: s.n_seeds };
+    $("setup-msg").innerHTML = `<div class="msg info">Study <a href="/study/${encodeURIComponent(s.id)}">${escapeHtml(s.name)}</a>: ${s.n_seeds} seeds in a fixed order against ${escapeHtml(s.label)} (${escapeHtml(s.library)} ${escapeHtml(s.instance || "all ores")}, ${s.mode}).</div>`;
   } catch (e) {
     $("setup-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
   }
@@ -361,7 +361,7 @@ async function loadTop() {
       if (game && r.id === game.id) tr.className = "me";
       tr.innerHTML = `<td>${i + 1}</td><td>${escapeHtml(r.player)}</td><td class="num">${pct(r.human_pd)}</td>
         <td class="num">${pct(r.agent_pd)}</td><td>${escapeHtml(r.policy)}</td>
-        <td class="small muted">${escapeHtml(r.library)} ${escapeHtml(r.instance || "all")} · ${r.mode} · seed ${r.seed}</td>`;
+        <td class="small muted">${escapeHtml(r.library)} ${escapeHtml(r.instance || "all")} · ${r.mode} · ${r.seed == null ? "study game" : `seed ${r.seed}`}</td>`;
       tb.appendChild(tr);
     });
   } catch (e) { /* the table stays as it was */ }

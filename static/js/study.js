@@ -25,7 +25,8 @@ async function init() {
   $("title").textContent = `Study: ${s.name}`;
   $("setup").textContent = `${s.library} ${s.instance || "all ores"} · ${s.mode}`;
   $("agent").textContent = s.label;
-  $("seeds").textContent = `${s.seeds.length}: ${s.seeds.join(", ")}`;
+  // the seeds themselves to the study's creator only (a participant could work out the ores)
+  $("seeds").textContent = s.seeds ? `${s.n_seeds}: ${s.seeds.join(", ")}` : `${s.n_seeds} (shown to the study's creator)`;
   $("share").value = `${location.origin}/study/${encodeURIComponent(s.id)}`;
   $("copy").onclick = async () => {
     $("share").select();
@@ -36,7 +37,7 @@ async function init() {
     const name = $("player").value.trim();
     $("play").href = `/play?study=${encodeURIComponent(s.id)}&player=${encodeURIComponent(name)}`;
     const p = (s.participants || []).find((x) => x.player === name);
-    $("me").textContent = name ? `${p ? p.done : 0} of ${s.seeds.length} seeds played` : "";
+    $("me").textContent = name ? `${p ? p.done : 0} of ${s.n_seeds} seeds played` : "";
   };
   $("player").oninput = syncPlay;
   $("play").onclick = (ev) => {
@@ -144,7 +145,7 @@ function rowsTable(rows) {
   const tb = document.querySelector("#rows tbody");
   tb.innerHTML = rows.length ? "" : `<tr><td colspan="10" class="muted">No finished games yet.</td></tr>`;
   for (const r of rows) {
-    tb.insertAdjacentHTML("beforeend", `<tr><td>${escapeHtml(r.player)}</td><td class="num">${r.seed_index + 1}</td><td class="num">${r.seed}</td>
+    tb.insertAdjacentHTML("beforeend", `<tr><td>${escapeHtml(r.player)}</td><td class="num">${r.seed_index + 1}</td><td class="num">${r.seed ?? "–"}</td>
       <td class="num">${pct(r.human_pd)}</td><td class="num">${pct(r.agent_pd)}</td><td class="num">${pp(r.difference)}</td>
       <td class="num">${r.moves}</td><td class="num">${r.seconds_per_move == null ? "—" : r.seconds_per_move.toFixed(1)}</td>
       <td class="num">${r.accuracy == null ? "…" : r.accuracy.toFixed(1)}</td><td><a href="/replay/${encodeURIComponent(r.game)}">replay</a></td></tr>`);
@@ -192,7 +193,7 @@ function seedPlot(seeds) {
   const n = seeds.length;
   const x = scale(-0.5, n - 0.5, pad.l, w - pad.r), y = scale(-m, m, h - pad.b, pad.t);
   const ticks = [-m, -m / 2, 0, m / 2, m];
-  axes(svg, w, h, pad, x, y, seeds.map((s, i) => [i, `#${i + 1} (${s.seed})`]), ticks, (t) => t.toFixed(1));
+  axes(svg, w, h, pad, x, y, seeds.map((s, i) => [i, s.seed == null ? `#${i + 1}` : `#${i + 1} (${s.seed})`]), ticks, (t) => t.toFixed(1));
   svg.appendChild(svgEl("line", { x1: pad.l, y1: y(0), x2: w - pad.r, y2: y(0), stroke: "#334155" }));
   const bw = Math.min(40, (w - pad.l - pad.r) / n / 2);
   seeds.forEach((s, i) => {
