@@ -67,7 +67,8 @@ def main(argv=None) -> int:
     for lib, inst, b in cases:
         for mode in a.modes:
             sts = states(lib, inst, b, mode, a.states)
-            pols = [("expectimax-contact" if mode == "op1s" else "lookahead-contact", None)]
+            pols = [("greedy-contact", None)]  # issue 19's bound: the agent <= 1.5x this
+            pols += [("expectimax-contact" if mode == "op1s" else "lookahead-contact", None)]
             pols += [("agent", s) for s in a.search]
             for name, s in pols:
                 if name == "agent":
