@@ -2,7 +2,9 @@
 
 States come from seeded greedy-contact episodes; each policy decides on the same states.
 Reported: the median and p95 of the wall time and the median of the thread's CPU time
-(``time.thread_time``), since on a shared machine the wall time includes waiting for a core.
+(``time.thread_time``), since on a shared machine the wall time includes waiting for a core,
+and each policy's median CPU time over greedy-contact's. The policies decide the states
+interleaved (state by state), so a slow spell falls on all of them alike.
 
     .venv/bin/python benchmarks/agent_latency.py --states 60
 """
@@ -61,8 +63,11 @@ def main(argv=None) -> int:
     ap.add_argument("--modes", nargs="*", default=["op1s", "op2s"])
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    print("| bin | instance | mode | policy | wall median / p95 ms | CPU median ms |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| bin | instance | mode | policy | wall median / p95 ms | CPU median ms "
+        "| CPU / greedy-contact |"
+    )
+    print("|---|---|---|---|---|---|---|")
     cases = [c for c in CASES if a.cases is None or c[1] in a.cases]
     for lib, inst, b in cases:
         for mode in a.modes:
@@ -70,6 +75,7 @@ def main(argv=None) -> int:
             pols = [("greedy-contact", None)]  # issue 19's bound: the agent <= 1.5x this
             pols += [("expectimax-contact" if mode == "op1s" else "lookahead-contact", None)]
             pols += [("agent", s) for s in a.search]
+            made = []
             for name, s in pols:
                 if name == "agent":
                     from orepack.agent.policy import make_agent, parse_horizon
@@ -88,17 +94,25 @@ def main(argv=None) -> int:
                 else:
                     pol = make_policy(name, library=lib, mode=mode, instance=inst)
                 pol.decide(*sts[0])  # warm caches
-                wall, cpu = [], []
-                for obs, info in sts:
+                made.append(pol)
+            # interleaved: every policy decides state i before any decides state i + 1, so a
+            # slow spell of a shared machine falls on all of them alike
+            wall = np.zeros((len(made), len(sts)))
+            cpu = np.zeros_like(wall)
+            for i, (obs, info) in enumerate(sts):
+                for j, pol in enumerate(made):
                     t, c = time.perf_counter(), time.thread_time()
                     pol.decide(obs, info)
-                    cpu.append((time.thread_time() - c) * 1e3)
-                    wall.append((time.perf_counter() - t) * 1e3)
-                L, W = sts[0][0]["bin"].shape
+                    cpu[j, i] = (time.thread_time() - c) * 1e3
+                    wall[j, i] = (time.perf_counter() - t) * 1e3
+            L, W = sts[0][0]["bin"].shape
+            base = np.median(cpu[0])
+            for j, (name, s) in enumerate(pols):
                 label = name if name != "agent" else f"agent search={s}"
                 print(
-                    f"| {L}x{W} | {inst} | {mode} | {label} | {np.median(wall):.1f} / "
-                    f"{np.percentile(wall, 95):.1f} | {np.median(cpu):.1f} |",
+                    f"| {L}x{W} | {inst} | {mode} | {label} | {np.median(wall[j]):.1f} / "
+                    f"{np.percentile(wall[j], 95):.1f} | {np.median(cpu[j]):.1f} | "
+                    f"{np.median(cpu[j]) / base:.2f} |",
                     flush=True,
                 )
     return 0

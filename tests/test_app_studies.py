@@ -90,8 +90,11 @@ def test_a_finished_game_is_analysed_in_the_background_and_cached(tmp_path):
             headers=A,
         )
         g = r.json()
-        # not finished yet: there is nothing to analyse
-        assert c.get(f"/api/games/{g['id']}/analysis").status_code == 404
+        # not finished yet: nothing to analyse; its player hears 409 (the game exists), the
+        # others 404 (ids do not leak between clients)
+        r = c.get(f"/api/games/{g['id']}/analysis", headers=A)
+        assert r.status_code == 409 and "in progress" in r.json()["detail"]
+        assert c.get(f"/api/games/{g['id']}/analysis", headers=B).status_code == 404
         g = play(c, g)
         n = len(g["human"]["placements"])
         res = wait_analysis(c, g["id"])

@@ -9,9 +9,10 @@ from fastapi.responses import FileResponse
 
 from ..analysis_jobs import jobs_of
 from ..deps import ClientDep, LabDep, fast_json
-from ..errors import Forbidden, NotFound, Unavailable
+from ..errors import Conflict, Forbidden, NotFound, Unavailable
 from ..middleware import client_owner
 from ..schemas import error_responses
+from ..sessions import Game
 from .pages import STATIC_DIR
 from .studies import _operator
 
@@ -75,17 +76,26 @@ def analysis_view(lab: Any, rec: dict[str, Any], start: bool = True) -> tuple[in
     "/api/games/{game_id}/analysis",
     response_model=None,
     responses={200: {"description": "done (or failed)"}, 202: {"description": "running"}}
-    | error_responses(403, 404, 413, 422, 429, 503),
+    | error_responses(403, 404, 409, 413, 422, 429, 503),
 )
 async def game_analysis(game_id: str, lab: LabDep, client: ClientDep, request: Request) -> Response:
     """The move-by-move analysis of a finished game by the agent's rollout search
     (docs/lab.md, *Analysis*): started on the first request, in the background;
     ``status`` is ``"running"`` (HTTP 202, with ``progress`` and the moves analysed so far)
-    until ``"done"`` (200, cached in the database). Any finished game, against any policy."""
+    until ``"done"`` (200, cached in the database). Any finished game, against any policy;
+    409 for the caller's own game still in progress."""
     if lab.studies is None:
         raise Unavailable("the database is not open")
     rec = lab.studies.game(game_id)
     if rec is None:
+        try:  # this client's game still in progress: it exists, its analysis comes later
+            lab.sessions.get(game_id, client, Game)
+        except NotFound:
+            pass
+        else:
+            raise Conflict(
+                f"game {game_id!r} is still in progress: its analysis opens once it is over"
+            )
         raise NotFound(
             f"no finished game {game_id!r} with its moves (a game is analysed once it is over; "
             "games finished before the lab kept moves cannot be)"
