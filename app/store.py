@@ -15,6 +15,7 @@ import os
 import sqlite3
 import tempfile
 import threading
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,20 @@ CREATE TABLE IF NOT EXISTS games (
 );
 CREATE INDEX IF NOT EXISTS games_by_pd ON games (human_pd DESC, finished_at ASC);
 """
+
+
+def transaction(db: sqlite3.Connection, statements: Sequence[tuple[str, Sequence[Any]]]) -> None:
+    """Run ``(sql, args)`` statements as one transaction (all or none) on a connection in
+    autocommit mode; the lab's two SQLite stores (ores here, games and studies in
+    ``studies.py``) write through it."""
+    db.execute("BEGIN IMMEDIATE")
+    try:
+        for sql, args in statements:
+            db.execute(sql, args)
+        db.execute("COMMIT")
+    except BaseException:
+        db.execute("ROLLBACK")
+        raise
 
 
 @dataclass(frozen=True)
@@ -322,14 +337,7 @@ class UserLibrary:
             self._db.close()
 
     def _transaction(self, statements: list[tuple[str, tuple]]) -> None:
-        self._db.execute("BEGIN IMMEDIATE")
-        try:
-            for sql, args in statements:
-                self._db.execute(sql, args)
-            self._db.execute("COMMIT")
-        except BaseException:
-            self._db.execute("ROLLBACK")
-            raise
+        transaction(self._db, statements)
 
     def _export(self) -> None:
         """Write ``user_library.json`` from the table (renamed into place, no fsync)."""

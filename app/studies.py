@@ -24,6 +24,7 @@ from typing import Any
 
 from .errors import Conflict, Forbidden, NotFound
 from .sessions import Game, new_id
+from .store import transaction
 
 __all__ = ["Studies", "Study"]
 
@@ -135,14 +136,7 @@ class Studies:
 
     def _write(self, *statements: tuple[str, list[Any]]) -> None:
         with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
-            try:
-                for sql, args in statements:
-                    self._db.execute(sql, args)
-                self._db.execute("COMMIT")
-            except BaseException:
-                self._db.execute("ROLLBACK")
-                raise
+            transaction(self._db, statements)
 
     def _rows(self, sql: str, args: list[Any] | tuple = ()) -> list[sqlite3.Row]:
         with self._lock:
