@@ -76,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val", type=float, default=0.1)
     ap.add_argument("--epochs", type=int, default=0, help="offline distillation epochs")
     ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument(
+        "--soft", type=float, default=ExpertConfig.soft, help="share of the soft target (0: hard)"
+    )
+    ap.add_argument("--every", type=int, default=2, help="report every N epochs")
     ap.add_argument("--out", default=None, help="save the distilled network here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -93,12 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     ag, rg = agreement(net, val)
     print(f"held out {sum(len(g['count']) for g in val)} states: agree {ag:.3f}, regret {rg:.3f}")
     if a.epochs:
-        cfg = ExpertConfig(epochs=1, lr=a.lr)
+        cfg = ExpertConfig(epochs=1, lr=a.lr, soft=a.soft)
         opt = torch.optim.Adam(net.parameters(), lr=a.lr)
         for e in range(a.epochs):
             t = time.time()
             loss = distil(net, opt, train, cfg, np.random.default_rng([1, e]))
-            if e % 2 == 1 or e == a.epochs - 1:
+            if (e + 1) % a.every == 0 or e == a.epochs - 1:
                 ag, rg = agreement(net, val)
                 print(
                     f"epoch {e + 1}: loss_pi {loss['loss_pi']:.3f}, agree {ag:.3f}, regret "
