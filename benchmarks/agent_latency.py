@@ -61,6 +61,12 @@ def main(argv=None) -> int:
         "--cases", nargs="*", default=None, help="instances to time (default: S-10-1 S-20-1 E2)"
     )
     ap.add_argument("--modes", nargs="*", default=["op1s", "op2s"])
+    ap.add_argument(
+        "--no-teachers",
+        action="store_true",
+        help="time greedy-contact and the agent only (issue 19's 1.5x bound): lookahead-contact's "
+        "large after-state tensors, interleaved between them, evict the caches",
+    )
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     print(
@@ -73,7 +79,8 @@ def main(argv=None) -> int:
         for mode in a.modes:
             sts = states(lib, inst, b, mode, a.states)
             pols = [("greedy-contact", None)]  # issue 19's bound: the agent <= 1.5x this
-            pols += [("expectimax-contact" if mode == "op1s" else "lookahead-contact", None)]
+            if not a.no_teachers:
+                pols += [("expectimax-contact" if mode == "op1s" else "lookahead-contact", None)]
             pols += [("agent", s) for s in a.search]
             made = []
             for name, s in pols:
