@@ -9,6 +9,8 @@ distilled offline into ``--init`` (the recipe's loss, ``orepack.agent.expert.dis
 the two numbers are reported every other epoch::
 
     .venv/bin/python benchmarks/expert_labels.py --run runs/exit-r16 --epochs 10 --lr 1e-3
+    .venv/bin/python benchmarks/expert_labels.py --run DIR --epochs 24 --soft 0 --every 3 \
+        --fresh 32 128      # a fresh network of 4x the parameters on the same labels
 """
 
 from __future__ import annotations
@@ -80,6 +82,14 @@ def main(argv: list[str] | None = None) -> int:
         "--soft", type=float, default=ExpertConfig.soft, help="share of the soft target (0: hard)"
     )
     ap.add_argument("--every", type=int, default=2, help="report every N epochs")
+    ap.add_argument(
+        "--fresh",
+        type=int,
+        nargs=2,
+        metavar=("CHANNELS", "HIDDEN"),
+        default=None,
+        help="start from a freshly initialised network of this size instead of --init",
+    )
     ap.add_argument("--out", default=None, help="save the distilled network here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -94,6 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     train, val = split(groups, a.val, 0)
     net, meta = load_agent(a.init or DEFAULT_AGENT)
+    if a.fresh:
+        from orepack.agent.net import AfterStateNet, AgentConfig
+
+        torch.manual_seed(0)
+        net = AfterStateNet(AgentConfig(channels=a.fresh[0], hidden=a.fresh[1]))
+        meta = {"modes": meta.get("modes"), "env": meta.get("env")}
     ag, rg = agreement(net, val)
     print(f"held out {sum(len(g['count']) for g in val)} states: agree {ag:.3f}, regret {rg:.3f}")
     if a.epochs:
