@@ -246,16 +246,22 @@ class SessionStore:
                 self._cost[r.item.id] = r.cost
                 self._addr[r.item.id] = r.address
 
+    def _mine(self, id: str, owner: str, kind: type | None) -> Any:
+        item = self._items.get(id)
+        ok = item is not None and item.owner == owner
+        return item if ok and (kind is None or isinstance(item, kind)) else None
+
+    def holds(self, id: str, owner: str, kind: type | None = None) -> bool:
+        """Whether this client has an object with this id, without touching it (no use)."""
+        with self._lock:
+            return self._mine(id, owner, kind) is not None
+
     def get(self, id: str, owner: str, kind: type | None = None) -> Any:
         """The object of this client with this id (404 for any other client's id: ids do not
         leak between clients)."""
         with self._lock:
-            item = self._items.get(id)
-            if (
-                item is None
-                or item.owner != owner
-                or (kind is not None and not isinstance(item, kind))
-            ):
+            item = self._mine(id, owner, kind)
+            if item is None:
                 what = "game" if kind is Game else "session"
                 raise NotFound(f"no {what} {id!r} (it may have expired after being idle)")
             item.last_used = time.monotonic()

@@ -199,14 +199,15 @@ class UserLibrary:
             # a corrupt file fails here with a clear message (the CLI exits with 2)
             old = load_library(path)
             owners = _read_owners(path)
-            self._transaction(
+            transaction(
+                self._db,
                 [
                     (
                         "INSERT OR IGNORE INTO ores VALUES (?, ?, ?, ?, ?)",
                         (o.id, "\n".join(o.rows), o.kind, owners.get(o.id), i),
                     )
                     for i, o in enumerate(old.ores)
-                ]
+                ],
             )
         self._load()
         self._export()
@@ -283,13 +284,14 @@ class UserLibrary:
                     "OREPACK_LAB_MAX_USER_ORES); delete one of yours first"
                 )
             seq = self._db.execute("SELECT COALESCE(MAX(seq), -1) + 1 FROM ores").fetchone()[0]
-            self._transaction(
+            transaction(
+                self._db,
                 [
                     (
                         "INSERT INTO ores VALUES (?, ?, ?, ?, ?)",
                         (name, "\n".join(ore.rows), ore.kind, owner, seq),
                     )
-                ]
+                ],
             )
             if owner is not None:
                 self._owners[name] = owner
@@ -326,7 +328,7 @@ class UserLibrary:
                     f"ore {name!r} was saved by another client; only that client (or the "
                     "lab's operator, with the token) may delete it"
                 )
-            self._transaction([("DELETE FROM ores WHERE name = ?", (name,))])
+            transaction(self._db, [("DELETE FROM ores WHERE name = ?", (name,))])
             self._owners.pop(name, None)
             self._hold(tuple(o for o in self._lib.ores if o.id != name))
             self._export()
@@ -335,9 +337,6 @@ class UserLibrary:
     def close(self) -> None:
         with self._lock:
             self._db.close()
-
-    def _transaction(self, statements: list[tuple[str, tuple]]) -> None:
-        transaction(self._db, statements)
 
     def _export(self) -> None:
         """Write ``user_library.json`` from the table (renamed into place, no fsync)."""

@@ -5,12 +5,14 @@ A random ``--val`` share of every round's labelled states is held out; on it, fo
 ``agree`` is the share of states where the network's best searched candidate is the search's
 choice and ``regret`` the mean of ``100 (max q - q[network's pick])`` in PD points (against a
 noisy maximum, so part of it is noise). Then, with ``--epochs N``, the other states are
-distilled offline into ``--init`` (the recipe's loss, ``orepack.agent.expert.distil``) and
-the two numbers are reported every other epoch::
+distilled offline into ``--init`` or a fresh network (``--fresh CHANNELS HIDDEN``) with the
+recipe's loss (``orepack.agent.expert.distil``; ``--soft 0``: hard targets) and the two
+numbers are reported every ``--every`` epochs, on the held-out states and on up to 2 000 of
+the distilled ones (``--train-share``: distil only that share)::
 
     .venv/bin/python benchmarks/expert_labels.py --run runs/exit-r16 --epochs 10 --lr 1e-3
-    .venv/bin/python benchmarks/expert_labels.py --run DIR --epochs 24 --soft 0 --every 3 \
-        --fresh 32 128      # a fresh network of 4x the parameters on the same labels
+    .venv/bin/python benchmarks/expert_labels.py --run runs/exit64 runs/exit64-s2 --epochs 24 \
+        --soft 0 --every 3 --fresh 32 128   # a fresh network of 4x the parameters
 """
 
 from __future__ import annotations
@@ -73,8 +75,19 @@ def agreement(net, val: list[dict]) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--run", required=True, help="an expert-iteration run folder")
-    ap.add_argument("--init", default=None, help="the network (default: the embedded agent)")
+    ap.add_argument(
+        "--run", required=True, nargs="+", help="expert-iteration run folders (labels pooled)"
+    )
+    start = ap.add_mutually_exclusive_group()
+    start.add_argument("--init", default=None, help="the network (default: the embedded agent)")
+    start.add_argument(
+        "--fresh",
+        type=int,
+        nargs=2,
+        metavar=("CHANNELS", "HIDDEN"),
+        default=None,
+        help="start from a freshly initialised network of this size instead",
+    )
     ap.add_argument("--val", type=float, default=0.1)
     ap.add_argument("--epochs", type=int, default=0, help="offline distillation epochs")
     ap.add_argument("--lr", type=float, default=1e-3)
@@ -83,35 +96,47 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--every", type=int, default=2, help="report every N epochs")
     ap.add_argument(
-        "--fresh",
-        type=int,
-        nargs=2,
-        metavar=("CHANNELS", "HIDDEN"),
-        default=None,
-        help="start from a freshly initialised network of this size instead of --init",
+        "--train-share", type=float, default=1.0, help="distil only this share of the states"
     )
     ap.add_argument("--out", default=None, help="save the distilled network here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    run = Path(a.run)
-    rounds = sorted(int(p.stem.split("-")[1]) for p in run.glob("labels-*.npz"))
-    groups = [g for r in rounds for g in _load_labels(run / f"labels-{r}.npz")]
+    files = [
+        p
+        for run in map(Path, a.run)
+        for p in sorted(run.glob("labels-*.npz"), key=lambda p: int(p.stem.split("-")[1]))
+    ]
+    groups = [g for f in files for g in _load_labels(f)]
     groups = [g for g in groups if len(g["count"])]
     gp = gaps(groups)
     print(
-        f"{len(rounds)} rounds, {int(sum(len(g['count']) for g in groups))} states; best - "
+        f"{len(files)} rounds, {int(sum(len(g['count']) for g in groups))} states; best - "
         f"second q: median {np.median(gp):.2f} points, over 0.5 at {np.mean(gp > 0.5):.0%}"
     )
     train, val = split(groups, a.val, 0)
-    net, meta = load_agent(a.init or DEFAULT_AGENT)
+    if a.train_share < 1:
+        train = split(train, a.train_share, 2)[1]
+    n_train = sum(len(g["count"]) for g in train)
+    seen = split(train, min(1.0, 2000 / max(n_train, 1)), 1)[1]  # <= ~2000 of them, to report
     if a.fresh:
         from orepack.agent.net import AfterStateNet, AgentConfig
 
         torch.manual_seed(0)
         net = AfterStateNet(AgentConfig(channels=a.fresh[0], hidden=a.fresh[1]))
-        meta = {"modes": meta.get("modes"), "env": meta.get("env")}
-    ag, rg = agreement(net, val)
-    print(f"held out {sum(len(g['count']) for g in val)} states: agree {ag:.3f}, regret {rg:.3f}")
+        meta = {"modes": ["op1s", "op2s"], "env": {"library": "generated+library1"}}
+    else:
+        net, meta = load_agent(a.init or DEFAULT_AGENT)
+
+    def report(prefix: str) -> None:
+        ag, rg = agreement(net, val)
+        tag, trg = agreement(net, seen)
+        print(
+            f"{prefix}held out {sum(len(g['count']) for g in val)} states: agree {ag:.3f}, "
+            f"regret {rg:.3f}; distilled ({n_train}) agree {tag:.3f}, regret {trg:.3f}",
+            flush=True,
+        )
+
+    report("")
     if a.epochs:
         cfg = ExpertConfig(epochs=1, lr=a.lr, soft=a.soft)
         opt = torch.optim.Adam(net.parameters(), lr=a.lr)
@@ -119,14 +144,9 @@ def main(argv: list[str] | None = None) -> int:
             t = time.time()
             loss = distil(net, opt, train, cfg, np.random.default_rng([1, e]))
             if (e + 1) % a.every == 0 or e == a.epochs - 1:
-                ag, rg = agreement(net, val)
-                print(
-                    f"epoch {e + 1}: loss_pi {loss['loss_pi']:.3f}, agree {ag:.3f}, regret "
-                    f"{rg:.3f} ({time.time() - t:.0f} s)",
-                    flush=True,
-                )
+                report(f"epoch {e + 1} ({time.time() - t:.0f} s): loss_pi {loss['loss_pi']:.3f}, ")
         if a.out:
-            meta = {**meta, "train": {"recipe": "offline-distil", "run": str(run), "lr": a.lr}}
+            meta = {**meta, "train": {"recipe": "offline-distil", "run": a.run, "lr": a.lr}}
             save_agent(a.out, net, meta)
     return 0
 

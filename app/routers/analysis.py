@@ -88,11 +88,7 @@ async def game_analysis(game_id: str, lab: LabDep, client: ClientDep, request: R
         raise Unavailable("the database is not open")
     rec = lab.studies.game(game_id)
     if rec is None:
-        try:  # this client's game still in progress: it exists, its analysis comes later
-            lab.sessions.get(game_id, client, Game)
-        except NotFound:
-            pass
-        else:
+        if lab.sessions.holds(game_id, client, Game):  # this client's game, not over yet
             raise Conflict(
                 f"game {game_id!r} is still in progress: its analysis opens once it is over"
             )
