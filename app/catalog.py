@@ -14,7 +14,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from orepack.errors import OrepackError
 from orepack.ores import Instance, Library, load_instances, load_library, sample_names
@@ -22,6 +22,9 @@ from orepack.policies import AGENT, LEARNED, POLICY_NAMES, Policy, make_policy
 
 from .errors import NotFound
 from .store import USER_LIBRARY, UserLibrary
+
+if TYPE_CHECKING:
+    from .policy_workers import PolicyPool
 
 __all__ = ["Catalog", "PolicyInfo", "HUMAN"]
 
@@ -185,17 +188,32 @@ class Catalog:
         raise OrepackError(f"unknown policy {name!r}; available: {', '.join(known)}")
 
     def make(
-        self, name: str, library: Library, mode: str, bin: tuple[int, int], search: int = 0
+        self,
+        name: str,
+        library: Library,
+        mode: str,
+        bin: tuple[int, int],
+        search: int = 0,
+        instance: str | None = None,
+        pool: PolicyPool | None = None,
     ) -> Policy:
         """A fresh policy for one session (policies may keep per-episode state); ``search``:
-        the agent's decision-time search over its top N candidates (refused for the others)."""
+        the agent's decision-time search over its top N candidates (refused for the others).
+
+        The policy gets the library itself and the instance: the agent's OP-1s chance terms
+        and its search's sampled futures, and the planners, draw from the pool actually
+        played (a user library's own ores, an instance's pool), while learned defaults are
+        still matched by the library's name (the user library has none of its own, so the
+        nearest model by bin is taken). ``pool``: build it in a policy worker process
+        (:mod:`app.policy_workers`) instead of this one.
+        """
         target = self.resolve_policy(name)
         t = time.perf_counter()
-        # Learned defaults are matched to the library by name; the user library has none, so
-        # the library1 model is the closest default (same unit, same bin).
-        lib_name = library.name if library.name in self.samples else "library1"
+        build = make_policy if pool is None else pool.make
         try:
-            pol = make_policy(target, library=lib_name, mode=mode, bin=bin, search=search)
+            pol = build(
+                target, library=library, mode=mode, bin=bin, search=search, instance=instance
+            )
         except OrepackError as e:
             # the answer names the checkpoint by its file name, not by a server path
             msg = str(e)

@@ -12,6 +12,7 @@ import anyio
 from fastapi import Depends, Request, Response
 
 from .lab import Lab
+from .policy_workers import remote_cpu
 
 __all__ = [
     "LabDep",
@@ -70,11 +71,12 @@ async def blocking(
     cpu: list[float] = []
 
     def timed() -> Any:
-        t, c = time.perf_counter(), time.thread_time()
+        # CPU of this thread and of the policy workers it waited for
+        t, c = time.perf_counter(), time.thread_time() + remote_cpu()
         try:
             out = fn(*args)
         finally:
-            cpu.append(time.thread_time() - c)
+            cpu.append(time.thread_time() + remote_cpu() - c)
         if isinstance(out, Response):
             # how long the work itself took and how long it waited for a worker
             out.headers["Server-Timing"] = (

@@ -17,6 +17,7 @@ from orepack.ores import Library, resolve_instance
 from . import costs
 from .catalog import HUMAN, Catalog
 from .errors import LabStartupError, Unavailable
+from .policy_workers import PolicyPool
 from .session_store import Reservation, SessionStore
 from .sessions import Game, Session
 from .settings import LabSettings
@@ -75,6 +76,7 @@ class Lab:
         self.bound_port: int | None = None  # the FastAPI port (set by run_lab)
         self._limiter: Any = None
         self._large_limiter: Any = None
+        self.policy_pool: PolicyPool | None = None  # decisions in worker processes (start)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -82,10 +84,17 @@ class Lab:
         lifespan in ``app/main.py`` and handed to :attr:`viser`)."""
         t = time.perf_counter()
         set_torch_threads(self.settings.torch_threads)
+        n = self.settings.policy_processes
+        if n:
+            self.policy_pool = PolicyPool(
+                n, self.settings.torch_threads, self.settings.policy_timeout_s
+            )
         self.settings.data_dir.mkdir(parents=True, exist_ok=True)
         self.leaderboard = Leaderboard(self.settings.db_path)
         self.studies = Studies(self.settings.db_path)
         self.catalog.probe_policies()
+        if self.policy_pool is not None:
+            self.policy_pool.ping()  # every worker up (they start while the policies probe)
         self.started_at = time.time()
         log.info("lab ready in %.2f s", time.perf_counter() - t)
 
@@ -94,6 +103,9 @@ class Lab:
             self.viser.stop()
             self.viser = None
         self.sessions.clear()
+        if self.policy_pool is not None:
+            self.policy_pool.close()
+            self.policy_pool = None
         if self.leaderboard is not None:
             self.leaderboard.close()
             self.leaderboard = None
@@ -346,7 +358,11 @@ class Lab:
         name = policy or self.default_policy(mode)
         if search and name == HUMAN:
             raise OrepackError("search is for the policy 'agent', not 'human'")
-        pol = None if name == HUMAN else self.catalog.make(name, lib, mode, size, search)
+        pol = (
+            None
+            if name == HUMAN
+            else self.catalog.make(name, lib, mode, size, search, iid, pool=self.policy_pool)
+        )
         return Session(lib, iid, mode, pol, name, seed, owner, bin=size, search=search)
 
     def limiter_for(self, bin_size: tuple[int, int] | None) -> Any:

@@ -22,6 +22,7 @@ from orepack.errors import OrepackError
 from orepack.nfm import canonical_rotations, landing_np
 from orepack.ores import Library
 from orepack.policies import Decision, Policy
+from orepack.reward import RewardConfig
 from orepack.types import decode_action
 
 from .errors import Conflict
@@ -95,7 +96,10 @@ class Session:
     id: str = field(default_factory=new_id)
 
     def __post_init__(self):
-        self.env = OrePackEnv(self.library, self.instance, self.bin, self.mode)
+        # the lab shows no rewards: the plain density reward spares Eq. 7's terms each step
+        self.env = OrePackEnv(
+            self.library, self.instance, self.bin, self.mode, RewardConfig.area_only()
+        )
         self.bin = self.env.bin_size
         self.lock = threading.Lock()
         self.created = self.last_used = time.monotonic()

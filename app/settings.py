@@ -87,8 +87,15 @@ class LabSettings(BaseSettings):
     session_idle_s: float = Field(1800.0, gt=0)
     """A session or game not touched for this long is evicted."""
 
-    step_workers: int = Field(2, ge=1, le=64)
-    """Worker threads stepping sessions and games at once (more only contend for the GIL)."""
+    step_workers: int = Field(4, ge=1, le=64)
+    """Threads stepping sessions and games at once. With policy worker processes a thread
+    spends most of a step waiting for its decision (the GIL released), so a few more threads
+    than workers keep every worker busy; without them, more only contend for the GIL."""
+    policy_workers: int = Field(-1, ge=-1, le=64)
+    """Processes the policies decide in (:mod:`app.policy_workers`): -1, one per core when
+    the machine has two or more (else 0); 0, every decision in the lab's own process."""
+    policy_timeout_s: float = Field(120.0, gt=0)
+    """A decision not answered by its worker within this long replaces the worker."""
     torch_threads: int = Field(1, ge=1, le=64)
     """torch's intra-op threads for the whole lab process, set once when the lab starts
     (:meth:`app.lab.Lab.start`). The decisions are many small tensor ops run by several
@@ -141,6 +148,16 @@ class LabSettings(BaseSettings):
     large_bin_duty: float = Field(0.25, gt=0, le=1)
     """Share of one core large-bin work may take: after a step that took ``t`` s of CPU its
     limiter stays held ``t * (1/duty - 1)`` s more (cost-based scheduling)."""
+
+    @property
+    def policy_processes(self) -> int:
+        """:attr:`policy_workers` resolved (-1: the cores, when there are two or more)."""
+        if self.policy_workers >= 0:
+            return self.policy_workers
+        import os
+
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        return n if (n or 1) >= 2 else 0
 
     @property
     def checkpoints_dir(self) -> Path:

@@ -172,13 +172,36 @@ def run_mixed(base: str, a: argparse.Namespace, pid: int | None) -> dict:
     }
 
 
-def cpu_seconds(pid: int | None) -> float | None:
-    """User + system CPU seconds of a process (Linux /proc), or None."""
+def _stat(pid: int) -> list[str]:
+    return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+
+
+def cpu_seconds(pid: int | None, tree: bool = True) -> float | None:
+    """User + system CPU seconds of a process and (``tree``) of its live descendants (the
+    lab and its policy worker processes; Linux /proc), or None."""
     if pid is None:
         return None
+    if not tree:
+        try:
+            f = _stat(pid)
+            return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            return None
     try:
-        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        kids: dict[int, list[int]] = {}
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit():
+                try:
+                    kids.setdefault(int(_stat(int(d.name))[1]), []).append(int(d.name))
+                except (OSError, IndexError, ValueError):
+                    pass
+        total, todo = 0, [pid]
+        while todo:
+            p = todo.pop()
+            f = _stat(p)
+            total += int(f[11]) + int(f[12])
+            todo += kids.get(p, [])
+        return total / os.sysconf("SC_CLK_TCK")
     except (OSError, IndexError, ValueError):
         return None
 
@@ -202,11 +225,12 @@ def run(base: str, clients: int, steps: int, policy: str, pid: int | None = None
         t.start()
     barrier.wait()
     t0 = time.perf_counter()
-    cpu0 = cpu_seconds(pid)
+    cpu0, main0, own0 = cpu_seconds(pid), cpu_seconds(pid, tree=False), time.process_time()
     for t in threads:
         t.join(timeout=600)
     wall = time.perf_counter() - t0
-    cpu1 = cpu_seconds(pid)
+    cpu1, main1 = cpu_seconds(pid), cpu_seconds(pid, tree=False)
+    own = time.process_time() - own0
     lat = [v for o in out.values() for v in o["lat"]]
     codes: dict[int, int] = {}
     for o in out.values():
@@ -231,10 +255,25 @@ def run(base: str, clients: int, steps: int, policy: str, pid: int | None = None
         "server_work_ms_p50": round(percentile(work, 50), 2) if work else None,
         "server_work_ms_p99": round(percentile(work, 99), 2) if work else None,
         "server_queue_ms_p50": round(percentile(queue, 50), 1) if queue else None,
-        # the lab process's own CPU per step: independent of how busy the machine is
+        # the lab's CPU per step (its process and its policy workers): independent of how
+        # busy the machine is
         "server_cpu_ms_per_step": (
             round(1000 * (cpu1 - cpu0) / len(lat), 2)
             if cpu0 is not None and cpu1 is not None and lat
+            else None
+        ),
+        # of which the lab's own process (the HTTP stack, the env, the JSON)
+        "server_main_cpu_ms_per_step": (
+            round(1000 * (main1 - main0) / len(lat), 2)
+            if main0 is not None and main1 is not None and lat
+            else None
+        ),
+        # the clients' own CPU (this process: HTTP and JSON parsing), on the same cores
+        "client_cpu_ms_per_step": round(1000 * own / len(lat), 2) if lat else None,
+        # steps/s against what the cores allow at that CPU per step (the issue's "0.8x")
+        "core_share": (
+            round(len(lat) / wall * (cpu1 - cpu0) / len(lat) / (os.cpu_count() or 1), 2)
+            if cpu0 is not None and cpu1 is not None and lat and wall
             else None
         ),
         "status_codes": {str(k): v for k, v in sorted(codes.items())},

@@ -135,6 +135,14 @@ class RewardConfig:
                 f"reward scheme must be one of {', '.join(SCHEMES)}, not {self.scheme!r}"
             )
 
+    @property
+    def reads_terms(self) -> bool:
+        """Whether :func:`combine` reads any placement term (``"area"`` reads none: the
+        engine then computes none)."""
+        return self.scheme == "paper" or any(
+            (self.w_contact, self.w_gap, self.w_height, self.w_orient)
+        )
+
     @classmethod
     def area_only(cls) -> RewardConfig:
         """Reward = density gained (times scale): no shaping terms."""
@@ -286,6 +294,8 @@ def combine(
     by ``scale / bin_cells`` (plus ``w_fit`` times the density added). ``area`` broadcasts
     against the terms (``(B, 1)`` for ``(B, A)`` terms).
     """
+    if not cfg.reads_terms:
+        return cfg.scale * (area / bin_cells) * cfg.w_fit
     if cfg.scheme == "paper":
         cells = (
             cfg.w_fit * area

@@ -225,14 +225,18 @@ class PackEngine:
         reward = torch.zeros(B, device=self.device)
         if valid.any():
             vi = valid.nonzero()[:, 0]
-            terms = placement_terms(
-                self.bins[vi],
-                self.bank,
-                self.cur[vi],
-                k[vi, None],
-                x[vi, None],
-                y[vi, None],
-                paper=self.reward_cfg.scheme == "paper",  # "ours" reads none of Eq. 7's terms
+            terms = (
+                placement_terms(
+                    self.bins[vi],
+                    self.bank,
+                    self.cur[vi],
+                    k[vi, None],
+                    x[vi, None],
+                    y[vi, None],
+                    paper=self.reward_cfg.scheme == "paper",  # "ours" reads none of Eq. 7's
+                )
+                if self.reward_cfg.reads_terms
+                else {}  # "area": the density gained alone
             )
             area = self.bank.areas[self.cur[vi]][:, None]
             reward[vi] = combine(terms, self.reward_cfg, area, self.L * self.W)[:, 0]

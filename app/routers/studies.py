@@ -82,7 +82,7 @@ async def create_study(body: StudyCreate, lab: LabDep, client: ClientDep) -> Res
         raise OrepackError("the agent of a study needs a policy, not 'human'")
 
     def work() -> Response:
-        lab.catalog.make(policy, lib, body.mode, size, body.search)  # refuses what cannot play
+        lab.catalog.make(policy, lib, body.mode, size, body.search, iid)  # refuses what cannot play
         s = st.create_study(
             body.name,
             client_owner(client),

@@ -121,7 +121,7 @@ class ArmPanel:
         try:
             with self.lock:
                 pol = self.lab.catalog.make(
-                    s.policy_name, s.library, s.mode, s.env.bin_size, s.search
+                    s.policy_name, s.library, s.mode, s.env.bin_size, s.search, s.instance
                 )
                 self.sim = sim.SimSession()
                 self.sim.reset(s.library, s.instance, pol, s.seed, bin=s.env.bin_size, mode=s.mode)

@@ -137,7 +137,7 @@ class SimSession:
         self.seed = int(seed)
         L, W = env.bin_size
         if isinstance(policy, str):
-            self.policy = _make_policy(policy, self.library.name, mode, (L, W))
+            self.policy = _make_policy(policy, self.library, self.instance, mode, (L, W))
             self.policy_name = policy
         else:
             self.policy = policy
@@ -433,11 +433,15 @@ class SimSession:
         self.close()
 
 
-def _make_policy(name: str, library: str, mode: str, bin: tuple[int, int]) -> Policy:
+def _make_policy(
+    name: str, library: Library, instance: str | None, mode: str, bin: tuple[int, int]
+) -> Policy:
+    """The policy for the library and instance played (its pool feeds the agent's chance
+    terms and search futures)."""
     from ..policies import make_policy
 
     try:
-        return make_policy(name, library=library, mode=mode, bin=bin)
+        return make_policy(name, library=library, mode=mode, bin=bin, instance=instance)
     except ImportError as e:
         raise OrepackError(
             f"policy {name!r} is not available here ({e}); try bottom-left or greedy-contact"
