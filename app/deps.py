@@ -56,10 +56,13 @@ async def blocking(
     *args: Any,
     bin_size: tuple[int, int] | None = None,
     large: bool = False,
+    worker: int | None = None,
 ) -> Any:
     """Run CPU-bound work (an env step, a policy decision) on a worker thread, at most
     ``settings.step_workers`` at a time, first come first served. With 2 cores and the GIL,
     a few workers give the same throughput as FastAPI's 40 threads with a shorter tail.
+    ``worker``: the policy worker process the work's session decides in; it then queues on
+    that worker's own limiter (:meth:`Lab.limiter_for`).
 
     Work on a large bin (``bin_size`` of at least ``settings.large_bin_cells`` cells) is
     scheduled by its cost instead: it waits for its own limiter (never taking the workers
@@ -85,8 +88,8 @@ async def blocking(
             )
         return out
 
-    limiter = lab.large_limiter if large else lab.limiter_for(bin_size)
-    if limiter is lab.limiter:
+    limiter = lab.large_limiter if large else lab.limiter_for(bin_size, worker)
+    if limiter is not lab.large_limiter:
         return await anyio.to_thread.run_sync(timed, limiter=limiter)
     token = object()
     await limiter.acquire_on_behalf_of(token)

@@ -77,6 +77,7 @@ class Lab:
         self._limiter: Any = None
         self._large_limiter: Any = None
         self.policy_pool: PolicyPool | None = None  # decisions in worker processes (start)
+        self._worker_limiters: list[Any] = []  # one per policy worker (limiter_for)
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -365,12 +366,23 @@ class Lab:
         )
         return Session(lib, iid, mode, pol, name, seed, owner, bin=size, search=search)
 
-    def limiter_for(self, bin_size: tuple[int, int] | None) -> Any:
-        """The worker limiter for work on a bin of this size: bins of at least
+    def limiter_for(self, bin_size: tuple[int, int] | None, worker: int | None = None) -> Any:
+        """The limiter for work on a bin of this size: bins of at least
         ``settings.large_bin_cells`` cells step on their own limiter, so they never hold
-        every worker while small sessions wait behind them."""
+        every thread while small sessions wait behind them; a session whose policy decides
+        in policy worker ``worker`` steps on that worker's limiter
+        (``settings.policy_worker_threads``), so it never waits behind another worker's
+        sessions while its own worker idles; the rest on the shared one."""
         if bin_size is not None and bin_size[0] * bin_size[1] >= self.settings.large_bin_cells:
             return self.large_limiter
+        if worker is not None and self.policy_pool is not None:
+            while len(self._worker_limiters) <= worker:
+                import anyio
+
+                self._worker_limiters.append(
+                    anyio.CapacityLimiter(self.settings.policy_worker_threads)
+                )
+            return self._worker_limiters[worker]
         return self.limiter
 
     def record_if_finished(self, g: Game) -> None:

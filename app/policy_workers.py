@@ -253,6 +253,12 @@ class RemotePolicy:
     def _call(self, op: str, *args: Any) -> Any:
         return self._pool._request(self._w, op, self._pid, args, self)
 
+    @property
+    def worker(self) -> int:
+        """Index of the worker process it lives in (its sessions step on that worker's
+        limiter, :meth:`app.lab.Lab.limiter_for`)."""
+        return self._w.index
+
     def reset(self, seed: int | None = None) -> None:
         self._seed = seed
         self._call("reset", seed)

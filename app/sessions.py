@@ -146,6 +146,11 @@ class Session:
         return f"{self.policy_name} + search {self.search}" if self.search else self.policy_name
 
     @property
+    def worker(self) -> int | None:
+        """The policy worker process its policy decides in (None: the lab's own process)."""
+        return getattr(self.policy, "worker", None)
+
+    @property
     def W(self) -> int:
         return int(self.env.bin_size[1])
 
@@ -310,6 +315,11 @@ class Game:
     @property
     def done(self) -> bool:
         return self.human.done and self.agent.done
+
+    @property
+    def worker(self) -> int | None:
+        """The policy worker the agent's board decides in (:attr:`Session.worker`)."""
+        return self.agent.worker
 
     def move(self, rotation: Any, column: Any) -> None:
         """The human's move (refused with the board unchanged when forbidden), then the

@@ -87,13 +87,19 @@ class LabSettings(BaseSettings):
     session_idle_s: float = Field(1800.0, gt=0)
     """A session or game not touched for this long is evicted."""
 
-    step_workers: int = Field(4, ge=1, le=64)
-    """Threads stepping sessions and games at once. With policy worker processes a thread
-    spends most of a step waiting for its decision (the GIL released), so a few more threads
-    than workers keep every worker busy; without them, more only contend for the GIL."""
+    step_workers: int = Field(2, ge=1, le=64)
+    """Threads stepping sessions and games whose decisions run in the lab's own process
+    (human boards; all of them with ``policy_workers`` 0), and creating them, at once: more
+    only contend for the GIL (4 took 30-35 ms of CPU a default-agent step against 19-25
+    with 2). Sessions deciding in a policy worker step on that worker's own threads
+    (``policy_worker_threads``)."""
     policy_workers: int = Field(-1, ge=-1, le=64)
     """Processes the policies decide in (:mod:`app.policy_workers`): -1, one per core when
     the machine has two or more (else 0); 0, every decision in the lab's own process."""
+    policy_worker_threads: int = Field(2, ge=1, le=64)
+    """Threads stepping the sessions of one policy worker at once: each worker has its own
+    queue, so a step never waits behind another worker's (the lab's part of one step overlaps
+    the worker's decision of the other)."""
     policy_timeout_s: float = Field(120.0, gt=0)
     """A decision not answered by its worker within this long replaces the worker."""
     torch_threads: int = Field(1, ge=1, le=64)

@@ -176,3 +176,13 @@ def _alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def test_each_worker_has_its_own_step_queue(labs):
+    pooled, local = labs
+    a, b = pooled.limiter_for((20, 20), 0), pooled.limiter_for((20, 20), 1)
+    assert a is not b and a is pooled.limiter_for((20, 20), 0)
+    assert a.total_tokens == pooled.settings.policy_worker_threads
+    assert pooled.limiter_for((20, 20), None) is pooled.limiter  # human boards, creates
+    assert pooled.limiter_for((200, 200), 0) is pooled.large_limiter  # big bins: their own
+    assert local.limiter_for((20, 20), 0) is local.limiter  # no pool: one queue

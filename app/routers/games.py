@@ -62,7 +62,7 @@ async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
         with g.lock:
             return fast_json(g.state())
 
-    return await blocking(lab, work, bin_size=g.human.bin)
+    return await blocking(lab, work, bin_size=g.human.bin, worker=g.worker)
 
 
 @router.post(
@@ -81,7 +81,7 @@ async def move(game_id: str, body: MoveRequest, lab: LabDep, client: ClientDep) 
             lab.record_if_finished(g)
             return fast_json(g.state())
 
-    return await blocking(lab, work, bin_size=g.human.bin)
+    return await blocking(lab, work, bin_size=g.human.bin, worker=g.worker)
 
 
 @router.get("/leaderboard", responses=error_responses(422, 503))

@@ -61,7 +61,7 @@ async def get_session(
         with s.lock:
             return _out(s, nfm)
 
-    return await blocking(lab, work, bin_size=s.bin)
+    return await blocking(lab, work, bin_size=s.bin, worker=s.worker)
 
 
 @router.post(
@@ -81,7 +81,7 @@ async def step_session(
             s.step(body.action)
             return _out(s, nfm)
 
-    return await blocking(lab, work, bin_size=s.bin)
+    return await blocking(lab, work, bin_size=s.bin, worker=s.worker)
 
 
 @router.post(
@@ -102,7 +102,7 @@ async def reset_session(
             s.reset(seed)
             return _out(s)
 
-    return await blocking(lab, work, bin_size=s.bin)
+    return await blocking(lab, work, bin_size=s.bin, worker=s.worker)
 
 
 @router.delete("/{session_id}", status_code=204, responses=error_responses(400, 404, 413, 422))
