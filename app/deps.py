@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import asyncio
-import json
 import time
 from collections.abc import Callable
 from typing import Annotated, Any
 
 import anyio
+import orjson
 from fastapi import Depends, Request, Response
 
 from .lab import Lab
@@ -102,11 +102,12 @@ async def blocking(
 
 
 def fast_json(content: Any, status_code: int = 200) -> Response:
-    """A JSON response encoded with ``json.dumps`` directly: the states are plain lists and
-    numbers, and FastAPI's generic ``jsonable_encoder`` walks every NFM value (about 15x
-    slower; it dominated the step latency under load)."""
+    """A JSON response encoded with orjson directly: the states are plain lists and numbers,
+    FastAPI's generic ``jsonable_encoder`` walks every NFM value (about 15x slower; it
+    dominated the step latency under load), and ``json.dumps`` took 0.3 ms of the lab
+    process's ~2.3 ms a 20x20 step (orjson 0.03 ms). NaN and infinities become null."""
     return Response(
-        json.dumps(content, separators=(",", ":")),
+        orjson.dumps(content, option=orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY),
         status_code=status_code,
         media_type="application/json",
     )

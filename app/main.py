@@ -356,7 +356,8 @@ def run_lab(
             lifespan="on",
             timeout_graceful_shutdown=3,
             # half-sent request headers are dropped after settings.request_timeout_s
-            http=protocol_with_header_timeout(settings.request_timeout_s),
+            http=protocol_with_header_timeout(settings.request_timeout_s, settings.http),
+            loop=settings.loop,
         )
         server = uvicorn.Server(config)
         server.run(sockets=[sock])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ipaddress
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -118,6 +119,10 @@ class LabSettings(BaseSettings):
     """A request whose headers, or whose body, take longer than this to arrive is dropped
     (the connection closed; a late body gets 408): half-sent requests do not hold
     connections (``app/timeouts.py``)."""
+    http: Literal["auto", "httptools", "h11"] = "auto"
+    """uvicorn's HTTP parser: "auto", httptools (C) when installed, else h11 (pure Python)."""
+    loop: Literal["auto", "uvloop", "asyncio"] = "auto"
+    """uvicorn's event loop: "auto", uvloop when installed (not on Windows), else asyncio."""
     max_user_ores: int = Field(1000, ge=1)
     """Most ores the user library holds (a save beyond is refused with 409)."""
     max_player_steps: int = Field(2000, ge=1)

@@ -2,9 +2,10 @@
 
 uvicorn times out only an idle keep-alive connection; a client that sends half a request
 line, or its headers one byte a minute, held its connection (and its buffers) forever. The
-lab serves through :class:`LabH11Protocol`, uvicorn's h11 protocol with one more timer:
-armed when the connection opens and after every response, cancelled when a request's headers
-are complete. The body is timed by :class:`app.middleware.BodyLimitMiddleware` (408 when
+lab serves through uvicorn's httptools protocol (its C parser; h11, pure Python, where
+httptools is not installed or ``settings.http`` says so) with one more timer
+(:class:`HeaderTimeout`): armed when the connection opens and after every response, cancelled
+when a request's headers are complete. The body is timed by :class:`app.middleware.BodyLimitMiddleware` (408 when
 it does not arrive within ``settings.request_timeout_s``).
 """
 
@@ -13,14 +14,13 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
-from uvicorn.protocols.http.h11_impl import H11Protocol
-
-__all__ = ["LabH11Protocol", "protocol_with_header_timeout"]
+__all__ = ["HeaderTimeout", "http_protocol", "protocol_with_header_timeout"]
 
 
-class LabH11Protocol(H11Protocol):
-    """uvicorn's h11 protocol, closing a connection whose request headers take longer than
-    :attr:`header_timeout_s` (set by :func:`protocol_with_header_timeout`)."""
+class HeaderTimeout:
+    """Mixed into a uvicorn HTTP protocol (h11 or httptools: both set ``self.cycle`` when a
+    request's headers are complete and call ``on_response_complete``): closes a connection
+    whose request headers take longer than :attr:`header_timeout_s`."""
 
     header_timeout_s: float = 30.0
 
@@ -65,6 +65,23 @@ class LabH11Protocol(H11Protocol):
             self.transport.close()
 
 
-def protocol_with_header_timeout(seconds: float) -> type[Any]:
-    """:class:`LabH11Protocol` with this header timeout (uvicorn builds one per connection)."""
-    return type("LabH11Protocol", (LabH11Protocol,), {"header_timeout_s": float(seconds)})
+def http_protocol(http: str = "auto") -> type[Any]:
+    """uvicorn's protocol class for ``http`` ("auto": httptools when installed, else h11)."""
+    if http in ("auto", "httptools"):
+        try:
+            from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
+
+            return HttpToolsProtocol
+        except ImportError:
+            if http == "httptools":
+                raise
+    from uvicorn.protocols.http.h11_impl import H11Protocol
+
+    return H11Protocol
+
+
+def protocol_with_header_timeout(seconds: float, http: str = "auto") -> type[Any]:
+    """``http``'s protocol with :class:`HeaderTimeout` at this many seconds (uvicorn builds
+    one per connection)."""
+    base = http_protocol(http)
+    return type("LabHTTPProtocol", (HeaderTimeout, base), {"header_timeout_s": float(seconds)})

@@ -276,6 +276,13 @@ def run(base: str, clients: int, steps: int, policy: str, pid: int | None = None
             if cpu0 is not None and cpu1 is not None and lat and wall
             else None
         ),
+        # the same against the cores the clients leave (they run on this machine; a lab's
+        # real clients do not)
+        "core_share_of_free": (
+            round((cpu1 - cpu0) / wall / ((os.cpu_count() or 1) - own / wall), 2)
+            if cpu0 is not None and cpu1 is not None and lat and wall
+            else None
+        ),
         "status_codes": {str(k): v for k, v in sorted(codes.items())},
         "http_5xx": sum(v for k, v in codes.items() if k >= 500),
         "errors": [o["error"] for o in out.values() if "error" in o][:3],

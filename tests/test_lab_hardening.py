@@ -295,9 +295,11 @@ def test_an_op1s_game_shows_no_next_ore_and_no_server_seed_until_it_ends(tmp_pat
 
 
 # ------------------------------------------------------------------ slow clients
-def test_half_sent_requests_are_dropped(tmp_path):
+@pytest.mark.parametrize("http", ["httptools", "h11"])
+def test_half_sent_requests_are_dropped(tmp_path, http):
     port, vport = free_port(), free_port()
     env = os.environ | {
+        "OREPACK_LAB_HTTP": http,
         "OREPACK_LAB_REQUEST_TIMEOUT_S": "1.5",
         "OREPACK_LAB_VISER": "false",
         "OMP_NUM_THREADS": "1",
