@@ -6,7 +6,8 @@ mode or the player), so the difference of two policies is taken per episode and 
 
 A policy is ``NAME@MODE`` with optional ``:search=N`` (the agent's decision-time search),
 for example ``greedy-contact@op1s``, ``lookahead-contact@op2s``, ``agent@op1s:search=4``.
-Results of each (policy, instance, bin, episodes, seed) are cached in ``--cache`` (JSON), so
+Results of each (policy, instance, bin, episodes, seed) are cached in ``--cache`` (JSON; keys
+carry the code version and the agent's tensor hash, ``ident``), so
 adding a policy later does not replay the others, and asking for more episodes plays only
 the seeds that no cached run holds (runs of consecutive seeds are pieced together).
 
@@ -36,6 +37,7 @@ import json
 import shlex
 import sys
 import time
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +48,7 @@ sys.path.insert(0, str(ROOT))
 
 from orepack.errors import OrepackError  # noqa: E402
 from orepack.evaluate import evaluate  # noqa: E402
+from orepack.experiments.provenance import code_hash, tensor_hash  # noqa: E402
 from orepack.ores import load_instances  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
 
@@ -102,6 +105,20 @@ def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     mode, _, opt = (rest or "op1s").partition(":")
     opts = dict(kv.split("=", 1) for kv in opt.split(",") if "=" in kv)
     return name, mode, opts
+
+
+@cache
+def ident(spec: str) -> str:
+    """A spec as its cache keys name it: with the code version and, for the agent, the hash
+    of its checkpoint's tensors (``orepack.experiments.provenance``), so a result computed
+    by other code or other weights is never read back."""
+    name, _, opts = parse_spec(spec)
+    tag = f"{spec}#{code_hash()}"
+    if name == "agent":
+        from orepack.agent.policy import DEFAULT_AGENT
+
+        tag += "#" + tensor_hash(opts.get("ckpt") or DEFAULT_AGENT)
+    return tag
 
 
 def run_one(spec: str, library: str, instance: str, bin_: str | None, episodes: int, seed: int):
@@ -233,7 +250,7 @@ def prefix(
     runs: dict[int, list] = {}
     for k, v in cache.items():
         sp, lb, ins, b, _, sd = k.rsplit("|", 5)
-        if (sp, lb, ins, b) == (spec, lib, inst, str(bin_)):
+        if (sp, lb, ins, b) == (ident(spec), lib, inst, str(bin_)):
             got = runs.get(int(sd), [])
             if len(v["pd"]) > len(got):
                 runs[int(sd)] = v["pd"]
@@ -308,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
     def cached(spec: str, lib: str, inst: str, bin_: str | None) -> dict | None:
         """The result for these episodes from cached runs of the same seeds (a longer run's
         first episodes, or consecutive shorter runs), or None."""
-        key = f"{spec}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
+        key = f"{ident(spec)}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
         if key in cache:
             return cache[key]
         pd = prefix(cache, spec, lib, inst, bin_, a.seed, a.episodes)
@@ -326,7 +343,7 @@ def main(argv: list[str] | None = None) -> int:
         left_out: list[str] = []
         for lib, inst in list(rows):
             for spec in specs:
-                key = f"{spec}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
+                key = f"{ident(spec)}|{lib}|{inst}|{bin_}|{a.episodes}|{a.seed}"
                 t, c = time.time(), time.process_time()
                 cell = shared.cell(spec, inst, bin_, a.episodes, a.seed) if shared else None
                 if cell is not None:
@@ -347,7 +364,7 @@ def main(argv: list[str] | None = None) -> int:
                     except OrepackError as e:
                         print(f"agent_table: {spec} on {inst}: {e}", file=sys.stderr)
                         return 2
-                    part = f"{spec}|{lib}|{inst}|{bin_}|{n}|{s0}"
+                    part = f"{ident(spec)}|{lib}|{inst}|{bin_}|{n}|{s0}"
                     cache[part] = mine[part] = {
                         "pd": r["pd"],
                         "ms": r["decision_ms_median"],

@@ -17,7 +17,8 @@ A policy is ``NAME@MODE[:key=value,...]`` as in ``benchmarks/agent_table.py``
 (``agent@op1s:ckpt=runs/exit-s0/round-6,search=4``; ``pool=LIBRARY``: the agent's chance
 terms and search futures drawn from that library's pool instead of the one played). Results are cached in ``--cache`` (JSON
 per run) under a key of what can change them: the spec, the checkpoint's **tensors** (a hash
-of the weights, not of the file), a hash of the code that decides and plays an episode (``CODE``), the task
+of the weights, not of the file), a hash of the code that decides and plays an episode
+(``orepack.experiments.provenance``), the task
 (library content hash, bin) and the seeds.
 
     .venv/bin/python benchmarks/heldout_table.py --sets screen --episodes 10 \\
@@ -41,6 +42,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from orepack.evaluate import evaluate  # noqa: E402
+from orepack.experiments.provenance import code_hash, tensor_hash  # noqa: E402
 from orepack.generate import TaskSpace, generated_task, heldout_tasks  # noqa: E402
 from orepack.ores import Library, load_instances, load_library  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
@@ -71,35 +73,11 @@ def set_tasks(
     raise SystemExit(f"unknown set {name!r}; known: {', '.join(SETS)}")
 
 
-def tensor_hash(path: str | None) -> str:
-    """Hash of a checkpoint's weights (names, shapes, values), the embedded agent's if None."""
-    from orepack.agent.checkpoint import load_agent
+def ckpt_hash(path: str | None) -> str:
+    """The tensors' hash of a checkpoint, the embedded agent's if None."""
     from orepack.agent.policy import DEFAULT_AGENT
 
-    net, _ = load_agent(path or DEFAULT_AGENT)
-    h = hashlib.sha256()
-    for k, v in sorted(net.state_dict().items()):
-        h.update(k.encode() + str(tuple(v.shape)).encode() + v.detach().numpy().tobytes())
-    return h.hexdigest()[:16]
-
-
-#: the code that decides and plays an episode (what can change a result; the CLI, the lab,
-#: the experiments' bookkeeping and the docs cannot)
-CODE = (
-    "orepack/nfm.py", "orepack/reward.py", "orepack/vector.py", "orepack/types.py",
-    "orepack/rollout.py", "orepack/evaluate.py", "orepack/ores.py", "orepack/generate.py",
-    "orepack/candidates.py", "orepack/playouts.py", "orepack/agent/net.py",
-    "orepack/agent/policy.py", "orepack/agent/checkpoint.py", "orepack/policies",
-)  # fmt: skip
-
-
-def code_hash() -> str:
-    """Hash of the sources that decide and play an episode (``CODE``)."""
-    h = hashlib.sha256()
-    for c in CODE:
-        for p in sorted((ROOT / c).rglob("*.py")) if (ROOT / c).is_dir() else [ROOT / c]:
-            h.update(str(p.relative_to(ROOT)).encode() + p.read_bytes())
-    return h.hexdigest()[:16]
+    return tensor_hash(path or DEFAULT_AGENT)
 
 
 def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
@@ -163,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             for spec in a.policies:
                 ckpt = parse_spec(spec)[2].get("ckpt")
                 if ckpt not in ck:
-                    ck[ckpt] = tensor_hash(ckpt)
+                    ck[ckpt] = ckpt_hash(ckpt)
                 key = "|".join(
                     [
                         spec.split(":ckpt=")[0],

@@ -186,3 +186,39 @@ def test_paper_beside_and_rank_correlation():
     assert "0.712 | 0.950 (n=2)" in row  # Toledo: the sequence column, its seed count
     assert "+0.020 | +0.100" in row  # MWRL - PPO: the paper's gap, then ours
     assert "no such table" in "\n".join(paper_beside("table4", {}, 100))
+
+
+def test_cell_keys_carry_the_code_version_and_the_tensors(tiny_run):
+    from orepack.experiments.provenance import code_hash
+
+    out, _, _ = tiny_run
+    keys = [json.loads(p.read_text())["key"] for p in (out / "cache").rglob("cells/*.json")]
+    assert keys and all(k["code"] == code_hash() for k in keys)
+    hashed = [k["hash"] for k in keys if "hash" in k]
+    assert hashed and all(len(h) == 16 for h in hashed)
+
+
+def test_code_hash_ignores_docs_and_comments_not_code(tmp_path):
+    from orepack.experiments.provenance import _digest
+
+    a, b, c = tmp_path / "a.py", tmp_path / "b.py", tmp_path / "c.py"
+    a.write_text('"""Doc."""\n\ndef f(x):\n    """Twice."""\n    return x + 1  # one\n')
+    b.write_text('"""Other doc."""\n# a comment\ndef f(x):\n    return x + 1\n')
+    c.write_text('"""Doc."""\n\ndef f(x):\n    return x + 2\n')
+    assert _digest(a) == _digest(b) != _digest(c)
+
+
+def test_tensor_hash_reads_the_weights_not_the_file(tmp_path):
+    import numpy as np
+    from safetensors.numpy import save_file
+
+    from orepack.experiments.provenance import tensor_hash
+
+    w = {"b": np.arange(3, dtype=np.float32), "a": np.ones((2, 2), np.float32)}
+    save_file(w, str(tmp_path / "x.safetensors"), metadata={"who": "one"})
+    save_file(dict(reversed(w.items())), str(tmp_path / "y.safetensors"), metadata={"n": "2"})
+    assert (tmp_path / "x.safetensors").read_bytes() != (tmp_path / "y.safetensors").read_bytes()
+    assert tensor_hash(tmp_path / "x.json") == tensor_hash(tmp_path / "y.safetensors")
+    save_file({**w, "a": np.zeros((2, 2), np.float32)}, str(tmp_path / "z.safetensors"))
+    assert tensor_hash(tmp_path / "z.safetensors") != tensor_hash(tmp_path / "x.safetensors")
+    assert tensor_hash(tmp_path / "missing.json") == "none"

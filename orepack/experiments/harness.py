@@ -34,6 +34,7 @@ from .profiles import (
     Method,
     Profile,
 )
+from .provenance import code_hash, tensor_hash
 from .rollouts import play_network, play_policies
 from .statistics import ci95, plan_cell, summarize
 
@@ -78,6 +79,7 @@ class Harness:
         self.unavailable: dict[str, str] = {}
         self.skipped: dict[str, list[str]] = {}
         self.methods = [m for m in METHODS if profile.methods is None or m.key in profile.methods]
+        self.code = code_hash()  # every cell's key carries the code it was computed with
 
     # ------------------------------------------------------------------ cache
     def _cached(self, key: dict, compute: Callable[[], dict]) -> dict:
@@ -89,7 +91,12 @@ class Harness:
             self.write_cell(key, value)
         return value
 
+    def keyed(self, key: dict) -> dict:
+        """A cell's whole key: what it says plus the code version (:func:`code_hash`)."""
+        return key if "code" in key else {**key, "code": self.code}
+
     def cell_path(self, key: dict) -> Path:
+        key = self.keyed(key)
         h = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
         return self.cache / "cells" / f"{key.get('what', 'cell')}-{h}.json"
 
@@ -108,7 +115,7 @@ class Harness:
         path = self.cell_path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + f".{os.getpid()}.part")
-        tmp.write_text(json.dumps({"key": key, "value": value}) + "\n")
+        tmp.write_text(json.dumps({"key": self.keyed(key), "value": value}) + "\n")
         tmp.replace(path)
 
     # ------------------------------------------------------------------ learners
@@ -197,7 +204,7 @@ class Harness:
         note = f"{DEFAULT_AGENT.stem}: trained on library1 20x20 (BC + DAgger, docs/agent.md)"
         if self.instances[iid].library != "library1" or tuple(bin) != (20, 20):
             note += ", zero-shot here"
-        return pol, {"checkpoint": DEFAULT_AGENT.name, "hash": _file_hash(DEFAULT_AGENT)}, note
+        return pol, {"checkpoint": DEFAULT_AGENT.name, "hash": tensor_hash(DEFAULT_AGENT)}, note
 
     # ------------------------------------------------------------------ cells
     def episodes_for(self, m: Method, iid: str, episodes: int | None = None) -> int:
@@ -254,7 +261,11 @@ class Harness:
         if m.kind == "learned":
             tlib = TRAIN_LIBRARY[table]
             pol = self.learned_policy(m, tlib)
-            key = {**base, "checkpoint": str(pol.ckpt.path.name), "hash": _file_hash(pol.ckpt.path)}
+            key = {
+                **base,
+                "checkpoint": str(pol.ckpt.path.name),
+                "hash": tensor_hash(pol.ckpt.path),
+            }
             return self._cached(
                 key,
                 lambda: summarize(play_network(pol, lib, iid, m.mode, p.episodes, p.seed)),
@@ -265,7 +276,7 @@ class Harness:
             except OrepackError as e:
                 self.unavailable[m.key] = str(e)
                 return None
-            key = {**base, "checkpoint": note, "hash": _file_hash(pol.ckpt.path)}
+            key = {**base, "checkpoint": note, "hash": tensor_hash(pol.ckpt.path)}
             cell = self._cached(
                 key,
                 lambda: summarize(play_network(pol, lib, iid, m.mode, p.episodes, p.seed)),
@@ -484,7 +495,7 @@ class Harness:
                 "episodes": self.p.episodes,
                 "seed": self.p.seed,
                 "mode": "op1s",
-                "hash": _file_hash(pol.ckpt.path),
+                "hash": tensor_hash(pol.ckpt.path),
             }
             per[iid] = self._cached(
                 key,
@@ -538,11 +549,6 @@ class Harness:
                 seen.add(r["name"])
                 out.append(r)
         return out
-
-
-def _file_hash(path: Path) -> str:
-    w = Path(path).with_suffix(".safetensors")
-    return hashlib.sha256(w.read_bytes()).hexdigest()[:16] if w.exists() else "none"
 
 
 def _mean_solve_ms(results: dict, key: str, table: str) -> float | None:
