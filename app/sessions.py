@@ -13,6 +13,7 @@ import secrets
 import threading
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -35,16 +36,20 @@ def new_id() -> str:
     return secrets.token_urlsafe(16)
 
 
-def _round(a: np.ndarray, nd: int = 4) -> list:
-    return np.round(np.asarray(a, dtype=np.float64), nd).tolist()
+# The states hold numpy arrays where they are large (the NFM, the mask, the scores):
+# ``app.deps.fast_json`` (orjson) writes them as JSON lists directly, several times faster
+# than building Python lists first, and writes -inf/nan (masked scores) as null.
 
 
-def _finite_or_none(a: np.ndarray | None) -> list | None:
-    """A float array as a JSON list, with -inf/nan (masked scores) as null."""
+def _round(a: np.ndarray, nd: int = 4) -> np.ndarray:
+    return np.round(np.asarray(a, dtype=np.float64), nd)
+
+
+def _finite_or_none(a: np.ndarray | None) -> np.ndarray | None:
+    """A float array, flat; its -inf/nan (masked scores) are written as null."""
     if a is None:
         return None
-    a = np.asarray(a, dtype=np.float64).reshape(-1)
-    return [v if f else None for v, f in zip(a.tolist(), np.isfinite(a).tolist(), strict=True)]
+    return np.asarray(a, dtype=np.float64).reshape(-1)
 
 
 def _rows(m: np.ndarray | None) -> list[str] | None:
@@ -60,6 +65,14 @@ def _rows(m: np.ndarray | None) -> list[str] | None:
 def _ore_json(ore_id: str | None, m: np.ndarray | None) -> dict[str, Any] | None:
     if ore_id is None or m is None:
         return None
+    m = np.asarray(m)
+    return _ore_json_cached(ore_id, m.shape, m.astype(bool).tobytes())
+
+
+@lru_cache(maxsize=4096)
+def _ore_json_cached(ore_id: str, shape: tuple[int, ...], cells: bytes) -> dict[str, Any]:
+    """An ore's JSON (the same for every state that shows it: computed once; read only)."""
+    m = np.frombuffer(cells, dtype=bool).reshape(shape).astype(np.uint8)
     return {
         "id": ore_id,
         "rows": _rows(m),
@@ -243,7 +256,7 @@ class Session:
             "ore": _ore_json(info["ore"], info["ore_matrix"]),
             "next_ore": _ore_json(info["next_ore"], info["next_ore_matrix"]),
             "nfm": _round(obs["nfm"]) if nfm else None,
-            "mask": [bool(v) for v in info["action_mask"]],
+            "mask": np.asarray(info["action_mask"], dtype=bool),
             "probabilities": _finite_or_none(d.probabilities) if d is not None else None,
             "value": float(d.value) if d is not None and d.value is not None else None,
             "scores": _finite_or_none(d.scores) if d is not None else None,
@@ -252,7 +265,7 @@ class Session:
             "pending_cells": self.pending_cells(),
             # (4, W) landing row of every (rotation, column), -1 where the ore fits nowhere:
             # with the ore's canonical rotations, pages preview any move without packing rules
-            "landing": landing_np(obs["nfm"]).tolist() if info["ore"] is not None else None,
+            "landing": landing_np(obs["nfm"]) if info["ore"] is not None else None,
             "decision_ms": round(self.decision_ms, 3)
             if d is not None and self.decision_ms
             else None,
