@@ -113,7 +113,7 @@ def ident(spec: str) -> str:
     of its checkpoint's tensors (``orepack.experiments.provenance``), so a result computed
     by other code or other weights is never read back."""
     name, _, opts = parse_spec(spec)
-    tag = f"{spec}#{code_hash()}"
+    tag = f"{spec}#{code_hash(__file__)}"
     if name == "agent":
         from orepack.agent.policy import DEFAULT_AGENT
 

@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     cache_dir = Path(a.cache)
     cache_dir.mkdir(parents=True, exist_ok=True)
-    code = code_hash()
+    code = code_hash(__file__)  # the spec parsing here can change a result too
     ck: dict[str | None, str] = {}
     out_md: list[str] = []
     dump: dict = {}

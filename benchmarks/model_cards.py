@@ -34,7 +34,7 @@ CACHE = Path("runs/heuristics-cache.json")
 
 def _cached(policy: str, library: str, instance: str, mode: str, episodes: int, bin=None) -> dict:
     cache = json.loads(CACHE.read_text()) if CACHE.exists() else {}
-    key = f"{policy}#{code_hash()}|{library}|{instance}|{mode}|{episodes}|{bin}"
+    key = f"{policy}#{code_hash(__file__)}|{library}|{instance}|{mode}|{episodes}|{bin}"
     if key not in cache:
         r = evaluate(policy, library, instance, bin=bin, mode=mode, episodes=episodes, seed=0)
         cache[key] = {

@@ -52,9 +52,10 @@ def _digest(path: Path) -> bytes:
     return data
 
 
-@lru_cache(maxsize=1)
-def code_hash() -> str:
-    """Hash of :data:`CODE` (16 hex digits; computed once per process)."""
+@lru_cache(maxsize=8)
+def code_hash(*scripts: str | Path) -> str:
+    """Hash of :data:`CODE` and of ``scripts`` (a benchmark passes its own file: how it reads
+    a policy spec can change a result too); 16 hex digits, computed once per process."""
     h = hashlib.sha256()
     for c in CODE:
         root = PACKAGE / c
@@ -63,6 +64,8 @@ def code_hash() -> str:
             if "__pycache__" in p.parts:
                 continue
             h.update(str(p.relative_to(PACKAGE)).encode() + b"\0" + _digest(p) + b"\0")
+    for p in map(Path, scripts):
+        h.update(p.name.encode() + b"\0" + _digest(p) + b"\0")
     return h.hexdigest()[:16]
 
 
