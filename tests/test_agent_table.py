@@ -28,17 +28,16 @@ def test_more_episodes_play_only_the_missing_seeds(tmp_path):
     assert t.main([*args, "--episodes", "2"]) == 0
     assert t.main([*args, "--episodes", "3"]) == 0
     keys = sorted(json.loads(cache.read_text()))
-    # the second call played seed 5 alone, not seeds 3-5 again
-    assert keys == [
-        "bottom-left@op1s|library1|S-5-1|None|1|5",
-        "bottom-left@op1s|library1|S-5-1|None|2|3",
-    ]
+    # the second call played seed 5 alone, not seeds 3-5 again (keys carry the code version)
+    bl = t.ident("bottom-left@op1s")
+    assert bl.startswith("bottom-left@op1s#") and len(bl) == len("bottom-left@op1s#") + 16
+    assert keys == [f"{bl}|library1|S-5-1|None|1|5", f"{bl}|library1|S-5-1|None|2|3"]
     pieced = json.loads(cache.read_text())
     fresh = tmp_path / "d" / "runs.json"
     assert t.main([*args[:-1], str(fresh), "--episodes", "3"]) == 0
-    whole = json.loads(fresh.read_text())["bottom-left@op1s|library1|S-5-1|None|3|3"]["pd"]
-    parts = pieced["bottom-left@op1s|library1|S-5-1|None|2|3"]["pd"]
-    parts += pieced["bottom-left@op1s|library1|S-5-1|None|1|5"]["pd"]
+    whole = json.loads(fresh.read_text())[f"{bl}|library1|S-5-1|None|3|3"]["pd"]
+    parts = pieced[f"{bl}|library1|S-5-1|None|2|3"]["pd"]
+    parts += pieced[f"{bl}|library1|S-5-1|None|1|5"]["pd"]
     assert parts == whole
     # and a shorter request is served from the cache without playing
     assert t.main([*args, "--episodes", "1", "--cached-only"]) == 0
