@@ -17,6 +17,7 @@ from orepack.errors import OrepackError
 __all__ = [
     "OrepackError",
     "NotFound",
+    "Gone",
     "Forbidden",
     "Conflict",
     "TooLarge",
@@ -35,6 +36,14 @@ class NotFound(OrepackError):
     """No such session, game or ore (404)."""
 
     status = 404
+
+
+class Gone(NotFound):
+    """A session or game of this client that the lab let go (evicted for room, or idle):
+    410 with the reason, so a client learns why (another client's id stays 404). A kind of
+    :class:`NotFound` for the code that only asks whether it is there."""
+
+    status = 410
 
 
 class Forbidden(OrepackError):

@@ -222,6 +222,7 @@ def error_responses(*codes: int) -> dict[int | str, dict[str, Any]]:
         403: "refused: another client's ore, or a Host or Origin the lab does not serve",
         404: "no such session, game, ore or checkpoint (or another client's)",
         409: "refused by the current state: a masked move, a finished episode, a taken name",
+        410: "your session or game was let go (evicted for room, or idle): the detail says why",
         413: "request body or upload too large, or a bin over the memory budget",
         415: "not a PNG or JPEG",
         422: "invalid input (the message says which field and why)",

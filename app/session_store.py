@@ -13,7 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from . import costs
-from .errors import LabFull, NotFound, TooLarge
+from .errors import Gone, LabFull, NotFound, TooLarge
 from .sessions import Game, Session
 
 __all__ = [
@@ -28,6 +28,10 @@ SESSION_BASE_BYTES = costs.SESSION_BASE_BYTES
 SESSION_CELL_BYTES = int(costs.POLICY_COSTS["human"].cell_bytes + costs.RESPONSE_CELL_BYTES)
 """Memory per bin cell of a session without a policy (the env, its NFM and masks, the JSON
 of its state); a policy adds its own (:mod:`app.costs`)."""
+
+
+GONE_KEPT = 4096
+"""How many evicted ids the store remembers (to answer 410 with the reason, not 404)."""
 
 
 def session_cost(L: int, W: int, policy: str = "human", search: int = 0) -> int:
@@ -111,6 +115,9 @@ class SessionStore:
         self._pending: dict[int, Reservation] = {}
         self._lock = threading.Lock()
         self.evicted = 0
+        # id -> (owner, why) of the objects let go lately, so their client gets 410 and the
+        # reason instead of a bare 404 (bounded: the oldest records go first)
+        self._gone: OrderedDict[str, tuple[str, str]] = OrderedDict()
 
     def __len__(self) -> int:
         return len(self._items)
@@ -186,7 +193,13 @@ class SessionStore:
                             f"use (at most {self.max_per_client} a client); finish or delete one"
                         )
                     mine.remove(k)
-                    gone.append(self._pop_locked(k))
+                    gone.append(
+                        self._pop_locked(
+                            k,
+                            f"evicted for the client's newer ones (at most {self.max_per_client} "
+                            "sessions and games a client: the least recently used goes)",
+                        )
+                    )
                 if slot and address is not None and self.max_per_address is not None:
                     pending_here = sum(r.address == address for r in slots)
                     here = [k for k in self._items if self._addr.get(k) == address]
@@ -200,7 +213,13 @@ class SessionStore:
                                 "progress; finish or delete one"
                             )
                         here.remove(k)
-                        gone.append(self._pop_locked(k))
+                        gone.append(
+                            self._pop_locked(
+                                k,
+                                "evicted for newer ones from the same network address (at most "
+                                f"{self.max_per_address} an address: the least recently used goes)",
+                            )
+                        )
 
                 def over() -> bool:
                     n = len(self._items) + sum(r.slot for r in self._pending.values())
@@ -219,7 +238,14 @@ class SessionStore:
                             else f"the lab is full: {len(self._items)} sessions and games in "
                             "use or games in progress; try again shortly"
                         )
-                    gone.append(self._pop_locked(k))
+                    gone.append(
+                        self._pop_locked(
+                            k,
+                            "evicted to make room: the lab was at its cap of "
+                            f"{self.max_total} sessions and games or at its memory budget "
+                            "(the least recently used goes)",
+                        )
+                    )
                 r = Reservation(self, owner, cost, address, slot)
                 self._pending[id(r)] = r
                 return r
@@ -262,8 +288,7 @@ class SessionStore:
         with self._lock:
             item = self._mine(id, owner, kind)
             if item is None:
-                what = "game" if kind is Game else "session"
-                raise NotFound(f"no {what} {id!r} (it may have expired after being idle)")
+                self._raise_missing(id, owner, "game" if kind is Game else "session")
             item.last_used = time.monotonic()
             self._items.move_to_end(id)
             return item
@@ -272,7 +297,7 @@ class SessionStore:
         with self._lock:
             item = self._items.get(id)
             if item is None or item.owner != owner:
-                raise NotFound(f"no session {id!r}")
+                self._raise_missing(id, owner, "session")
             self._pop_locked(id)
         if self.on_evict:
             self.on_evict(item)
@@ -292,15 +317,29 @@ class SessionStore:
             self._addr.clear()
         self._notify(gone)
 
-    def _pop_locked(self, k: str) -> Session | Game:
+    def _raise_missing(self, id: str, owner: str, what: str) -> None:
+        """410 with the reason for an object of this client the lab let go, else 404."""
+        rec = self._gone.get(id)
+        if rec is not None and rec[0] == owner:
+            raise Gone(f"{what} {id!r} is gone: {rec[1]}; start a new one")
+        raise NotFound(f"no {what} {id!r}")
+
+    def _pop_locked(self, k: str, why: str | None = None) -> Session | Game:
+        """Take ``k`` out; with ``why`` (the lab let it go) its client later learns the reason."""
         self._cost.pop(k, None)
         self._addr.pop(k, None)
-        return self._items.pop(k)
+        item = self._items.pop(k)
+        if why is not None:
+            self._gone[k] = (item.owner, why)
+            while len(self._gone) > GONE_KEPT:
+                self._gone.popitem(last=False)
+        return item
 
     def _evict_idle_locked(self) -> list[Session | Game]:
         now = time.monotonic()
         old = [k for k, v in self._items.items() if now - v.last_used > self.idle_s]
-        return [self._pop_locked(k) for k in old]
+        why = f"expired after {self.idle_s:g} s without use (session_idle_s)"
+        return [self._pop_locked(k, why) for k in old]
 
     def _notify(self, gone: list[Session | Game]) -> None:
         self.evicted += len(gone)

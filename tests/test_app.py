@@ -246,14 +246,20 @@ def test_caps_and_idle_eviction(tmp_path):
         s1 = new_session(c)["id"]
         s2 = new_session(c)["id"]
         s3 = new_session(c)["id"]  # A is at its cap: its least recently used goes
-        assert c.get(f"/api/sessions/{s1}", headers=A).status_code == 404
+        r = c.get(f"/api/sessions/{s1}", headers=A)  # 410 and why, to its own client
+        assert (
+            r.status_code == 410 and "at most 2 sessions and games a client" in r.json()["detail"]
+        )
+        assert c.get(f"/api/sessions/{s1}", headers=B).status_code == 404  # nobody else's
+        assert c.delete(f"/api/sessions/{s1}", headers=A).status_code == 410
         assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 200
         sb = new_session(c, headers=B)["id"]
         # the lab is full (3): a newcomer is not refused, the least recently used goes (s3)
         assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 200
         C = {"X-Orepack-Client": "client-cccccccc"}
         sc = new_session(c, headers=C)["id"]
-        assert c.get(f"/api/sessions/{s3}", headers=A).status_code == 404
+        r = c.get(f"/api/sessions/{s3}", headers=A)
+        assert r.status_code == 410 and "the lab was at its cap of 3" in r.json()["detail"]
         lab = c.app.state.lab
         # only when every session held is in use is a create refused
         held = [lab.sessions.get(i, o["X-Orepack-Client"]) for i, o in ((s2, A), (sb, B), (sc, C))]
@@ -267,7 +273,12 @@ def test_caps_and_idle_eviction(tmp_path):
                 h.lock.release()
         lab.sessions.idle_s = 0.0  # everything is idle now
         assert lab.sessions.evict_idle() == 3
-        assert c.get(f"/api/sessions/{s2}", headers=A).status_code == 404
+        r = c.get(f"/api/sessions/{s2}", headers=A)
+        assert r.status_code == 410 and "expired after" in r.json()["detail"]
+        # a session deleted by its client is simply not there
+        d = new_session(c)["id"]
+        assert c.delete(f"/api/sessions/{d}", headers=A).status_code == 204
+        assert c.get(f"/api/sessions/{d}", headers=A).status_code == 404
         assert c.post("/api/sessions", json={}, headers=A).status_code == 201
 
 

@@ -53,7 +53,7 @@ async def create_game(
 @router.get(
     "/games/{game_id}",
     response_model=None,
-    responses={200: {"model": GameOut}} | error_responses(404, 422),
+    responses={200: {"model": GameOut}} | error_responses(404, 410, 422),
 )
 async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
     g: Game = lab.sessions.get(game_id, client, Game)
@@ -68,7 +68,7 @@ async def get_game(game_id: str, lab: LabDep, client: ClientDep) -> Response:
 @router.post(
     "/games/{game_id}/move",
     response_model=None,
-    responses={200: {"model": GameOut}} | error_responses(400, 404, 409, 413, 422),
+    responses={200: {"model": GameOut}} | error_responses(400, 404, 409, 410, 413, 422),
 )
 async def move(game_id: str, body: MoveRequest, lab: LabDep, client: ClientDep) -> Response:
     """The human's move (409 with the board unchanged when the mask forbids it), then the

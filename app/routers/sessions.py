@@ -50,7 +50,7 @@ async def create_session(
 @router.get(
     "/{session_id}",
     response_model=None,
-    responses={200: {"model": SessionOut}} | error_responses(404, 422),
+    responses={200: {"model": SessionOut}} | error_responses(404, 410, 422),
 )
 async def get_session(
     session_id: str, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
@@ -67,7 +67,7 @@ async def get_session(
 @router.post(
     "/{session_id}/step",
     response_model=None,
-    responses={200: {"model": SessionOut}} | error_responses(400, 404, 409, 413, 422),
+    responses={200: {"model": SessionOut}} | error_responses(400, 404, 409, 410, 413, 422),
 )
 async def step_session(
     session_id: str, body: StepRequest, lab: LabDep, client: ClientDep, nfm: bool = NfmQuery
@@ -87,7 +87,7 @@ async def step_session(
 @router.post(
     "/{session_id}/reset",
     response_model=None,
-    responses={200: {"model": SessionOut}} | error_responses(400, 404, 413, 422),
+    responses={200: {"model": SessionOut}} | error_responses(400, 404, 410, 413, 422),
 )
 async def reset_session(
     session_id: str,
@@ -105,7 +105,7 @@ async def reset_session(
     return await blocking(lab, work, bin_size=s.bin, worker=s.worker)
 
 
-@router.delete("/{session_id}", status_code=204, responses=error_responses(400, 404, 413, 422))
+@router.delete("/{session_id}", status_code=204, responses=error_responses(400, 404, 410, 413, 422))
 def delete_session(session_id: str, lab: LabDep, client: ClientDep) -> Response:
     lab.sessions.get(session_id, client, Session)
     lab.sessions.remove(session_id, client)
