@@ -8,6 +8,7 @@ from collections.abc import Callable
 from typing import Annotated, Any
 
 import anyio
+import numpy as np
 import orjson
 from fastapi import Depends, Request, Response
 
@@ -101,13 +102,24 @@ async def blocking(
         asyncio.get_running_loop().call_later(pause, limiter.release_on_behalf_of, token)
 
 
+def _numpy_fallback(o: Any) -> Any:
+    """What orjson leaves to us: non-contiguous arrays and numpy types it does not write."""
+    if isinstance(o, np.ndarray | np.generic):
+        return o.tolist()
+    raise TypeError(f"{type(o).__name__} is not JSON serializable")
+
+
 def fast_json(content: Any, status_code: int = 200) -> Response:
     """A JSON response encoded with orjson directly: the states are plain lists and numbers,
     FastAPI's generic ``jsonable_encoder`` walks every NFM value (about 15x slower; it
     dominated the step latency under load), and ``json.dumps`` took 0.3 ms of the lab
     process's ~2.3 ms a 20x20 step (orjson 0.03 ms). NaN and infinities become null."""
     return Response(
-        orjson.dumps(content, option=orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY),
+        orjson.dumps(
+            content,
+            option=orjson.OPT_NON_STR_KEYS | orjson.OPT_SERIALIZE_NUMPY,
+            default=_numpy_fallback,
+        ),
         status_code=status_code,
         media_type="application/json",
     )

@@ -584,3 +584,23 @@ def test_checkpoint_files_only_from_the_user_folder(client, tmp_path):
     (tmp_path / "outside.json").write_text("{}")
     r = client.post("/api/sessions", json={"policy": "../outside.json"}, headers=A)
     assert r.status_code == 422
+
+
+def test_fast_json_writes_numpy_views_and_non_finite_as_null():
+    import json
+
+    import numpy as np
+
+    from app.deps import fast_json
+
+    a = np.arange(12.0).reshape(3, 4)
+    body = json.loads(
+        fast_json(
+            {"view": a[:, ::2], "f16": np.float16(1.5), "s": np.array([1.0, -np.inf, np.nan])}
+        ).body
+    )
+    assert body == {
+        "view": [[0.0, 2.0], [4.0, 6.0], [8.0, 10.0]],
+        "f16": 1.5,
+        "s": [1.0, None, None],
+    }
