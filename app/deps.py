@@ -112,8 +112,9 @@ def _numpy_fallback(o: Any) -> Any:
 def fast_json(content: Any, status_code: int = 200) -> Response:
     """A JSON response encoded with orjson directly: the states are plain lists and numbers,
     FastAPI's generic ``jsonable_encoder`` walks every NFM value (about 15x slower; it
-    dominated the step latency under load), and ``json.dumps`` took 0.3 ms of the lab
-    process's ~2.3 ms a 20x20 step (orjson 0.03 ms). NaN and infinities become null."""
+    dominated the step latency under load), and ``json.dumps`` of the lists is 10x slower
+    than orjson on a 20x20 state (``benchmarks/bench_state_json.py``). NaN and infinities
+    become null."""
     return Response(
         orjson.dumps(
             content,

@@ -134,10 +134,8 @@ class _Worker:
             if not self.conn.poll(timeout):
                 raise _WorkerLost(f"no answer within {timeout:.0f} s")
             return self.conn.recv()
-        except (EOFError, OSError, BrokenPipeError) as e:
+        except (EOFError, OSError) as e:  # BrokenPipeError is an OSError
             raise _WorkerLost(f"the process stopped ({e.__class__.__name__})") from None
-        except _WorkerLost:
-            raise
 
     def replace(self, why: str) -> None:
         log.warning("policy worker %d replaced: %s", self.index, why)

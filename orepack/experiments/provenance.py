@@ -71,12 +71,19 @@ def code_hash(*scripts: str | Path) -> str:
 
 def tensor_hash(path: str | Path) -> str:
     """Hash of the tensors of a checkpoint (``.safetensors``, or the ``.json`` beside it;
-    16 hex digits), "none" when there is no weights file."""
-    from safetensors.numpy import load_file
-
-    w = Path(path).with_suffix(".safetensors")
+    16 hex digits), "none" when there is no weights file. Read once per file version (the
+    harness asks it for every cell of a checkpoint)."""
+    w = Path(path).with_suffix(".safetensors").resolve()
     if not w.exists():
         return "none"
+    st = w.stat()
+    return _tensor_hash(w, st.st_mtime_ns, st.st_size)
+
+
+@lru_cache(maxsize=256)
+def _tensor_hash(w: Path, mtime_ns: int, size: int) -> str:
+    from safetensors.numpy import load_file
+
     h = hashlib.sha256()
     for k, v in sorted(load_file(str(w)).items()):
         h.update(k.encode() + str(v.dtype).encode() + str(tuple(v.shape)).encode() + v.tobytes())
