@@ -12,19 +12,17 @@ import logging
 import re
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from orepack.errors import OrepackError
 from orepack.ores import Instance, Library, load_instances, load_library, sample_names
-from orepack.policies import AGENT, LEARNED, POLICY_NAMES, Policy, make_policy
+from orepack.policies import AGENT, LEARNED, POLICY_NAMES, make_policy
 
 from .errors import NotFound
 from .store import USER_LIBRARY, UserLibrary
-
-if TYPE_CHECKING:
-    from .policy_workers import PolicyPool
 
 __all__ = ["Catalog", "PolicyInfo", "HUMAN"]
 
@@ -195,8 +193,8 @@ class Catalog:
         bin: tuple[int, int],
         search: int = 0,
         instance: str | None = None,
-        pool: PolicyPool | None = None,
-    ) -> Policy:
+        build: Callable[..., Any] = make_policy,
+    ) -> Any:
         """A fresh policy for one session (policies may keep per-episode state); ``search``:
         the agent's decision-time search over its top N candidates (refused for the others).
 
@@ -204,12 +202,13 @@ class Catalog:
         and its search's sampled futures, and the planners, draw from the pool actually
         played (a user library's own ores, an instance's pool), while learned defaults are
         still matched by the library's name (the user library has none of its own, so the
-        nearest model by bin is taken). ``pool``: build it in a policy worker process
-        (:mod:`app.policy_workers`) instead of this one.
+        nearest model by bin is taken). ``build``: what builds it from the resolved name and
+        the keyword arguments (:func:`orepack.policies.make_policy` here; the lab passes a
+        policy worker's board factory, :meth:`app.policy_workers.PolicyPool.board`), its
+        errors answered as this process's are.
         """
         target = self.resolve_policy(name)
         t = time.perf_counter()
-        build = make_policy if pool is None else pool.make
         try:
             pol = build(
                 target, library=library, mode=mode, bin=bin, search=search, instance=instance

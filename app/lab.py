@@ -5,6 +5,7 @@ FastAPI lifespan (``app/main.py``: :meth:`Lab.start`, then the view) and stopped
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import logging
 import secrets
@@ -15,6 +16,7 @@ from orepack.errors import OrepackError
 from orepack.ores import Library, resolve_instance
 
 from . import costs
+from .boards import Board
 from .catalog import HUMAN, Catalog
 from .errors import LabStartupError, Unavailable
 from .policy_workers import PolicyPool
@@ -359,12 +361,15 @@ class Lab:
         name = policy or self.default_policy(mode)
         if search and name == HUMAN:
             raise OrepackError("search is for the policy 'agent', not 'human'")
-        pol = (
-            None
-            if name == HUMAN
-            else self.catalog.make(name, lib, mode, size, search, iid, pool=self.policy_pool)
-        )
-        return Session(lib, iid, mode, pol, name, seed, owner, bin=size, search=search)
+        setup = (lib, iid, size, mode)
+        if name == HUMAN:
+            board: Any = Board(*setup)
+        elif self.policy_pool is None:
+            board = Board(*setup, self.catalog.make(name, lib, mode, size, search, iid))
+        else:  # the env and the policy in a worker process (app/policy_workers.py)
+            make = functools.partial(self.policy_pool.board, setup)
+            board = self.catalog.make(name, lib, mode, size, search, iid, build=make)
+        return Session(lib, iid, mode, board, name, seed, owner, search=search)
 
     def limiter_for(self, bin_size: tuple[int, int] | None, worker: int | None = None) -> Any:
         """The limiter for work on a bin of this size: bins of at least

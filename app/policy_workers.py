@@ -1,25 +1,32 @@
-"""Policy decisions in worker processes.
+"""Boards (an env and its policy) in worker processes.
 
-Why: the lab's stepping threads share one GIL. A default-agent step is ~60 % decision
-(candidate expansion, after-state features, the network) and most of that holds the GIL, so
-with every decision in the lab's own process 20 clients got 0.67x of what two cores allow
-and a p99 over 250 ms (docs/lab.md, "Throughput"). Here each policy lives in one of
-``settings.policy_workers`` processes; the lab process keeps the env, the HTTP stack and the
-JSON, and a stepping thread waits for its decision with the GIL released.
+Why: the lab's stepping threads share one GIL. A default-agent step is about two thirds
+decision (candidate expansion, after-state features, the network) and a fifth env step
+(the next ore's no-fit matrices and mask), and most of both hold the GIL: with every
+decision in the lab's own process 20 clients got 0.67x of what two cores allow, and with
+the decisions alone in workers the lab process (the env steps, HTTP, the JSON) held its one
+lock for about 0.6 of the step rate and left a fifth of the machine idle (docs/lab.md,
+"Throughput"). Here each policy's board (:class:`app.boards.Board`) lives in one of
+``settings.policy_workers`` processes; the lab process keeps the HTTP stack, the sessions'
+bookkeeping and the JSON, and a stepping thread waits for its board with the GIL released.
 
 * :class:`PolicyPool` starts the processes (``spawn``: no fork of a process with threads and
-  an event loop) and places each new policy on the worker holding the fewest. A policy stays
-  on its worker for its whole life (policies keep per-episode state: search RNG, memory).
-* :class:`RemotePolicy` is the lab's handle: it has the :class:`orepack.policies.Policy`
-  interface (``reset``, ``decide``, ``name``, ``modes``, ``notes``), so
-  :class:`app.sessions.Session` does not know where its policy runs.
-* One request at a time per worker (a worker decides one thing at a time anyway); the
-  handle of a policy dropped by the lab (session evicted or deleted) queues its id, and the
+  an event loop) and places each new board on the worker holding the fewest. A board stays
+  on its worker for its whole life (its env, and its policy's per-episode state: search RNG,
+  memory).
+* :class:`RemoteBoard` is the lab's handle: it has :class:`app.boards.Board`'s interface
+  (``reset``, ``step``, ``decides``, ``bin_size``, ``pool_ids``), so
+  :class:`app.sessions.Session` does not know where its board runs. A step sends the action
+  and gets the :class:`app.boards.Snapshot` back (the env step and the next decision in one
+  round trip).
+* One request at a time per worker (a worker computes one thing at a time anyway); the
+  handle of a board dropped by the lab (session evicted or deleted) queues its id, and the
   next request to that worker carries it, so nothing is freed from a garbage-collector hook.
 * A worker that dies (killed, out of memory) or overruns ``timeout_s`` is replaced; the
-  policies it held are rebuilt on the next call (same setup, reset to the session's seed),
-  and that call answers 503 only if the rebuilt policy fails too.
-* The CPU time a decision took in its worker is added to the calling thread's count
+  boards it held are rebuilt on the next call: the same setup, the episode's seed and every
+  action played so far replayed (the same board; the policy's per-episode memory starts
+  again there), and that call answers 503 only if the rebuilt board fails too.
+* The CPU time a call took in its worker is added to the calling thread's count
   (:func:`remote_cpu`), so the cost-based scheduling of large bins (``app/deps.blocking``)
   sees it.
 """
@@ -38,7 +45,7 @@ from orepack.errors import OrepackError
 
 from .errors import Unavailable
 
-__all__ = ["PolicyPool", "RemotePolicy", "remote_cpu"]
+__all__ = ["PolicyPool", "RemoteBoard", "remote_cpu"]
 
 log = logging.getLogger("orepack.lab")
 
@@ -54,13 +61,15 @@ def remote_cpu() -> float:
 
 
 def _serve(conn, torch_threads: int) -> None:
-    """A worker's loop: ``(op, pid, args, drops)`` in, ``(ok, value, cpu_s)`` out."""
+    """A worker's loop: ``(op, bid, args, drops)`` in, ``(ok, value, cpu_s)`` out."""
     import torch
 
     from orepack.policies import make_policy
 
+    from .boards import Board
+
     torch.set_num_threads(torch_threads)
-    policies: dict[int, Any] = {}
+    boards: dict[int, Board] = {}
     while True:
         try:
             msg = conn.recv()
@@ -68,24 +77,20 @@ def _serve(conn, torch_threads: int) -> None:
             return
         if msg is None:
             return
-        op, pid, args, drops = msg
+        op, bid, args, drops = msg
         for d in drops:
-            policies.pop(d, None)
+            boards.pop(d, None)
         c = time.process_time()
         try:
             if op == "make":
-                kw = dict(args)
-                pol = make_policy(kw.pop("name"), **kw)
-                policies[pid] = pol
-                value: Any = {
-                    "name": pol.name,
-                    "modes": tuple(pol.modes),
-                    "notes": list(getattr(pol, "notes", ())),
-                }
+                env_args, name, kw = args
+                board = Board(*env_args, make_policy(name, **kw))
+                boards[bid] = board
+                value: Any = board.meta()
             elif op == "ping":
-                value = len(policies)
+                value = len(boards)
             else:
-                value = getattr(policies[pid], op)(*args)
+                value = getattr(boards[bid], op)(*args)
             out = (True, value)
         except Exception as e:  # sent back and raised in the lab (same type where it pickles)
             out = (False, e)
@@ -98,16 +103,34 @@ def _serve(conn, torch_threads: int) -> None:
 # ---------------------------------------------------------------------------- lab side
 
 
+class _Call:
+    """One request in flight: its answer (``ok, value, cpu``) or why it was lost."""
+
+    __slots__ = ("done", "answer", "lost")
+
+    def __init__(self):
+        self.done = threading.Event()
+        self.answer: tuple[bool, Any, float] | None = None
+        self.lost: str | None = None
+
+
 class _Worker:
+    """One worker process and its pipe. Requests are pipelined: a caller sends under
+    :attr:`send_lock` and waits for its own answer, which a reader thread hands out in the
+    order the requests were sent (the worker answers them in that order), so the worker
+    finds its next request waiting when it ends one, instead of idling until the lab's
+    next thread gets the interpreter lock to send it."""
+
     def __init__(self, ctx, index: int, torch_threads: int):
         self.ctx, self.index, self.torch_threads = ctx, index, torch_threads
-        self.lock = threading.Lock()
+        self.send_lock = threading.Lock()  # sending, and replacing the process
         self.drops: collections.deque[int] = collections.deque()
-        self.held = 0  # live policies placed here
+        self.held = 0  # live boards placed here
         self.generation = 0
         self._spawn()
 
     def _spawn(self) -> None:
+        """Start a process (the caller holds :attr:`send_lock`, or it is the first)."""
         self.conn, child = self.ctx.Pipe()
         self.proc = self.ctx.Process(
             target=_serve,
@@ -119,30 +142,82 @@ class _Worker:
         child.close()
         self.generation += 1
         self.drops.clear()
+        self.pending: collections.deque[_Call] = collections.deque()
+        threading.Thread(
+            target=self._read,
+            args=(self.conn, self.pending),
+            name=f"orepack-policy-{self.index}-reader",
+            daemon=True,
+        ).start()
 
-    def call(self, op: str, pid: int, args: Any, timeout: float) -> tuple[bool, Any, float]:
-        """One request, answered (``ok, value, cpu``); the caller holds :attr:`lock`.
+    @staticmethod
+    def _read(conn, pending: collections.deque[_Call]) -> None:
+        """Hand each answer to the oldest request of this process; when the process is
+        gone, every request still waiting is lost."""
+        why = "the process stopped"
+        while True:
+            try:
+                answer = conn.recv()
+            except (EOFError, OSError) as e:
+                why = f"the process stopped ({e.__class__.__name__})"
+                break
+            try:
+                call = pending.popleft()
+            except IndexError:  # an answer nobody asked for: the pipe is out of step
+                why = "an answer out of order"
+                break
+            call.answer = answer
+            call.done.set()
+        while pending:
+            call = pending.popleft()
+            call.lost = why
+            call.done.set()
+
+    def call(
+        self, op: str, bid: int, args: Any, timeout: float, generation: int | None = None
+    ) -> tuple[bool, Any, float]:
+        """One request, answered (``ok, value, cpu``). ``generation``: the process the
+        request is for (a board lives in one); sent to a newer one it is lost instead.
 
         Raises:
-            _WorkerLost: the process died or overran ``timeout`` (it is replaced).
+            _WorkerLost: the process died, overran ``timeout``, or is not ``generation``
+                (replace it with :meth:`replace` and the generation it carries).
         """
-        drops = []
-        while self.drops:
-            drops.append(self.drops.popleft())
-        try:
-            self.conn.send((op, pid, args, drops))
-            if not self.conn.poll(timeout):
-                raise _WorkerLost(f"no answer within {timeout:.0f} s")
-            return self.conn.recv()
-        except (EOFError, OSError) as e:  # BrokenPipeError is an OSError
-            raise _WorkerLost(f"the process stopped ({e.__class__.__name__})") from None
+        call = _Call()
+        with self.send_lock:
+            gen = self.generation
+            if generation is not None and generation != gen:
+                raise _WorkerLost("replaced since", generation)
+            drops = []
+            while self.drops:
+                drops.append(self.drops.popleft())
+            self.pending.append(call)
+            try:
+                self.conn.send((op, bid, args, drops))
+            except (OSError, ValueError) as e:  # BrokenPipeError is an OSError
+                raise _WorkerLost(f"the process stopped ({e.__class__.__name__})", gen) from None
+        if not call.done.wait(timeout):
+            raise _WorkerLost(f"no answer within {timeout:.0f} s", gen)
+        if call.lost is not None:
+            raise _WorkerLost(call.lost, gen)
+        assert call.answer is not None
+        return call.answer
 
-    def replace(self, why: str) -> None:
-        log.warning("policy worker %d replaced: %s", self.index, why)
-        self.stop(wait=0.5)
-        self._spawn()
+    def replace(self, why: str, generation: int) -> None:
+        """Replace the process if it is still ``generation`` (the first caller that lost it
+        does; the others find it replaced)."""
+        with self.send_lock:
+            if self.generation != generation:
+                return
+            log.warning("policy worker %d replaced: %s", self.index, why)
+            self._stop(wait=0.5)
+            self._spawn()
 
     def stop(self, wait: float = 2.0) -> None:
+        with self.send_lock:
+            self._stop(wait)
+
+    def _stop(self, wait: float) -> None:
         try:
             self.conn.send(None)
         except Exception:
@@ -151,11 +226,13 @@ class _Worker:
         if self.proc.is_alive():
             self.proc.kill()
             self.proc.join(wait)
-        self.conn.close()
+        self.conn.close()  # the reader ends; what it still waited for is lost
 
 
 class _WorkerLost(Exception):
-    pass
+    def __init__(self, why: str, generation: int):
+        super().__init__(why)
+        self.generation = generation
 
 
 class PolicyPool:
@@ -179,77 +256,97 @@ class PolicyPool:
     def __len__(self) -> int:
         return len(self.workers)
 
-    def make(self, name: str, **kwargs: Any) -> RemotePolicy:
-        """A policy built by :func:`orepack.policies.make_policy` ``(name, **kwargs)`` on the
-        worker holding the fewest (its errors raised here, as :func:`make_policy` raises
-        them)."""
+    def board(self, env_args: tuple[Any, ...], name: str, **kwargs: Any) -> RemoteBoard:
+        """A board ``Board(*env_args, make_policy(name, **kwargs))`` (:class:`app.boards.Board`,
+        :func:`orepack.policies.make_policy`) on the worker holding the fewest; its errors are
+        raised here, as those calls raise them."""
         with self._place:
             w = min(self.workers, key=lambda w: w.held)
             w.held += 1
         try:
-            return RemotePolicy(self, w, next(self._ids), {"name": name, **kwargs})
+            return RemoteBoard(self, w, next(self._ids), (tuple(env_args), name, kwargs))
         except BaseException:
             with self._place:
                 w.held -= 1
             raise
 
     def ping(self) -> list[int]:
-        """Policies held by each worker (waits until every worker answers: a started pool)."""
+        """Boards held by each worker (waits until every worker answers: a started pool)."""
         return [self._request(w, "ping", 0, (), None) for w in self.workers]
 
-    def _request(self, w: _Worker, op: str, pid: int, args: Any, owner: RemotePolicy | None) -> Any:
-        """``op`` on worker ``w``. ``owner``: the policy the call is for; when its worker was
+    def _request(self, w: _Worker, op: str, bid: int, args: Any, owner: RemoteBoard | None) -> Any:
+        """``op`` on worker ``w``. ``owner``: the board the call is for; when its worker was
         replaced since it was built (or is replaced by this call), it is rebuilt there first
         and the call retried once."""
-        with w.lock:
-            for attempt in (0, 1):
-                try:
-                    if owner is not None and owner._gen != w.generation:
+        for attempt in (0, 1):
+            try:
+                gen = None
+                if owner is not None:
+                    if owner._gen != w.generation:
                         owner._rebuild(w)
-                    ok, value, cpu = w.call(op, pid, args, self.timeout_s)
-                    break
-                except _WorkerLost as e:
-                    w.replace(str(e))
-                    if attempt:
-                        raise Unavailable(
-                            f"the policy worker stopped twice on this request ({e}); "
-                            "try again or start a new session"
-                        ) from None
-            _local.cpu = remote_cpu() + cpu
-            if not ok:
-                raise value
-            return value
+                    gen = owner._gen
+                ok, value, cpu = w.call(op, bid, args, self.timeout_s, gen)
+                break
+            except _WorkerLost as e:
+                w.replace(str(e), e.generation)
+                if attempt:
+                    raise Unavailable(
+                        f"the policy worker stopped twice on this request ({e}); "
+                        "try again or start a new session"
+                    ) from None
+        _local.cpu = remote_cpu() + cpu
+        if not ok:
+            raise value
+        return value
 
     def close(self) -> None:
         for w in self.workers:
-            with w.lock:
-                w.stop()
+            w.stop()
 
 
-class RemotePolicy:
-    """A policy living in a :class:`PolicyPool` worker (module docstring)."""
+class RemoteBoard:
+    """A board living in a :class:`PolicyPool` worker (module docstring)."""
 
-    def __init__(self, pool: PolicyPool, worker: _Worker, pid: int, spec: dict[str, Any]):
-        self._pool, self._w, self._pid, self._spec = pool, worker, pid, spec
+    decides = True  # only boards with a policy are built in workers
+
+    def __init__(self, pool: PolicyPool, worker: _Worker, bid: int, spec: tuple[Any, ...]):
+        self._pool, self._w, self._bid, self._spec = pool, worker, bid, spec
         self._seed: int | None = None
-        meta = pool._request(worker, "make", pid, spec, None)
-        self._gen = worker.generation
+        self._actions: list[int] = []  # played since the last reset (a rebuild replays them)
+        self._gen = 0  # not built yet: the first request builds it (as a rebuild does)
+        self._built = False
+        meta = pool._request(worker, "meta", bid, (), self)
+        self.bin_size: tuple[int, int] = tuple(meta["bin_size"])
+        self.pool_ids: list[str] = meta["pool_ids"]
         self.name: str = meta["name"]
         self.modes: tuple[str, ...] = meta["modes"]
         self.notes: list[str] = meta["notes"]
         self._live = True
 
     def _rebuild(self, w: _Worker) -> None:
-        """Re-create this policy on a replaced worker (the caller holds ``w.lock``)."""
-        for op, args in (("make", self._spec), ("reset", (self._seed,))):
-            ok, value, _ = w.call(op, self._pid, args, self._pool.timeout_s)
+        """Re-create this board on a replaced worker and replay its episode (its session's
+        lock is held: nothing else is sent for this board meanwhile)."""
+        gen = w.generation
+        steps: list[tuple[str, Any]] = [("make", self._spec)]
+        if self._seed is not None:
+            steps.append(("replay", (self._seed, self._actions)))
+        for op, args in steps:
+            ok, value, _ = w.call(op, self._bid, args, self._pool.timeout_s, gen)
             if not ok:
                 raise value
-        self._gen = w.generation
-        log.warning("policy %s rebuilt on a new worker (reset to seed %s)", self.name, self._seed)
+        self._gen = gen
+        if not self._built:
+            self._built = True
+            return
+        log.warning(
+            "board of %s rebuilt on a new worker (seed %s, %d moves replayed)",
+            self.name,
+            self._seed,
+            len(self._actions),
+        )
 
     def _call(self, op: str, *args: Any) -> Any:
-        return self._pool._request(self._w, op, self._pid, args, self)
+        return self._pool._request(self._w, op, self._bid, args, self)
 
     @property
     def worker(self) -> int:
@@ -257,17 +354,20 @@ class RemotePolicy:
         limiter, :meth:`app.lab.Lab.limiter_for`)."""
         return self._w.index
 
-    def reset(self, seed: int | None = None) -> None:
-        self._seed = seed
-        self._call("reset", seed)
+    def reset(self, seed: int):
+        snap = self._call("reset", seed)
+        self._seed, self._actions = seed, []
+        return snap
 
-    def decide(self, obs, info):
-        return self._call("decide", obs, info)
+    def step(self, action: int):
+        snap = self._call("step", action)
+        self._actions.append(int(action))
+        return snap
 
     def __del__(self):
         # no lock here (a collector may run this in any thread): the next request to the
         # worker takes the id along
         if getattr(self, "_live", False):
             self._live = False
-            self._w.drops.append(self._pid)
+            self._w.drops.append(self._bid)
             self._w.held -= 1  # a placement hint: a lost update only skews the balance

@@ -1,4 +1,4 @@
-"""Sessions (one env + one policy) and games (a human board and an agent board on the same
+"""Sessions (one board: an env and its policy) and games (a human board and an agent board on the same
 ore stream); :mod:`app.session_store` holds them per client, capped and evicted.
 
 A session's state shows the *pending* decision: after every change the policy decides for the
@@ -18,14 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from orepack.env import OrePackEnv
 from orepack.errors import OrepackError
 from orepack.nfm import canonical_rotations, landing_np
 from orepack.ores import Library
 from orepack.policies import Decision, Policy
-from orepack.reward import RewardConfig
 from orepack.types import decode_action
 
+from .boards import Snapshot
 from .errors import Conflict
 
 __all__ = ["Session", "Game", "new_id"]
@@ -89,8 +88,9 @@ class Session:
     """One episode in one bin, stepped by a policy or by a person.
 
     Args:
-        library, instance, bin, mode: what is packed.
-        policy: who decides on ``step({})`` (None: a person decides every move).
+        library, instance, mode: what is packed.
+        board: the env and the policy that decides on ``step({})`` (:mod:`app.boards`: here
+            or in a policy worker process; without a policy a person decides every move).
         policy_name: the policy's name (what :meth:`app.catalog.Catalog.make` builds).
         seed: seed of the ore stream (same seed, same stream).
         owner: client that may see it.
@@ -100,51 +100,48 @@ class Session:
     library: Library
     instance: str | None
     mode: str
-    policy: Policy | None
+    board: Any  # app.boards.Board or app.policy_workers.RemoteBoard
     policy_name: str
     seed: int
     owner: str
-    bin: tuple[int, int] | None = None
     search: int = 0
     id: str = field(default_factory=new_id)
 
     def __post_init__(self):
-        # the lab shows no rewards: the plain density reward spares Eq. 7's terms each step
-        self.env = OrePackEnv(
-            self.library, self.instance, self.bin, self.mode, RewardConfig.area_only()
-        )
-        self.bin = self.env.bin_size
+        self.bin: tuple[int, int] = tuple(self.board.bin_size)
         self.lock = threading.Lock()
         self.created = self.last_used = time.monotonic()
         self.reset(self.seed)
+
+    @property
+    def policy(self) -> Policy | None:
+        """The policy object where it decides in this process (else None)."""
+        return getattr(self.board, "policy", None)
+
+    @property
+    def pool_ids(self) -> list[str]:
+        """Ids of the ores the stream draws from (in the library's order)."""
+        return self.board.pool_ids
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None) -> None:
         """Start the episode again (same seed unless another is given)."""
         if seed is not None:
             self.seed = int(seed)
-        self.obs, self.info = self.env.reset(seed=self.seed)
-        if self.policy is not None:
-            self.policy.reset(self.seed)
-        self.done = bool(self.info["ore"] is None)
+        self._show(self.board.reset(self.seed))
         self.steps = 0
         self.last_action: int | None = None
         self.last_cells: list[list[int]] = []
         self.last_valid: bool | None = None
         self.placements: list[dict[str, Any]] = []  # {"ore", "action", "cells"} in order
         self.pd_history: list[float] = [float(self.info["pd"])]
-        self.decision_ms: float | None = None
-        self.pending: Decision | None = None
-        self._decide()
 
-    def _decide(self) -> None:
-        """The policy's decision for the current ore (shown, then played by ``step()``)."""
-        self.pending = None
-        if self.policy is None or self.done:
-            return
-        t = time.perf_counter()
-        self.pending = self.policy.decide(self.obs, self.info)
-        self.decision_ms = 1000 * (time.perf_counter() - t)
+    def _show(self, snap: Snapshot) -> None:
+        """The board after a reset or a step, with the policy's decision for its current
+        ore (shown, then played by ``step()``)."""
+        self.obs, self.info, self.done = snap.obs, snap.info, snap.done
+        self.pending: Decision | None = snap.pending
+        self.decision_ms: float | None = snap.decision_ms
 
     def pending_cells(self) -> list[list[int]] | None:
         """Cells the pending decision would fill (for the highlight), or None."""
@@ -161,11 +158,11 @@ class Session:
     @property
     def worker(self) -> int | None:
         """The policy worker process its policy decides in (None: the lab's own process)."""
-        return getattr(self.policy, "worker", None)
+        return self.board.worker
 
     @property
     def W(self) -> int:
-        return int(self.env.bin_size[1])
+        return int(self.bin[1])
 
     @property
     def consumed(self) -> int:
@@ -201,12 +198,14 @@ class Session:
         """Apply ``action`` (a person decides) or the pending decision (the policy decides).
 
         Raises:
-            Conflict: the episode is over, or the action is masked (nothing changes).
-            OrepackError: malformed action, or no action and no policy.
+            Conflict: the episode is over, the action is masked (nothing changes), or no
+                action was sent to a session without a policy.
+            OrepackError: malformed action.
         """
         if action is None:
-            if self.policy is None:
-                raise OrepackError("this session has no policy: send {'action': a}")
+            if not self.board.decides:
+                # the body is valid; this session's setup refuses it (as a finished one)
+                raise Conflict("this session has no policy: send {'action': a}")
             if self.done:
                 raise Conflict("the episode is over; reset the session or start a new one")
             assert self.pending is not None
@@ -216,7 +215,7 @@ class Session:
         else:
             a = self.check_action(action)
         ore_id = self.info["ore"]
-        self.obs, _, term, trunc, self.info = self.env.step(a)
+        self._show(self.board.step(a))
         self.steps += 1
         self.last_action = a
         self.last_valid = bool(self.info.get("valid", True))
@@ -234,15 +233,13 @@ class Session:
                     "cells": self.last_cells,
                 }
             )
-        self.done = bool(term or trunc)
         self.pd_history.append(float(self.info["pd"]))
-        self._decide()
 
     # ------------------------------------------------------------------ views
     def state(self, nfm: bool = True) -> dict[str, Any]:
         """The JSON state of the API (see docs/lab.md)."""
         info, obs = self.info, self.obs
-        L, W = self.env.bin_size
+        L, W = self.bin
         d = self.pending
         out: dict[str, Any] = {
             "library": self.library.name,

@@ -95,14 +95,15 @@ class LabSettings(BaseSettings):
     with 2). Sessions deciding in a policy worker step on that worker's own threads
     (``policy_worker_threads``)."""
     policy_workers: int = Field(-1, ge=-1, le=64)
-    """Processes the policies decide in (:mod:`app.policy_workers`): -1, one per core when
-    the machine has two or more (else 0); 0, every decision in the lab's own process."""
+    """Processes the policies' boards (env and policy) step and decide in
+    (:mod:`app.policy_workers`): -1, one per core when the machine has two or more (else
+    0); 0, every board in the lab's own process."""
     policy_worker_threads: int = Field(2, ge=1, le=64)
     """Threads stepping the sessions of one policy worker at once: each worker has its own
     queue, so a step never waits behind another worker's (the lab's part of one step overlaps
-    the worker's decision of the other)."""
+    the worker's part of the other)."""
     policy_timeout_s: float = Field(120.0, gt=0)
-    """A decision not answered by its worker within this long replaces the worker."""
+    """A step or decision not answered by its worker within this long replaces the worker."""
     torch_threads: int = Field(1, ge=1, le=64)
     """torch's intra-op threads for the whole lab process, set once when the lab starts
     (:meth:`app.lab.Lab.start`). The decisions are many small tensor ops run by several

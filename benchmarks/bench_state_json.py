@@ -20,6 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from app.boards import Board  # noqa: E402
 from app.deps import fast_json  # noqa: E402
 from app.sessions import Session  # noqa: E402
 from orepack.ores import load_library  # noqa: E402
@@ -55,7 +56,9 @@ def main() -> int:
     a = ap.parse_args()
     lib = load_library("library1")
     pol = make_policy(a.policy, library=lib, mode="op1s", instance=a.instance)
-    s = Session(lib, a.instance, "op1s", pol, a.policy, 0, "bench")
+    s = Session(
+        lib, a.instance, "op1s", Board(lib, a.instance, None, "op1s", pol), a.policy, 0, "b"
+    )
     for _ in range(5):
         s.step()
     content = {"id": s.id, "state": s.state()}

@@ -117,7 +117,7 @@ def test_client_view_steps_plays_and_inspects(view):
     assert "PD" in view.g_stats.content and "places" in view.g_decision.content
     assert len(view.scene.ore_nodes) == 1
     # click the floor straight down on cell (x=L-1, y=0)
-    L, W = s.env.bin_size
+    L, W = s.bin
     c = view.cell
     view._on_floor_click(
         SimpleNamespace(ray_origin=(0.5 * c, 0.5 * c, 1.0), ray_direction=(0.0, 0.0, -1.0))

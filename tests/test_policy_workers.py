@@ -1,8 +1,8 @@
-"""Policy decisions in worker processes (orepack_lab/policy_workers.py): the same moves as in
-the lab's own process, a killed worker replaced without losing the session, dropped policies
-freed in their worker, errors raised as the library raises them, the workers' CPU counted,
-and the shipped `orepack lab` running its decisions in workers that end with it (kill -9
-included)."""
+"""Boards (env + policy) in worker processes (orepack_lab/policy_workers.py): the same moves
+as in the lab's own process, a killed worker replaced without losing the session (its board
+replayed), dropped boards freed in their worker, errors raised as the library raises them,
+the workers' CPU counted, and the shipped `orepack lab` stepping and deciding in workers that
+end with it (kill -9 included)."""
 
 from __future__ import annotations
 
@@ -17,8 +17,9 @@ import httpx
 import pytest
 
 from orepack.errors import OrepackError
+from orepack.ores import load_library
 from orepack_lab.lab import Lab
-from orepack_lab.policy_workers import PolicyPool, RemotePolicy, remote_cpu
+from orepack_lab.policy_workers import PolicyPool, RemoteBoard, remote_cpu
 from orepack_lab.settings import LabSettings
 from tests.labproc import free_port, lab_cmd
 
@@ -51,7 +52,8 @@ def play(lab: Lab, mode: str, seed: int, search: int = 0, moves: int = 200) -> l
 def test_workers_play_the_moves_of_the_lab_process(labs, mode, search):
     pooled, local = labs
     s = pooled.build_session("c", "library1", "S-5-1", None, mode, "agent", 3, search)
-    assert isinstance(s.policy, RemotePolicy) and s.policy.name.startswith("agent")
+    assert isinstance(s.board, RemoteBoard) and s.board.name.startswith("agent")
+    assert s.policy is None and s.board.bin_size == s.bin == (20, 20)
     moves = 6 if search else 200  # the search's own random futures are seeded alike too
     for seed in (3, 4):
         assert play(pooled, mode, seed, search, moves) == play(local, mode, seed, search, moves)
@@ -72,13 +74,21 @@ def test_sessions_spread_over_the_workers_and_dropped_ones_are_freed(labs):
 
 
 def test_a_killed_worker_is_replaced_and_the_session_goes_on(labs):
-    lab = labs[0]
-    s = lab.build_session("c", "library1", "S-5-1", None, "op1s", "agent", 7)
-    s.step()
-    w = s.policy._w
+    """The board is rebuilt on the new worker and its episode replayed: the same board as
+    its twin in the lab's own process, move for move."""
+    pooled, local = labs
+    s = pooled.build_session("c", "library1", "S-5-1", None, "op1s", "agent", 7)
+    twin = local.build_session("c", "library1", "S-5-1", None, "op1s", "agent", 7)
+    for _ in range(2):
+        s.step()
+        twin.step(s.last_action)
+    w = s.board._w
     w.proc.kill()
     w.proc.join(5)
-    s.step()  # rebuilt on the new worker (reset to the session's seed), then it decides
+    a = int(s.info["action_mask"].nonzero()[0][-1])  # a legal move, not the pending one
+    s.step(a)  # rebuilt on the new worker, its 2 moves replayed, then this one
+    twin.step(a)
+    assert (s.obs["bin"] == twin.obs["bin"]).all() and s.info["pd"] == twin.info["pd"]
     while not s.done:
         s.step()
     assert s.info["pd"] > 0.5 and w.proc.is_alive()
@@ -86,11 +96,14 @@ def test_a_killed_worker_is_replaced_and_the_session_goes_on(labs):
 
 def test_errors_come_back_as_the_library_raises_them():
     pool = PolicyPool(1)
+    setup = (load_library("library1"), "S-5-1", None, "op1s")
     try:
         with pytest.raises(OrepackError, match="unknown policy"):
-            pool.make("no-such-policy", mode="op1s")
+            pool.board(setup, "no-such-policy", mode="op1s")
         with pytest.raises(OrepackError, match="plays op2s"):
-            pool.make("lookahead-contact", mode="op1s")
+            pool.board(setup, "lookahead-contact", mode="op1s")
+        with pytest.raises(OrepackError, match="belongs to library"):
+            pool.board((load_library("library2"), "S-5-1", None, "op1s"), "agent", mode="op1s")
         assert pool.ping() == [0]  # nothing was left behind
     finally:
         pool.close()
@@ -186,3 +199,41 @@ def test_each_worker_has_its_own_step_queue(labs):
     assert pooled.limiter_for((20, 20), None) is pooled.limiter  # human boards, creates
     assert pooled.limiter_for((200, 200), 0) is pooled.large_limiter  # big bins: their own
     assert local.limiter_for((20, 20), 0) is local.limiter  # no pool: one queue
+
+
+def _step_out(s) -> None:
+    while not s.done:
+        s.step()
+
+
+def test_pipelined_requests_reach_their_own_boards_and_survive_a_kill(labs):
+    """Six sessions on the two workers stepped from six threads at once (their requests
+    queue in the workers' pipes) play the moves they play alone; a worker killed while
+    they are in flight is replaced, its boards replayed, and they play on the same."""
+    import threading
+
+    pooled, local = labs
+    seeds = range(20, 26)
+    runs = [
+        [pooled.build_session("c", "library1", "S-5-1", None, "op1s", "agent", k) for k in seeds]
+        for _ in range(2)
+    ]
+    for kill in (False, True):
+        sessions = runs[kill]
+        threads = [threading.Thread(target=_step_out, args=(s,)) for s in sessions]
+        for t in threads:
+            t.start()
+        if kill:
+            end = time.monotonic() + 30
+            while sessions[0].steps < 2 and time.monotonic() < end:
+                time.sleep(0.001)
+            w = sessions[0].board._w
+            w.proc.kill()
+            assert not sessions[0].done  # killed in flight
+            killed = w.generation
+        for t in threads:
+            t.join(120)
+        assert not any(t.is_alive() for t in threads)
+        for s, k in zip(sessions, seeds, strict=True):
+            assert [p["action"] for p in s.placements] == play(local, "op1s", k), (kill, k)
+    assert w.generation == killed + 1 and w.proc.is_alive()  # replaced once

@@ -121,10 +121,10 @@ class ArmPanel:
         try:
             with self.lock:
                 pol = self.lab.catalog.make(
-                    s.policy_name, s.library, s.mode, s.env.bin_size, s.search, s.instance
+                    s.policy_name, s.library, s.mode, s.bin, s.search, s.instance
                 )
                 self.sim = sim.SimSession()
-                self.sim.reset(s.library, s.instance, pol, s.seed, bin=s.env.bin_size, mode=s.mode)
+                self.sim.reset(s.library, s.instance, pol, s.seed, bin=s.bin, mode=s.mode)
                 self._mirror()
         except OrepackError as e:
             self.host.notify("The arm cannot start", str(e))

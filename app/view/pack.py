@@ -316,7 +316,7 @@ class ClientView:
         s = self.session
         assert s is not None
         info, d = s.info, s.pending
-        L, W = s.env.bin_size
+        L, W = s.bin
         st = s.state(nfm=False)
         status = "**episode over**" if s.done else ("playing" if self.playing.is_set() else "ready")
         self.g_stats.content = (
@@ -398,7 +398,7 @@ class ClientView:
         if abs(dvec[2]) < 1e-9:
             return
         p = o - o[2] / dvec[2] * dvec
-        L, W = s.env.bin_size
+        L, W = s.bin
         y = int(np.floor(p[0] / self.cell))
         x = L - 1 - int(np.floor(p[1] / self.cell))
         if 0 <= x < L and 0 <= y < W:

@@ -26,7 +26,7 @@ def cell_size(s: Session) -> float:
 
 
 def _color(s: Session, ore_id: str | None) -> tuple[int, int, int]:
-    ids = [o.id for o in s.env.pool]
+    ids = s.pool_ids
     return PALETTE[ids.index(ore_id) % len(PALETTE)] if ore_id in ids else (150, 150, 150)
 
 
@@ -53,7 +53,7 @@ class BinScene:
         """Floor, grid, walls, labels and camera for the session's bin size (the scene is
         cleared first); a click on the floor calls ``on_floor_click(event)``."""
         sc = self.client.scene
-        L, W = s.env.bin_size
+        L, W = s.bin
         c = cell_size(s)
         self.ore_nodes = []
         sc.reset()
@@ -144,7 +144,7 @@ class BinScene:
         """Placed ores, the last one's outline, the pending decision's ghost and the current
         and next ore beside the bin (``full``: every placed ore again, else only the new)."""
         sc = self.client.scene
-        L, W = s.env.bin_size
+        L, W = s.bin
         c = cell_size(s)
         info = s.info
         if full:
@@ -225,7 +225,7 @@ class BinScene:
 
     def mark_cell(self, s: Session, x: int, y: int, occupied: bool) -> None:
         """Outline the cell the inspector shows."""
-        L, _ = s.env.bin_size
+        L, _ = s.bin
         c = cell_size(s)
         z = (HEIGHT * c if occupied else 0.0) + 0.003
         self.client.scene.add_line_segments(
