@@ -100,6 +100,11 @@ def clean_text(text: Any, limit: int = 300) -> str:
 
 
 def _loc(loc: Any) -> list[str | int]:
+    from .schemas import BODY_TAGS  # here: app.schemas imports the policies
+
+    loc = list(loc)
+    if len(loc) > 1 and loc[0] == "body" and loc[1] in BODY_TAGS:
+        del loc[1]  # the model a body of several kinds was read as, not a field
     return [p if isinstance(p, int) and not isinstance(p, bool) else clean_text(p, 80) for p in loc]
 
 

@@ -6,7 +6,17 @@ import re
 import unicodedata
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, StrictInt, field_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Discriminator,
+    Field,
+    StrictInt,
+    Tag,
+    field_validator,
+)
 
 __all__ = [
     "ErrorBody",
@@ -14,6 +24,11 @@ __all__ = [
     "SessionCreate",
     "StepRequest",
     "GameCreate",
+    "StudyGameCreate",
+    "GameBody",
+    "BODY_TAGS",
+    "BIN_PATTERN",
+    "Bin",
     "MoveRequest",
     "OreCreate",
     "SessionOut",
@@ -102,13 +117,45 @@ def _policy_pattern() -> str:
 
 POLICY_PATTERN = _policy_pattern()
 
+MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
+
+#: one side of a bin: 1..MAX_SIDE (512) in decimal, without a leading zero
+_BIN_SIDE = r"(?:[1-9]|[1-9][0-9]|[1-4][0-9]{2}|50[0-9]|51[0-2])"
+#: a bin ``LxW`` as the API takes it (each side 1..512, no sign, space or leading zero), or
+#: empty for the default; what orepack.ores.parse_bin also reads (' 20 X 20', '020x20') is
+#: refused here, so that the schema and the lab agree on every string
+BIN_PATTERN = rf"^(|{_BIN_SIDE}x{_BIN_SIDE})$"
+_BIN_RE = re.compile(BIN_PATTERN)
+
+
+def check_bin(v: str) -> str:
+    """``v`` if it is a bin the API takes (:data:`BIN_PATTERN`).
+
+    Raises:
+        ValueError: anything else (the message gives the form).
+    """
+    if not _BIN_RE.fullmatch(v):  # fullmatch: no newline after the end either
+        raise ValueError(
+            "bin must be of the form LxW (for example 20x20), each side 1..512 written "
+            "without leading zeros"
+        )
+    return v
+
+
+#: a bin as the request bodies and forms take it (the pattern is checked, not only shown)
+Bin = Annotated[
+    str, Field(max_length=7, json_schema_extra={"pattern": BIN_PATTERN}), AfterValidator(check_bin)
+]
+
 
 class SessionCreate(_Body):
     library: str = Field("library1", max_length=64, description="sample library or 'user'")
     instance: str | None = Field(
         "S-5-1", max_length=64, description="instance id, or null for every ore of the library"
     )
-    bin: str | None = Field(None, max_length=16, description="LxW; default: the instance's bin")
+    bin: Bin | None = Field(
+        None, description="LxW, each side 1..512 (20x20); null or empty: the instance's bin"
+    )
     mode: Literal["op1s", "op2s"] = "op1s"
     policy: str | None = Field(
         None,
@@ -122,9 +169,6 @@ class SessionCreate(_Body):
     search: Search = 0
 
 
-MAX_SIDE = 512  # the largest bin side (orepack.ores.parse_bin)
-
-
 class StepRequest(_Body):
     action: (
         Annotated[StrictInt, Field(ge=0, le=4 * MAX_SIDE - 1), BeforeValidator(_integral)] | None
@@ -135,6 +179,10 @@ class StepRequest(_Body):
     )
 
 
+#: a player's name, as :func:`player_name` normalises it
+Player = Annotated[str, Field(min_length=1, max_length=40), AfterValidator(player_name)]
+
+
 class GameCreate(_Body):
     library: str = Field("library1", max_length=64)
     instance: str | None = Field("S-5-1", max_length=64)
@@ -142,19 +190,33 @@ class GameCreate(_Body):
     seed: Seed | None = None
     policy: str | None = Field(None, max_length=120, json_schema_extra={"pattern": POLICY_PATTERN})
     search: Search = 0
-    player: str = Field("player", min_length=1, max_length=40)
-    study: str | None = Field(
-        None,
-        min_length=1,
-        max_length=64,
-        description="a study's id: the participant's next seed of that study (the study sets "
-        "library, instance, mode, seed, policy and search; leave them out)",
-    )
+    player: Player = "player"
+    study: None = Field(None, description="null or left out (a study's game: StudyGameCreate)")
 
-    @field_validator("player")
-    @classmethod
-    def _player(cls, v: str) -> str:
-        return player_name(v)
+
+class StudyGameCreate(_Body):
+    """A participant's next game of a study: the study sets library, instance, mode, seed,
+    policy and search, so the body has ``study`` and ``player`` only (422 for any other
+    field)."""
+
+    study: str = Field(..., min_length=1, max_length=64, description="the study's id")
+    player: Player = "player"
+
+
+def _game_kind(v: Any) -> str:
+    return "StudyGameCreate" if isinstance(v, dict) and v.get("study") is not None else "GameCreate"
+
+
+#: the tags of the bodies that are one of several models (:data:`GameBody`): pydantic puts
+#: the tag in an error's ``loc``, which app/errors.py leaves out (``loc`` stays the field's)
+BODY_TAGS = frozenset({"GameCreate", "StudyGameCreate"})
+
+#: the body of ``POST /api/games``: a game of its own setup, or with ``study`` (not null) a
+#: study's next game (``oneOf`` in the schema; each refuses the other's fields)
+GameBody = Annotated[
+    Annotated[GameCreate, Tag("GameCreate")] | Annotated[StudyGameCreate, Tag("StudyGameCreate")],
+    Discriminator(_game_kind),
+]
 
 
 class MoveRequest(_Body):

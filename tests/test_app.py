@@ -146,7 +146,7 @@ def test_person_moves_and_refusals_leave_the_board_unchanged(client):
     out = new_session(client, policy="human")
     sid, st = out["id"], out["state"]
     assert st["probabilities"] is None and st["action"] is None
-    assert client.post(f"/api/sessions/{sid}/step", json={}, headers=A).status_code == 422
+    assert client.post(f"/api/sessions/{sid}/step", json={}, headers=A).status_code == 409
     bad = masked_action(st)
     W = st["bin_size"][1]
     for body, code in (

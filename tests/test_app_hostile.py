@@ -286,32 +286,40 @@ def live_lab(tmp_path_factory):
 
 @pytest.mark.slow
 def test_schemathesis_finds_no_server_error_and_no_contract_failure(live_lab, tmp_path):
-    """Every operation of /openapi.json, bounded (seed 1, 8 examples per operation, the
-    coverage and fuzzing phases, one worker): zero server errors, zero contract failures
-    (before: 27 failures, undocumented codes, ``detail`` string vs array, no bounds).
+    """Every operation of /openapi.json with every check (``--checks all``), bounded (seed 1,
+    8 examples per operation, the coverage and fuzzing phases, one worker; about 6 s):
+    zero server errors, zero contract failures (before: 27 failures, undocumented codes,
+    ``detail`` string vs array, no bounds).
 
-    One check is left out on purpose: ``positive_data_acceptance`` expects every
-    schema-valid body to be accepted, but whether a policy name or an action is right
-    depends on the running lab (its checkpoints, the session's bin width), which a static
-    schema cannot say; those answers are a documented 422/409 that the other checks verify.
+    ``positive_data_acceptance`` (every schema-valid request accepted) runs too, with the
+    repository's ``schemathesis.toml``: it allows, per operation, only the documented
+    rejections a static schema cannot carry, each with its reason there: 410 for a session
+    or game the lab let go (the fuzzer's own per-client cap evicts them), 422 where a setup
+    names what the running lab has or ties its fields together (library, instance, bin,
+    policy, search, a player's name), 413 for a session's bin and policy over what one
+    request may take, 422 for ore rows of unequal length, 415 and 422 for a file that is no
+    PNG or JPEG and a photo perception cannot read.
     """
     exe = Path(sys.executable).with_name("schemathesis")
     if not exe.exists():
         pytest.skip("schemathesis is not installed (pip install -e '.[test]')")
+    config = Path(__file__).resolve().parents[1] / "schemathesis.toml"
     cmd = [
         str(exe),
+        f"--config-file={config}",
         "run",
         f"{live_lab}/openapi.json",
         "--seed=1",
         "--max-examples=8",
         "--phases=coverage,fuzzing",
         "--workers=1",
-        "--exclude-checks=positive_data_acceptance",
+        "--checks=all",
         "--header=X-Orepack-Client: schemathesis-01",
         "--no-color",
     ]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=300, cwd=tmp_path)
     tail = r.stdout[-6000:] + r.stderr[-2000:]
     assert r.returncode == 0, tail
-    assert "Tested: 17" in r.stdout or "Tested:" in r.stdout, tail
+    assert "Configuration:" in r.stdout and str(config) in r.stdout, tail  # it was read
+    assert "Tested:" in r.stdout, tail
     assert "failures" not in r.stdout.split("SUMMARY")[-1].lower(), tail

@@ -392,9 +392,60 @@ def test_user_ores_live_in_the_database_capped_and_leftovers_go(tmp_path):
 # ------------------------------------------------------------------ schema and behaviour
 def test_schema_valid_requests_are_served(tmp_path):
     """What schemathesis found rejected though the schema allows it: integers sent as
-    ``206.0``; and what the schema now says of ore rows; a script without cookies keeps
-    its identity."""
+    ``206.0``; and what the schema now says of ore rows, of bins (no zero, no leading zero,
+    1..512 a side, as the lab reads them) and of a study's game (``study`` and ``player``
+    only); a script without cookies keeps its identity."""
+    import re
+
+    from orepack.ores import parse_bin
+
     with make_client(tmp_path) as c:
+        schemas = c.get("/openapi.json").json()["components"]["schemas"]
+        pattern = schemas["SessionCreate"]["properties"]["bin"]["anyOf"][0]["pattern"]
+        form = schemas["Body_perceive_api_ores_perceive_post"]["properties"]["bin"]["anyOf"][0]
+        assert form["pattern"] == pattern
+
+        def ok(text: str) -> bool:
+            return re.search(pattern, text) is not None
+
+        for bad in ("0", "000000000000000", "01x5", "0x5", "5x0", "513x512", "512x513", " 5x5"):
+            assert not ok(bad), bad
+            r = c.post("/api/sessions", json={"policy": "human", "bin": bad}, headers=A)
+            assert r.status_code == 422, bad
+            assert "LxW" in r.json()["detail"] or len(bad) > 7, bad  # else: the length
+        assert ok("512x512") and ok("1x1") and ok("")
+        # the pattern and the lab agree on every side: 1..512, written without a leading zero
+        for n in range(0, 600):
+            for text in (f"{n}x20", f"20x{n}", f"0{n}x20"):
+                try:
+                    L, W = parse_bin(text)
+                    read = text == f"{L}x{W}"
+                except ValueError:
+                    read = False
+                assert ok(text) == read, text
+        r = c.post("/api/sessions", json={"policy": "human", "bin": "512x512"}, headers=A)
+        assert r.status_code == 201 and r.json()["state"]["bin_size"] == [512, 512]
+        assert c.delete(f"/api/sessions/{r.json()['id']}", headers=A).status_code == 204
+        # a study's game: the study sets the rest, and the schema says so
+        study = schemas["StudyGameCreate"]
+        assert study["additionalProperties"] is False and study["required"] == ["study"]
+        assert set(study["properties"]) == {"study", "player"}
+        assert schemas["GameCreate"]["additionalProperties"] is False
+        body = c.get("/openapi.json").json()["paths"]["/api/games"]["post"]["requestBody"]
+        assert {x["$ref"] for x in body["content"]["application/json"]["schema"]["oneOf"]} == {
+            "#/components/schemas/GameCreate",
+            "#/components/schemas/StudyGameCreate",
+        }
+        r = c.post("/api/games", json={"study": "s1", "player": "x", "seed": 1}, headers=A)
+        assert r.status_code == 422 and r.json()["errors"][0]["loc"] == ["body", "seed"]
+        r = c.post("/api/games", json={"study": "s1", "player": "x"}, headers=A)
+        assert r.status_code == 404  # a study body, read as one: no such study
+        # a study's policy and seeds: what the sessions and games say
+        sc = schemas["StudyCreate"]["properties"]
+        policy = schemas["SessionCreate"]["properties"]["policy"]["pattern"]
+        assert sc["policy"]["pattern"] == policy
+        assert sc["seeds"]["uniqueItems"] is True
+
         r = c.post("/api/sessions", json={"policy": "human", "seed": 206.0}, headers=A)
         assert r.status_code == 201 and r.json()["state"]["seed"] == 206
         sid = r.json()["id"]
@@ -404,8 +455,7 @@ def test_schema_valid_requests_are_served(tmp_path):
         for bad in (206.5, True, "206"):
             r = c.post("/api/sessions", json={"policy": "human", "seed": bad}, headers=A)
             assert r.status_code == 422, bad
-        schema = c.get("/openapi.json").json()["components"]["schemas"]["OreCreate"]
-        rows = schema["properties"]["rows"]
+        rows = schemas["OreCreate"]["properties"]["rows"]
         assert rows["minItems"] == 1 and rows["items"]["pattern"] == "^[01]+$"
         assert rows["contains"] == {"pattern": "1"}
         assert c.post("/api/ores", json={"name": "e", "rows": []}, headers=A).status_code == 422
@@ -431,6 +481,7 @@ MEASURE = """
 import json, sys
 import torch
 torch.set_num_threads(1)
+from orepack_lab.boards import Board
 from orepack_lab.sessions import Session
 from orepack.ores import load_library
 from orepack.policies import make_policy
@@ -440,12 +491,13 @@ lib = load_library("library1")
 def rss():
     return int(open("/proc/self/statm").read().split()[1]) * 4096
 # the one-time costs of a process (imports, kernels) on a small bin first, as the lab at start
-Session(lib, "S-20-1", mode, make_policy(policy, library="library1", mode=mode), policy, 0, "o").state()
+pol = make_policy(policy, library="library1", mode=mode)
+Session(lib, "S-20-1", mode, Board(lib, "S-20-1", None, mode, pol), policy, 0, "o").state()
 # the peak from here on only (VmHWM reset), so no transient of the start is counted
 open("/proc/self/clear_refs", "w").write("5")
 before = rss()
 pol = make_policy(policy, library="library1", mode=mode, bin=(side, side))
-s = Session(lib, "S-20-1", mode, pol, policy, 0, "o", bin=(side, side))
+s = Session(lib, "S-20-1", mode, Board(lib, "S-20-1", (side, side), mode, pol), policy, 0, "o")
 for _ in range(2):
     s.step()
     s.state()

@@ -9,7 +9,7 @@ from fastapi import APIRouter, Query, Response
 
 from ..deps import AddressDep, ClientDep, LabDep, blocking, fast_json
 from ..errors import Unavailable
-from ..schemas import GameCreate, GameOut, MoveRequest, error_responses
+from ..schemas import GameBody, GameOut, MoveRequest, StudyGameCreate, error_responses
 from ..sessions import Game
 
 router = APIRouter(prefix="/api", tags=["games"])
@@ -22,11 +22,12 @@ router = APIRouter(prefix="/api", tags=["games"])
     responses={201: {"model": GameOut}} | error_responses(400, 404, 409, 413, 422, 429),
 )
 async def create_game(
-    body: GameCreate, lab: LabDep, client: ClientDep, address: AddressDep
+    body: GameBody, lab: LabDep, client: ClientDep, address: AddressDep
 ) -> Response:
     """Both boards start on the same ore stream (same seed): ``{"id", "human", "agent"}``.
-    With ``study``: the participant's next seed of that study (routers/studies.py)."""
-    if body.study is not None:
+    With ``study`` (``{"study", "player"}``, nothing else): the participant's next seed of
+    that study (routers/studies.py)."""
+    if isinstance(body, StudyGameCreate):
         from .studies import create_study_game
 
         return await create_study_game(body, lab, client, address)

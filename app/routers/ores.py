@@ -15,7 +15,7 @@ from ..costs import PHOTO_PIXEL_BYTES, image_cost
 from ..deps import ClientDep, LabDep, blocking
 from ..errors import NotFound, TooLarge, Unavailable
 from ..middleware import access_of, client_owner
-from ..schemas import OreCreate, error_responses
+from ..schemas import Bin, OreCreate, error_responses
 from ..uploads import check_image
 
 router = APIRouter(prefix="/api/ores", tags=["ores"])
@@ -61,7 +61,20 @@ def delete_ore(name: str, lab: LabDep, client: ClientDep, request: Request) -> R
     return Response(status_code=204)
 
 
-@router.post("/perceive", responses=error_responses(400, 413, 415, 422, 429, 503))
+@router.post(
+    "/perceive",
+    responses=error_responses(400, 413, 415, 422, 429, 503),
+    # the photo's part: what it is (the lab reads its bytes' signature, not this header)
+    openapi_extra={
+        "requestBody": {
+            "content": {
+                "multipart/form-data": {
+                    "encoding": {"file": {"contentType": "image/png, image/jpeg"}}
+                }
+            }
+        }
+    },
+)
 async def perceive(
     lab: LabDep,
     client: ClientDep,
@@ -69,7 +82,7 @@ async def perceive(
     kind: Annotated[Literal["ore", "bin"], Form()] = "ore",
     unit_mm: Annotated[float | None, Form(gt=0, le=10_000)] = None,
     marker_mm: Annotated[float | None, Form(gt=0, le=10_000)] = None,
-    bin: Annotated[str | None, Form(max_length=16)] = None,
+    bin: Annotated[Bin | None, Form(description="LxW, with kind 'bin'")] = None,
     threshold: Annotated[float | None, Form(ge=0, lt=1)] = None,
     debug: Annotated[bool, Form(description="also return the debug image")] = False,
 ) -> dict[str, Any]:

@@ -3,11 +3,11 @@ one game per seed; their results (JSON and CSV) and the study page."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Any
 
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
-from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from orepack.errors import OrepackError
 
@@ -17,7 +17,7 @@ from ..deps import ClientDep, LabDep, blocking, fast_json
 from ..errors import Conflict, LabFull, NotFound, TooLarge, Unavailable
 from ..middleware import client_owner
 from ..results import curves, per_seed, result_rows, results_csv, summarize
-from ..schemas import GameCreate, Search, error_responses
+from ..schemas import POLICY_PATTERN, Search, Seed, StudyGameCreate, error_responses
 from ..sessions import Game
 from ..studies import Studies
 from .pages import STATIC_DIR
@@ -34,10 +34,20 @@ class StudyCreate(BaseModel):
     library: str = Field("library1", max_length=64, description="sample library or 'user'")
     instance: str | None = Field("S-5-1", max_length=64)
     mode: str = Field("op1s", pattern="^(op1s|op2s)$")
-    seeds: list[Annotated[StrictInt, Field(ge=0, le=2**31 - 1)]] = Field(
-        ..., min_length=1, max_length=MAX_SEEDS, description="the seeds, in the order played"
+    seeds: list[Seed] = Field(
+        ...,
+        min_length=1,
+        max_length=MAX_SEEDS,
+        json_schema_extra={"uniqueItems": True},  # checked by _seeds, with its message
+        description="the seeds, distinct, in the order played",
     )
-    policy: str | None = Field(None, max_length=120, description="null: the lab's default")
+    policy: str | None = Field(
+        None,
+        max_length=120,
+        # in the schema only, as for sessions and games: the lab's own check names what is there
+        json_schema_extra={"pattern": POLICY_PATTERN},
+        description="null: the lab's default",
+    )
     search: Search = 0
 
     @field_validator("name")
@@ -194,18 +204,14 @@ def study_results_csv(study_id: str, lab: LabDep, client: ClientDep, request: Re
 
 
 async def create_study_game(
-    body: GameCreate, lab: Any, client: str, address: str | None = None
+    body: StudyGameCreate, lab: Any, client: str, address: str | None = None
 ) -> Response:
     """``POST /api/games {"study", "player"}``: the participant's next seed of the study
     (201), or its unfinished game on that seed while the lab holds it (200); 409 after the
-    last seed or for a name another participant plays under."""
-    extra = body.model_fields_set - {"study", "player"}
-    if extra:
-        raise OrepackError(
-            f"with 'study', leave out {', '.join(sorted(extra))}: the study sets the game"
-        )
+    last seed or for a name another participant plays under. Any other field is refused
+    (422) by :class:`StudyGameCreate`: the study sets the game."""
     st = _studies(lab)
-    s = st.study(str(body.study))
+    s = st.study(body.study)
     size = lab.resolve(s.library, s.instance, None)[2]
     me = client_owner(client)
 
