@@ -3,7 +3,8 @@
 
 One process: a lab (FastAPI's TestClient, no network) with the default policy on S-20-1,
 ``--steps`` steps through the API, each followed by the session's policy deciding on the same
-observation in-process; medians of both, in ms::
+observation in-process (the same policy built in this process: the session's own steps in a
+policy worker, ``app/policy_workers.py``); medians of both, in ms::
 
     .venv/bin/python benchmarks/bench_lab_step.py --steps 40 --policy agent
 """
@@ -37,7 +38,13 @@ def main() -> int:
             r = c.post("/api/sessions", json=body, headers=hdr)
             r.raise_for_status()
             sid = r.json()["id"]
-            s = app.state.lab.sessions.get(sid, hdr["X-Orepack-Client"])
+            lab = app.state.lab
+            s = lab.sessions.get(sid, hdr["X-Orepack-Client"])
+            # the same policy in this process (the session's lives in a policy worker)
+            own = s.policy or lab.catalog.make(
+                s.policy_name, s.library, s.mode, s.bin, s.search, s.instance
+            )
+            own.reset(s.seed)
             lab_ms, own_ms = [], []
             for _ in range(a.steps):
                 t = time.perf_counter()
@@ -46,7 +53,7 @@ def main() -> int:
                 if r.json()["state"]["done"]:
                     c.post(f"/api/sessions/{sid}/reset", headers=hdr)
                 t = time.perf_counter()
-                s.policy.decide(s.obs, s.info)
+                own.decide(s.obs, s.info)
                 own_ms.append(1000 * (time.perf_counter() - t))
             import torch
 
@@ -57,6 +64,7 @@ def main() -> int:
                 "lab_step_ms_median": round(statistics.median(lab_ms), 2),
                 "decision_ms_median": round(statistics.median(own_ms), 2),
                 "torch_threads": torch.get_num_threads(),
+                "policy_workers": len(lab.policy_pool) if lab.policy_pool else 0,
             }
             out["ratio"] = round(out["lab_step_ms_median"] / out["decision_ms_median"], 2)
             out["bound_ms"] = round(4 * out["decision_ms_median"] + 25, 2)
