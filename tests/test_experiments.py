@@ -222,3 +222,35 @@ def test_tensor_hash_reads_the_weights_not_the_file(tmp_path):
     save_file({**w, "a": np.zeros((2, 2), np.float32)}, str(tmp_path / "z.safetensors"))
     assert tensor_hash(tmp_path / "z.safetensors") != tensor_hash(tmp_path / "x.safetensors")
     assert tensor_hash(tmp_path / "missing.json") == "none"
+
+
+def test_agent_search_columns_play_the_search_and_have_their_own_cells(tmp_path):
+    """The agent + search columns (ours): the policy they play searches its top 4, their
+    cells are keyed apart from the agent's and by the search, and the cell plays each
+    episode as a fresh policy does (its own random futures, seeded by reset)."""
+    import copy
+
+    from orepack.experiments.harness import Harness
+    from orepack.experiments.profiles import METHODS, PROFILES
+    from orepack.experiments.rollouts import play_policies
+
+    h = Harness(PROFILES["tiny"], tmp_path)
+    by = {m.key: m for m in METHODS}
+    pol, key, note = h.shared_policy(by["agent-search-op1s"], "library1", "S-5-1", (20, 20))
+    assert pol.search == 4 and key["search"] == 4 and "search over its top 4" in note
+    plain, plain_key, _ = h.shared_policy(by["agent-op1s"], "library1", "S-5-1", (20, 20))
+    assert plain.search == 0 and "search" not in plain_key
+    assert key["hash"] == plain_key["hash"]  # the same network
+    cell = h.online_cell(by["agent-search-op1s"], "table1", "S-5-1")
+    assert cell["n"] == h.p.episodes == 2
+    shared = play_policies(lambda: copy.copy(pol), "library1", "S-5-1", "op1s", 2, 10_000)
+    fresh = play_policies(
+        lambda: make_policy("agent", library="library1", mode="op1s", instance="S-5-1", search=4),
+        "library1",
+        "S-5-1",
+        "op1s",
+        2,
+        10_000,
+    )
+    assert shared["pd"] == fresh["pd"]
+    assert cell["pd"] == fresh["pd"]

@@ -9,6 +9,7 @@ around instead."""
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 import math
@@ -196,7 +197,10 @@ class Harness:
         the note of the tables (the agent's training)."""
         from ..policies import make_policy
 
-        pol = make_policy(m.policy or m.key, library=library, mode=m.mode, bin=bin, instance=iid)
+        extra = {"search": m.search} if m.search else {}
+        pol = make_policy(
+            m.policy or m.key, library=library, mode=m.mode, bin=bin, instance=iid, **extra
+        )
         if m.kind == "search":
             return pol, {"settings": {"top_k": pol.top_k}}, None
         from ..agent.policy import DEFAULT_AGENT
@@ -204,7 +208,12 @@ class Harness:
         note = f"{DEFAULT_AGENT.stem}: trained on library1 20x20 (BC + DAgger, docs/agent.md)"
         if self.instances[iid].library != "library1" or tuple(bin) != (20, 20):
             note += ", zero-shot here"
-        return pol, {"checkpoint": DEFAULT_AGENT.name, "hash": tensor_hash(DEFAULT_AGENT)}, note
+        key: dict[str, Any] = {"checkpoint": DEFAULT_AGENT.name, "hash": tensor_hash(DEFAULT_AGENT)}
+        if m.search:
+            # the search's other settings are make_agent's defaults, in the code hash
+            key["search"] = m.search
+            note += f"; search over its top {pol.search} ({pol.rollouts} sampled futures each)"
+        return pol, key, note
 
     # ------------------------------------------------------------------ cells
     def episodes_for(self, m: Method, iid: str, episodes: int | None = None) -> int:
@@ -242,9 +251,13 @@ class Harness:
         if m.kind in ("search", "agent"):
             pol, key, note = self.shared_policy(m, lib, iid, inst.bin)
 
+            # stateless (reset does nothing): one object plays every episode of the cell; the
+            # search keeps its episode's random futures (seeded by reset): a shallow copy per
+            # episode (the network and the pool's kernels shared), as a fresh policy plays
+            make = (lambda: copy.copy(pol)) if m.search else (lambda: pol)
+
             def compute_shared() -> dict:
-                # stateless (reset does nothing): one object plays every episode of the cell
-                return summarize(play_policies(lambda: pol, lib, iid, m.mode, p.episodes, p.seed))
+                return summarize(play_policies(make, lib, iid, m.mode, p.episodes, p.seed))
 
             cell = self._cached({**base, **key}, compute_shared)
             return {**cell, "note": note} if note else cell

@@ -155,6 +155,9 @@ class Method:
     policy: str | None = None
     """the ``make_policy`` name it plays, when not ``key`` (the agent: one policy, two
     columns, one per mode)"""
+    search: int = 0
+    """the agent's decision-time search over its top N candidates (0: none; its defaults
+    otherwise: ``orepack.agent.policy.make_agent``)"""
 
 
 METHODS: list[Method] = [
@@ -173,6 +176,22 @@ METHODS: list[Method] = [
     Method("ppo-op1s-default", "PPO default (OP-1s)", "default", "op1s"),
     Method("agent-op1s", "agent (OP-1s; ours, learned)", "agent", "op1s", policy="agent"),
     Method("agent-op2s", "agent (OP-2s; ours, learned)", "agent", "op2s", policy="agent"),
+    Method(
+        "agent-search-op1s",
+        "agent + search 4 (OP-1s; ours)",
+        "agent",
+        "op1s",
+        policy="agent",
+        search=4,
+    ),
+    Method(
+        "agent-search-op2s",
+        "agent + search 4 (OP-2s; ours)",
+        "agent",
+        "op2s",
+        policy="agent",
+        search=4,
+    ),
     Method("greedy-reward", "greedy-reward", "heuristic"),
     Method("greedy-contact", "greedy-contact", "heuristic"),
     Method("lookahead", "lookahead (OP-2s)", "heuristic", "op2s"),
@@ -227,4 +246,12 @@ PAIRS = [
     ("agent-op2s", "lookahead-contact"),
     ("agent-op1s", "mwrl-default"),
     ("agent-op2s", "ppo-default"),
+    ("agent-search-op1s", "agent-op1s"),
+    ("agent-search-op2s", "agent-op2s"),
+    ("agent-search-op1s", "greedy-contact"),
+    ("agent-search-op2s", "greedy-contact"),
+    ("agent-search-op1s", "expectimax-contact"),
+    ("agent-search-op2s", "lookahead-contact"),
+    ("agent-search-op1s", "albano-seq"),
+    ("agent-search-op2s", "albano-seq"),
 ]
