@@ -89,8 +89,9 @@ class Lab:
         set_torch_threads(self.settings.torch_threads)
         n = self.settings.policy_processes
         if n:
+            # and one worker for the boards of big bins (PolicyPool.board's ``large``)
             self.policy_pool = PolicyPool(
-                n, self.settings.torch_threads, self.settings.policy_timeout_s
+                n, self.settings.torch_threads, self.settings.policy_timeout_s, large_workers=1
             )
         self.settings.data_dir.mkdir(parents=True, exist_ok=True)
         self.leaderboard = Leaderboard(self.settings.db_path)
@@ -367,7 +368,8 @@ class Lab:
         elif self.policy_pool is None:
             board = Board(*setup, self.catalog.make(name, lib, mode, size, search, iid))
         else:  # the env and the policy in a worker process (app/policy_workers.py)
-            make = functools.partial(self.policy_pool.board, setup)
+            large = size[0] * size[1] >= self.settings.large_bin_cells
+            make = functools.partial(self.policy_pool.board, setup, large=large)
             board = self.catalog.make(name, lib, mode, size, search, iid, build=make)
         return Session(lib, iid, mode, board, name, seed, owner, search=search)
 

@@ -11,7 +11,9 @@ lock for about 0.6 of the step rate and left a fifth of the machine idle (docs/l
 bookkeeping and the JSON, and a stepping thread waits for its board with the GIL released.
 
 * :class:`PolicyPool` starts the processes (``spawn``: no fork of a process with threads and
-  an event loop) and places each new board on the worker holding the fewest. A board stays
+  an event loop) and places each new board on the worker holding the fewest; boards of big
+  bins (``settings.large_bin_cells``) go to a worker of their own, so a small board never
+  waits in a pipe behind a big bin's step (their CPU is capped by the big-bin cool-down). A board stays
   on its worker for its whole life (its env, and its policy's per-episode state: search RNG,
   memory).
 * :class:`RemoteBoard` is the lab's handle: it has :class:`app.boards.Board`'s interface
@@ -244,24 +246,31 @@ class PolicyPool:
         timeout_s: a call not answered within this long replaces its worker.
     """
 
-    def __init__(self, n: int, torch_threads: int = 1, timeout_s: float = 120.0):
+    def __init__(
+        self, n: int, torch_threads: int = 1, timeout_s: float = 120.0, large_workers: int = 0
+    ):
         if n < 1:
             raise ValueError("a policy pool needs at least one worker")
         ctx = mp.get_context("spawn")
         self.timeout_s = timeout_s
         self._ids = itertools.count(1)
         self._place = threading.Lock()
-        self.workers = [_Worker(ctx, i, torch_threads) for i in range(n)]
+        self.workers = [_Worker(ctx, i, torch_threads) for i in range(n + large_workers)]
+        # big bins' boards on workers of their own: a 512x512 step holds its worker for a
+        # third of a second, and the small boards queued behind it would wait that long
+        self.regular, self.large = self.workers[:n], self.workers[n:] or self.workers[:n]
 
     def __len__(self) -> int:
-        return len(self.workers)
+        return len(self.regular)
 
-    def board(self, env_args: tuple[Any, ...], name: str, **kwargs: Any) -> RemoteBoard:
+    def board(
+        self, env_args: tuple[Any, ...], name: str, *, large: bool = False, **kwargs: Any
+    ) -> RemoteBoard:
         """A board ``Board(*env_args, make_policy(name, **kwargs))`` (:class:`app.boards.Board`,
-        :func:`orepack.policies.make_policy`) on the worker holding the fewest; its errors are
-        raised here, as those calls raise them."""
+        :func:`orepack.policies.make_policy`) on the worker holding the fewest (``large``: of
+        the big bins' workers); its errors are raised here, as those calls raise them."""
         with self._place:
-            w = min(self.workers, key=lambda w: w.held)
+            w = min(self.large if large else self.regular, key=lambda w: w.held)
             w.held += 1
         try:
             return RemoteBoard(self, w, next(self._ids), (tuple(env_args), name, kwargs))

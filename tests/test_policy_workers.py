@@ -67,7 +67,9 @@ def test_sessions_spread_over_the_workers_and_dropped_ones_are_freed(labs):
         labs[0].build_session("c", "library1", "S-5-1", None, "op1s", "agent", i) for i in range(4)
     ]
     counts = pool.ping()
-    assert sum(counts) - sum(base) == 4 and max(counts) - min(counts) <= 1
+    assert sum(counts) - sum(base) == 4 and counts[len(pool) :] == base[len(pool) :]
+    regular = counts[: len(pool)]
+    assert max(regular) - min(regular) <= 1
     del held
     gc.collect()
     assert pool.ping() == base  # the ids went along with the pings
@@ -237,3 +239,18 @@ def test_pipelined_requests_reach_their_own_boards_and_survive_a_kill(labs):
         for s, k in zip(sessions, seeds, strict=True):
             assert [p["action"] for p in s.placements] == play(local, "op1s", k), (kill, k)
     assert w.generation == killed + 1 and w.proc.is_alive()  # replaced once
+
+
+def test_big_bins_have_a_worker_of_their_own(labs):
+    """A big bin's step holds its worker for long: its board lives on the big bins' worker,
+    so no small board waits in a pipe behind it."""
+    lab = labs[0]
+    pool = lab.policy_pool
+    assert len(pool.workers) == len(pool) + 1 == 3
+    small = lab.build_session("c", "library1", "S-5-1", None, "op1s", "bottom-left", 0)
+    big = lab.build_session("c", "library1", None, "100x100", "op1s", "bottom-left", 0)
+    assert big.bin[0] * big.bin[1] >= lab.settings.large_bin_cells
+    assert big.worker == len(pool) and small.worker < len(pool)
+    big.step()
+    assert big.steps == 1 and len(big.placements) == 1
+    assert lab.limiter_for(big.bin, big.worker) is lab.large_limiter
