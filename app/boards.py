@@ -61,20 +61,20 @@ class Board:
 
     def meta(self) -> dict[str, Any]:
         """What the lab keeps of a board built elsewhere (:class:`RemoteBoard`)."""
-        p = self.policy
         return {
             "bin_size": self.bin_size,
             "pool_ids": self.pool_ids,
-            "name": getattr(p, "name", None),
-            "modes": tuple(getattr(p, "modes", ())),
-            "notes": list(getattr(p, "notes", ())),
+            "name": getattr(self.policy, "name", None),
         }
 
     def reset(self, seed: int) -> Snapshot:
+        return self._snapshot(*self._start(seed))
+
+    def _start(self, seed: int) -> tuple[dict[str, Any], dict[str, Any], bool]:
         obs, info = self.env.reset(seed=seed)
         if self.policy is not None:
             self.policy.reset(seed)
-        return self._snapshot(obs, info, info["ore"] is None)
+        return obs, info, info["ore"] is None
 
     def step(self, action: int) -> Snapshot:
         """Play ``action`` (checked by the session against the mask before), then decide."""
@@ -85,10 +85,7 @@ class Board:
         """The episode of ``seed`` with ``actions`` played again (a board rebuilt after its
         worker was lost: the same board; the policy's per-episode memory starts again
         there, and it decides once, on the current ore)."""
-        obs, info = self.env.reset(seed=seed)
-        if self.policy is not None:
-            self.policy.reset(seed)
-        done = info["ore"] is None
+        obs, info, done = self._start(seed)
         for a in actions:
             obs, _, term, trunc, info = self.env.step(a)
             done = bool(term or trunc)

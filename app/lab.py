@@ -368,10 +368,14 @@ class Lab:
         elif self.policy_pool is None:
             board = Board(*setup, self.catalog.make(name, lib, mode, size, search, iid))
         else:  # the env and the policy in a worker process (app/policy_workers.py)
-            large = size[0] * size[1] >= self.settings.large_bin_cells
-            make = functools.partial(self.policy_pool.board, setup, large=large)
+            make = functools.partial(self.policy_pool.board, setup, large=self.is_large(size))
             board = self.catalog.make(name, lib, mode, size, search, iid, build=make)
         return Session(lib, iid, mode, board, name, seed, owner, search=search)
+
+    def is_large(self, bin_size: tuple[int, int]) -> bool:
+        """A big bin (``settings.large_bin_cells`` cells or more): it steps on its own limiter,
+        and its board on the big bins' worker."""
+        return bin_size[0] * bin_size[1] >= self.settings.large_bin_cells
 
     def limiter_for(self, bin_size: tuple[int, int] | None, worker: int | None = None) -> Any:
         """The limiter for work on a bin of this size: bins of at least
@@ -380,7 +384,7 @@ class Lab:
         in policy worker ``worker`` steps on that worker's limiter
         (``settings.policy_worker_threads``), so it never waits behind another worker's
         sessions while its own worker idles; the rest on the shared one."""
-        if bin_size is not None and bin_size[0] * bin_size[1] >= self.settings.large_bin_cells:
+        if bin_size is not None and self.is_large(bin_size):
             return self.large_limiter
         if worker is not None and self.policy_pool is not None:
             while len(self._worker_limiters) <= worker:

@@ -1,29 +1,30 @@
 """Boards (an env and its policy) in worker processes.
 
-Why: the lab's stepping threads share one GIL. A default-agent step is about two thirds
-decision (candidate expansion, after-state features, the network) and a fifth env step
-(the next ore's no-fit matrices and mask), and most of both hold the GIL: with every
-decision in the lab's own process 20 clients got 0.67x of what two cores allow, and with
-the decisions alone in workers the lab process (the env steps, HTTP, the JSON) held its one
-lock for about 0.6 of the step rate and left a fifth of the machine idle (docs/lab.md,
-"Throughput"). Here each policy's board (:class:`app.boards.Board`) lives in one of
-``settings.policy_workers`` processes; the lab process keeps the HTTP stack, the sessions'
-bookkeeping and the JSON, and a stepping thread waits for its board with the GIL released.
+Why: the lab's stepping threads share one GIL, and a default-agent step (the env step, then
+the policy's decision for the next ore) holds it most of the time: with every decision in
+the lab's own process 20 clients got 0.67x of what two cores allow; with the decisions alone
+in workers the lab process still took 2.0-2.2 ms of CPU a step under its one lock (the env
+step, HTTP, the JSON) and the lab 0.72-0.73 of the cores; with the boards in the workers
+0.8-0.9 ms and 0.82-0.84 (docs/lab.md, "Measured": ``benchmarks/bench_lab_load.py``). Here
+each policy's board (:class:`app.boards.Board`) lives in one of ``settings.policy_workers``
+processes; the lab process keeps the HTTP stack, the sessions' bookkeeping and the JSON,
+and a stepping thread waits for its board with the GIL released.
 
 * :class:`PolicyPool` starts the processes (``spawn``: no fork of a process with threads and
   an event loop) and places each new board on the worker holding the fewest; boards of big
   bins (``settings.large_bin_cells``) go to a worker of their own, so a small board never
-  waits in a pipe behind a big bin's step (their CPU is capped by the big-bin cool-down). A board stays
-  on its worker for its whole life (its env, and its policy's per-episode state: search RNG,
-  memory).
+  waits in a pipe behind a big bin's step (their CPU is capped by the big-bin cool-down). A
+  board stays on its worker for its whole life (its env, and its policy's per-episode
+  state: search RNG, memory).
 * :class:`RemoteBoard` is the lab's handle: it has :class:`app.boards.Board`'s interface
   (``reset``, ``step``, ``decides``, ``bin_size``, ``pool_ids``), so
   :class:`app.sessions.Session` does not know where its board runs. A step sends the action
   and gets the :class:`app.boards.Snapshot` back (the env step and the next decision in one
   round trip).
-* One request at a time per worker (a worker computes one thing at a time anyway); the
-  handle of a board dropped by the lab (session evicted or deleted) queues its id, and the
-  next request to that worker carries it, so nothing is freed from a garbage-collector hook.
+* Requests to a worker are pipelined (:class:`_Worker`): a worker computes one at a time,
+  in the order they were sent, and finds the next one waiting. The handle of a board
+  dropped by the lab (session evicted or deleted) queues its id, and the next request to
+  that worker carries it, so nothing is freed from a garbage-collector hook.
 * A worker that dies (killed, out of memory) or overruns ``timeout_s`` is replaced; the
   boards it held are rebuilt on the next call: the same setup, the episode's seed and every
   action played so far replayed (the same board; the policy's per-episode memory starts
@@ -328,8 +329,6 @@ class RemoteBoard:
         self.bin_size: tuple[int, int] = tuple(meta["bin_size"])
         self.pool_ids: list[str] = meta["pool_ids"]
         self.name: str = meta["name"]
-        self.modes: tuple[str, ...] = meta["modes"]
-        self.notes: list[str] = meta["notes"]
         self._live = True
 
     def _rebuild(self, w: _Worker) -> None:

@@ -1,5 +1,5 @@
-"""Sessions (one board: an env and its policy) and games (a human board and an agent board on the same
-ore stream); :mod:`app.session_store` holds them per client, capped and evicted.
+"""Sessions (one board: an env and its policy) and games (a human board and an agent board
+on the same ore stream); :mod:`app.session_store` holds them per client, capped and evicted.
 
 A session's state shows the *pending* decision: after every change the policy decides for the
 current ore, and a step without an action applies exactly that decision. So the
@@ -157,7 +157,7 @@ class Session:
 
     @property
     def worker(self) -> int | None:
-        """The policy worker process its policy decides in (None: the lab's own process)."""
+        """The policy worker process its board lives in (None: the lab's own process)."""
         return self.board.worker
 
     @property

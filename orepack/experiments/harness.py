@@ -348,16 +348,7 @@ class Harness:
         inst = self.instances[iid]
         tlib = "library2" if inst.library == "library2" else "library1"
         if m.search:  # the agent with its search (the name alone plays it without)
-            from ..policies import make_policy
-
-            pol: Any = make_policy(
-                m.policy or m.key,
-                library=inst.library,
-                mode=m.mode,
-                bin=inst.bin,
-                instance=iid,
-                search=m.search,
-            )
+            pol: Any = self.shared_policy(m, inst.library, iid, inst.bin)[0]
         elif m.kind in ("heuristic", "sequence", "search", "agent"):
             pol = m.policy or m.key
         elif m.kind == "learned":
