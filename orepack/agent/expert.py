@@ -47,7 +47,8 @@ from ..generate import TRAIN_SEEDS, TaskSpace, generated_task, train_seed
 from ..playouts import Rollouts, sample_streams
 from ..vector import PackEngine
 from .checkpoint import load_agent, save_agent
-from .net import N_FEATS, N_MAPS, AfterStateNet, build_inputs, segment_log_softmax
+from .net import N_FEATS, N_MAPS, AfterStateNet, segment_log_softmax
+from .recipe import add_config_args, config_kwargs, fit_step, masked_mse, mean_losses, observe
 
 __all__ = ["ExpertConfig", "label_task", "train_expert", "task_of", "LABEL_FIELDS"]
 
@@ -158,12 +159,8 @@ def label_task(
     n_dec = 0
     while not bool(eng.done.all()):
         active = ~eng.done
-        known = torch.from_numpy(rng.random(eng.B) < c_.p_known)
-        nxt = torch.where(known, eng.nxt, torch.full_like(eng.nxt, -1))
         with torch.inference_mode():
-            inp = build_inputs(
-                eng.bins, bank, eng.cur.clamp(min=0), nxt, eng.landing(), eng.action_masks(), K
-            )
+            inp, nxt = observe(eng, bank, c_.p_known, rng, K)
             c = inp.cand
             logits, _ = net(inp.maps, inp.feats, c.env, eng.B)
             segs = _segments(c.count)
@@ -266,17 +263,12 @@ def distil(net: AfterStateNet, opt, groups: list[dict], cfg: ExpertConfig, rng) 
             logits, value = net(maps, feats, envt, len(idx))
             logp = segment_log_softmax(logits, envt, len(idx))
             loss_pi = -(tgt * logp).sum() / len(idx)
-            ok = torch.isfinite(vt)
-            loss_v = ((value[ok] - vt[ok]) ** 2).mean() if ok.any() else torch.zeros(())
-            loss = loss_pi + cfg.value_coef * loss_v
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-            opt.step()
+            loss_v = masked_mse(value, vt)
+            fit_step(net, opt, loss_pi + cfg.value_coef * loss_v)
             losses.append((loss_pi.item(), loss_v.item()))
     net.eval()
-    lp = np.mean(losses, axis=0) if losses else (float("nan"), float("nan"))
-    return {"loss_pi": float(lp[0]), "loss_v": float(lp[1])}
+    lp = mean_losses(losses)
+    return {"loss_pi": lp[0], "loss_v": lp[1]}
 
 
 # ---------------------------------------------------------------------------- the loop
@@ -437,12 +429,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="run folder (resumes when it holds a run)")
     ap.add_argument("--init", default=None, help="round-0 agent (default: the embedded one)")
     ap.add_argument("--ray", nargs="?", const="local", default=None)
-    for f, v in asdict(ExpertConfig()).items():
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            ap.add_argument("--" + f.replace("_", "-"), type=type(v), default=v)
+    add_config_args(ap, ExpertConfig)
     a = ap.parse_args(argv)
-    kw = {f: getattr(a, f) for f in asdict(ExpertConfig()) if hasattr(a, f) and f != "space"}
-    cfg = ExpertConfig(**kw)
+    cfg = ExpertConfig(**config_kwargs(a, ExpertConfig))
     r = train_expert(cfg, a.out, init=a.init, ray=a.ray, log=lambda s: print(s, flush=True))
     print(f"wrote {r['path']}.json")
     return 0

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import copy
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -34,11 +34,11 @@ import torch
 
 from ..candidates import OreBank
 from ..errors import OrepackError
-from ..generate import train_seed
-from ..ores import load_instances, load_library
+from ..ores import load_library
 from ..vector import PackEngine
 from .checkpoint import load_agent, save_agent
-from .net import AfterStateNet, build_inputs, segment_log_softmax
+from .net import AfterStateNet, segment_log_softmax
+from .recipe import add_config_args, config_kwargs, fit_step, instance_engines, observe
 
 __all__ = ["FinetuneConfig", "finetune_agent", "collect", "make_engines", "ppo_loss", "segment_kl"]
 
@@ -162,17 +162,7 @@ def _gae(rewards, values, next_values, dones, lam):
 def _observe(net, eng, bank, cfg, rng):
     """The candidates of every bin of ``eng`` (the next ore shown with probability
     ``p_known``), their logits and after-state values."""
-    known = torch.from_numpy(rng.random(eng.B) < cfg.p_known)
-    nxt = torch.where(known, eng.nxt, torch.full_like(eng.nxt, -1))
-    inp = build_inputs(
-        eng.bins,
-        bank,
-        eng.cur.clamp(min=0),
-        nxt,
-        eng.landing(),
-        eng.action_masks(),
-        net.cfg.top_k,
-    )
+    inp, _ = observe(eng, bank, cfg.p_known, rng, net.cfg.top_k)
     logits, value = net(inp.maps, inp.feats, inp.cand.env, eng.B)
     return inp, logits, value
 
@@ -256,18 +246,9 @@ def collect(net: AfterStateNet, ref: AfterStateNet, engines, cfg: FinetuneConfig
 def make_engines(cfg: FinetuneConfig) -> list[tuple[PackEngine, OreBank]]:
     """One engine per instance (``envs_per_instance`` bins, seeds apart from the evaluation
     seeds) with the kernel bank of its pool."""
-    lib = load_library(cfg.library)
-    insts = list(
-        cfg.instances or [i.id for i in load_instances().values() if i.library == lib.name]
-    )
-    engines = []
-    for j, iid in enumerate(insts):
-        e = PackEngine(lib, iid, None, "op2s", num_envs=cfg.envs_per_instance)
-        e.reset(seeds=[train_seed(cfg.seed, 200 + j, b) for b in range(e.B)])
-        engines.append((e, OreBank([o.matrix for o in e.pool])))
-    if len({(e.L, e.W) for e, _ in engines}) > 1:
-        raise OrepackError("all instances must share one bin size")
-    return engines
+    return instance_engines(
+        cfg.library, cfg.instances, None, cfg.envs_per_instance, cfg.seed, stream=200
+    )[2]
 
 
 def _meta(cfg, init, meta0, history, total_steps, t0, c0) -> dict:
@@ -329,10 +310,7 @@ def finetune_agent(
             for s in range(0, N, cfg.batch):
                 mb = ro.minibatch(perm[s : s + cfg.batch], a, vt)
                 loss, p = ppo_loss(net, mb, cfg, kl_coef, policy_on)
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-                opt.step()
+                fit_step(net, opt, loss)
                 parts.append(p)
         mean = {k: float(np.mean([p[k] for p in parts])) for k in parts[0]} if parts else {}
         row = {
@@ -397,15 +375,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="PPO fine-tune of the after-state agent on PD")
     ap.add_argument("--init", required=True, help="agent checkpoint to start from")
     ap.add_argument("--out", required=True, help="OUT/NAME of the fine-tuned checkpoint")
-    for f in fields(FinetuneConfig):
-        v = f.default
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            ap.add_argument("--" + f.name.replace("_", "-"), type=type(v), default=v)
+    add_config_args(ap, FinetuneConfig)
     ap.add_argument("--library", default="library1")
     ap.add_argument("--instances", nargs="*", default=None)
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    kw = {f.name: getattr(a, f.name) for f in fields(FinetuneConfig) if f.name != "instances"}
+    kw = config_kwargs(a, FinetuneConfig)
     kw["instances"] = tuple(a.instances) if a.instances else None
     cfg = FinetuneConfig(**kw)
     try:

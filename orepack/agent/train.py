@@ -25,12 +25,18 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..candidates import OreBank
-from ..generate import train_seed
 from ..ores import load_instances, load_library
-from ..vector import PackEngine
 from .checkpoint import save_agent
-from .net import N_FEATS, N_MAPS, AfterStateNet, AgentConfig, build_inputs, segment_log_softmax
+from .net import N_FEATS, N_MAPS, AfterStateNet, AgentConfig, segment_log_softmax
+from .recipe import (
+    add_config_args,
+    config_kwargs,
+    fit_step,
+    instance_engines,
+    masked_mse,
+    mean_losses,
+    observe,
+)
 
 __all__ = ["AgentTrainConfig", "train_agent"]
 
@@ -122,18 +128,10 @@ def train_agent(
     """Train an agent; returns ``{"net", "meta", "paths", "log"}``."""
     torch.manual_seed(cfg.seed)
     rng = np.random.default_rng(cfg.seed)
-    lib = load_library(cfg.library)
-    insts = list(
-        cfg.instances or [i.id for i in load_instances().values() if i.library == lib.name]
+    lib, insts, engines = instance_engines(
+        cfg.library, cfg.instances, cfg.bin, cfg.envs_per_instance, cfg.seed
     )
-    engines = []
-    for j, iid in enumerate(insts):
-        e = PackEngine(lib, iid, cfg.bin, "op2s", num_envs=cfg.envs_per_instance)
-        e.reset(seeds=[train_seed(cfg.seed, j, b) for b in range(e.B)])
-        engines.append((e, OreBank([o.matrix for o in e.pool])))
     L, W = engines[0][0].L, engines[0][0].W
-    if any((e.L, e.W) != (L, W) for e, _ in engines):
-        raise ValueError("all instances must share one bin size (pass bin=...)")
     net = AfterStateNet(cfg.net)
     if init is not None:
         from .checkpoint import load_agent
@@ -152,18 +150,8 @@ def train_agent(
         for _ in range(cfg.steps_per_round):
             for ei, (eng, bank) in enumerate(engines):
                 active = ~eng.done
-                known = torch.from_numpy(rng.random(eng.B) < cfg.p_known)
-                nxt = torch.where(known, eng.nxt, torch.full_like(eng.nxt, -1))
                 with torch.no_grad():
-                    inp = build_inputs(
-                        eng.bins,
-                        bank,
-                        eng.cur.clamp(min=0),
-                        nxt,
-                        eng.landing(),
-                        eng.action_masks(),
-                        cfg.net.top_k,
-                    )
+                    inp, _ = observe(eng, bank, cfg.p_known, rng, cfg.net.top_k)
                     c = inp.cand
                     lab = _first_argmax(inp.expert, c.env, eng.B)
                     if rnd == 0:
@@ -209,23 +197,18 @@ def train_agent(
                 logits, value = net(maps, feats, env, len(idx))
                 logp = segment_log_softmax(logits, env, len(idx))
                 loss_pi = -logp[label].mean()
-                ok = torch.isfinite(vt)
-                loss_v = ((value[chosen][ok] - vt[ok]) ** 2).mean() if ok.any() else torch.zeros(())
-                loss = loss_pi + cfg.value_coef * loss_v
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
-                opt.step()
+                loss_v = masked_mse(value[chosen], vt)
+                fit_step(net, opt, loss_pi + cfg.value_coef * loss_v)
                 losses.append((loss_pi.item(), loss_v.item()))
-        lp = np.mean(losses, axis=0) if losses else (float("nan"), float("nan"))
+        lp = mean_losses(losses)
         row = {
             "round": rnd,
             "states": n,
             "steps": total_steps,
             "agree_with_expert": agree / max(1, n_dec),
             "episode_pd": float(np.mean(pds)) if pds else float("nan"),
-            "loss_pi": float(lp[0]),
-            "loss_v": float(lp[1]),
+            "loss_pi": lp[0],
+            "loss_v": lp[1],
             "wall_s": time.time() - t0,
         }
         history.append(row)
@@ -298,17 +281,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", required=True, help="OUT/NAME of the checkpoint")
     ap.add_argument("--init", default=None, help="start from this agent checkpoint")
     ap.add_argument("--bin", default=None, help="LxW for every instance")
-    for f, v in asdict(AgentTrainConfig()).items():
-        if isinstance(v, (int, float)) and not isinstance(v, bool) and f != "bin":
-            ap.add_argument("--" + f.replace("_", "-"), type=type(v), default=v)
+    add_config_args(ap, AgentTrainConfig)
     ap.add_argument("--library", default="library1")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    kw = {
-        f: getattr(a, f)
-        for f in asdict(AgentTrainConfig())
-        if hasattr(a, f) and f not in ("net", "bin", "instances")
-    }
+    kw = config_kwargs(a, AgentTrainConfig, skip=("bin",))
     if a.bin:
         kw["bin"] = tuple(int(v) for v in a.bin.lower().split("x"))
     cfg = AgentTrainConfig(**kw)
