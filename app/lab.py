@@ -69,6 +69,7 @@ class Lab:
             budget_bytes=settings.memory_budget_bytes,
             max_per_address=settings.max_sessions_per_address,
             game_keep_s=settings.game_keep_s,
+            game_abandon_s=settings.game_abandon_s,
         )
         self.leaderboard: Leaderboard | None = None
         self.studies: Studies | None = None  # game records, analyses, studies (same database)
@@ -182,6 +183,8 @@ class Lab:
                 "max_sessions_per_client": s.max_sessions_per_client,
                 "session_idle_s": s.session_idle_s,
                 "max_sessions_per_address": s.max_sessions_per_address,
+                "game_keep_s": s.game_keep_s,
+                "game_abandon_s": s.game_abandon_s,
                 "max_request_bytes": s.max_request_bytes,
                 "max_decision_s": s.max_decision_s,
                 "request_timeout_s": s.request_timeout_s,

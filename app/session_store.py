@@ -1,7 +1,9 @@
 """The sessions and games a lab holds: by id, isolated per client, capped in number per
-client, per network address and in all, and in memory (each charged by :mod:`app.costs`),
-evicted when idle or least recently used, sparing games in progress. Room is reserved before
-anything is built (:meth:`SessionStore.reserve`), so a refusal costs nothing.
+client and in all, and in memory (each charged by :mod:`app.costs`), shared fairly between
+network addresses when the lab is full (a newcomer's slot comes from the address holding the
+most), evicted when idle or least recently used, sparing the games people are playing. Room
+is reserved before anything is built (:meth:`SessionStore.reserve`), so a refusal costs
+nothing.
 """
 
 from __future__ import annotations
@@ -45,6 +47,11 @@ def _busy(item: Session | Game) -> bool:
     return item.lock.locked()
 
 
+def _finished(item: Session | Game) -> bool:
+    """A game that is over: its slot is free for anyone's next create."""
+    return isinstance(item, Game) and item.done
+
+
 class Reservation:
     """Room held for one session or game while it is built (see
     :meth:`SessionStore.reserve`), or for as long as a Viser tab's session lives
@@ -74,21 +81,33 @@ class Reservation:
 
 
 class SessionStore:
-    """Sessions and games by id, isolated per client, capped in number and memory.
+    """Sessions and games by id, isolated per client, capped in number and memory, shared
+    fairly between network addresses.
 
     Room is reserved before anything is built (:meth:`reserve`), so a refusal costs
-    nothing. When a client is at its cap its own least recently used object goes; when the
-    lab is at its cap or memory budget, the least recently used object of anyone that no
-    request is using goes (a newcomer is never locked out by idle sessions). Only when every
-    object held is in use is a create refused (429).
+    nothing. When a client is at its cap its own least recently used object goes. When the
+    lab is at its cap or its memory budget, room is reclaimed in this order
+    (:meth:`_reclaim_locked`): a finished game of anyone; then, while the creator's address
+    holds less than its fair share (``max_total`` over the addresses holding something, the
+    creator's counted), the least recently used object of the address that holds the most
+    over its share, whatever it is; else whatever a player cannot come back to (sessions,
+    games not moved for a while), least recently used first. An address at its fair share
+    only makes room among its own objects, where an abandoned game (not touched for
+    ``game_abandon_s``) yields. Only when nothing may go is a create refused (429).
 
     Args:
         max_total: most objects held at once.
         max_per_client: most objects one client holds.
         idle_s: an object not used for this long is evicted.
+        on_evict: called with each evicted object (outside the lock).
         budget_bytes: memory the objects may take together (:func:`session_cost` each);
             None for no budget.
-        on_evict: called with each evicted object (outside the lock).
+        max_per_address: a hard cap on what one address holds even when the lab has room
+            (None: only its fair share when the lab is full).
+        game_keep_s: a game in progress touched within this long is not evicted for another
+            address's objects while its own address holds no more than its fair share.
+        game_abandon_s: a game in progress not touched for this long yields to new objects
+            of its own address and client (a household's abandoned games).
     """
 
     def __init__(
@@ -100,11 +119,13 @@ class SessionStore:
         budget_bytes: int | None = None,
         max_per_address: int | None = None,
         game_keep_s: float = 0.0,
+        game_abandon_s: float = 0.0,
     ):
         self.max_total = max_total
         self.max_per_client = max_per_client
         self.max_per_address = max_per_address
         self.game_keep_s = game_keep_s
+        self.game_abandon_s = game_abandon_s
         self.idle_s = idle_s
         self.budget_bytes = budget_bytes
         self.on_evict = on_evict
@@ -131,20 +152,68 @@ class SessionStore:
     def _used_locked(self) -> int:
         return sum(self._cost.values()) + sum(r.cost for r in self._pending.values())
 
-    def _kept(self, item: Session | Game, now: float) -> bool:
-        """A game in progress, touched within ``game_keep_s``: others' creates never evict it
-        (a player thinking over a move keeps the game through a flood)."""
-        return isinstance(item, Game) and not item.done and now - item.last_used < self.game_keep_s
+    def _protected(self, item: Session | Game, now: float, own: bool) -> bool:
+        """A game in progress whose player may come back: touched within ``game_abandon_s``
+        (against new objects of its own address or client, ``own``) or ``game_keep_s``
+        (against anyone else's)."""
+        if not isinstance(item, Game) or item.done:
+            return False
+        return now - item.last_used < (self.game_abandon_s if own else self.game_keep_s)
 
-    def _victim(self, keys: list[str], spare_games: bool) -> str | None:
-        """The first of ``keys`` (least recently used first) that may go: not in use, and,
-        with ``spare_games``, not a game in progress."""
-        now = time.monotonic()
+    def _pick(self, keys: list[str], may_go: Callable[[Session | Game], bool]) -> str | None:
+        """The first of ``keys`` (least recently used first) not in use with ``may_go``."""
         for k in keys:
             v = self._items[k]
-            if not _busy(v) and not (spare_games and self._kept(v, now)):
+            if not _busy(v) and may_go(v):
                 return k
         return None
+
+    def _own_victim(self, keys: list[str], now: float) -> str | None:
+        """What a client or an address gives up for its own new object: a finished game,
+        else a session or an abandoned game, least recently used first."""
+        return self._pick(keys, _finished) or self._pick(
+            keys, lambda v: not self._protected(v, now, own=True)
+        )
+
+    def holdings(self) -> dict[str | None, int]:
+        """Sessions and games (being built too) each network address holds, finished games
+        not counted (their slots are free)."""
+        with self._lock:
+            return self._holdings_locked()
+
+    def _holdings_locked(self) -> dict[str | None, int]:
+        out: dict[str | None, int] = {}
+        for k, v in self._items.items():
+            if not _finished(v):
+                a = self._addr.get(k)
+                out[a] = out.get(a, 0) + 1
+        for r in self._pending.values():
+            if r.slot:
+                out[r.address] = out.get(r.address, 0) + 1
+        return out
+
+    def fair_share(self, address: str | None) -> int:
+        """The slots one address may hold when the lab is full: ``max_total`` over the
+        addresses holding something, ``address`` counted (at least 1)."""
+        with self._lock:
+            return self._share_locked(self._holdings_locked(), address)
+
+    def _share_locked(self, held: dict[str | None, int], address: str | None) -> int:
+        return max(1, self.max_total // len(set(held) | {address}))
+
+    def check_fits(self, cost: int, what: str = "a session") -> None:
+        """Refuse at once what could never fit the memory budget, however much is evicted.
+
+        Raises:
+            TooLarge: ``cost`` alone is over the memory budget (413).
+        """
+        budget = self.budget_bytes
+        if budget is not None and cost > budget:
+            raise TooLarge(
+                f"{what} needs about {cost / 2**20:.0f} MiB, over the lab's memory "
+                f"budget of {budget / 2**20:.0f} MiB (OREPACK_LAB_MEMORY_BUDGET_BYTES); "
+                "use a smaller bin"
+            )
 
     def reserve(
         self,
@@ -158,35 +227,32 @@ class SessionStore:
         bytes, made by evicting what must go. Use as ``with store.reserve(...) as r:
         r.hold(build())``; the room is released if the build fails.
 
-        What goes, in this order: the client's own least recently used object when the
-        client is at its cap (its sessions first, then its games); the least recently used
-        object of the same address when the address is at its cap; the least recently used
-        object of anyone when the lab is at its cap or budget. Never an object in use, and
-        for the last two never a game in progress (:meth:`_kept`). With ``slot`` False
-        (work that holds memory only while a request runs: a photo) only the memory budget
-        applies.
+        What goes: the client's own least recently used object when the client is at its
+        cap (a finished game first, then its sessions and abandoned games, then its other
+        games); with ``max_per_address``, the address's own when it is at that cap; when the
+        lab is at its cap or budget, what :meth:`_reclaim_locked` picks. Never an object in
+        use. With ``slot`` False (work that holds memory only while a request runs: a
+        photo) only the memory budget applies.
 
         Raises:
             TooLarge: ``cost`` alone is over the memory budget (413).
-            LabFull: no room can be made: the client's, the address's or the lab's objects
-                are all in use or games in progress (429).
+            LabFull: no room can be made (429): the client's objects are all in use, the
+                address holds its share and its objects are in use or games in progress,
+                or everything held is in use or a game in progress of an address within
+                its share.
         """
         gone: list[Session | Game] = []
         try:
             with self._lock:
+                now = time.monotonic()
                 gone += self._evict_idle_locked()
+                self.check_fits(cost, what)
                 budget = self.budget_bytes
-                if budget is not None and cost > budget:
-                    raise TooLarge(
-                        f"{what} needs about {cost / 2**20:.0f} MiB, over the lab's memory "
-                        f"budget of {budget / 2**20:.0f} MiB (OREPACK_LAB_MEMORY_BUDGET_BYTES); "
-                        "use a smaller bin"
-                    )
                 slots = [r for r in self._pending.values() if r.slot]
                 pending_mine = sum(r.owner == owner for r in slots)
                 mine = [k for k, v in self._items.items() if v.owner == owner] if slot else []
                 while slot and len(mine) + pending_mine >= self.max_per_client:
-                    k = self._victim(mine, spare_games=True) or self._victim(mine, False)
+                    k = self._own_victim(mine, now) or self._pick(mine, lambda v: True)
                     if k is None:
                         raise LabFull(
                             f"you hold {len(mine) + pending_mine} sessions and games, all in "
@@ -204,7 +270,7 @@ class SessionStore:
                     pending_here = sum(r.address == address for r in slots)
                     here = [k for k in self._items if self._addr.get(k) == address]
                     while len(here) + pending_here >= self.max_per_address:
-                        k = self._victim(here, spare_games=True)
+                        k = self._own_victim(here, now)
                         if k is None:
                             raise LabFull(
                                 f"your network address holds {len(here) + pending_here} "
@@ -221,36 +287,87 @@ class SessionStore:
                             )
                         )
 
-                def over() -> bool:
+                def over() -> str | None:
                     n = len(self._items) + sum(r.slot for r in self._pending.values())
-                    mem = budget is not None and self._used_locked() + cost > budget
-                    return (slot and n >= self.max_total) or mem
+                    if budget is not None and self._used_locked() + cost > budget:
+                        return "memory"
+                    return "slots" if slot and n >= self.max_total else None
 
-                while over():
-                    k = self._victim(list(self._items), spare_games=True)
-                    if k is None:
-                        raise LabFull(
-                            f"the lab is full: {len(self._items)} sessions and games in use "
-                            f"or games in progress, {self._used_locked() / 2**20:.0f} MiB of "
-                            f"its {(budget or 0) / 2**20:.0f} MiB memory budget; try again "
-                            "shortly"
-                            if budget is not None and self._used_locked() + cost > budget
-                            else f"the lab is full: {len(self._items)} sessions and games in "
-                            "use or games in progress; try again shortly"
-                        )
-                    gone.append(
-                        self._pop_locked(
-                            k,
-                            "evicted to make room: the lab was at its cap of "
-                            f"{self.max_total} sessions and games or at its memory budget "
-                            "(the least recently used goes)",
-                        )
-                    )
+                while (full := over()) is not None:
+                    k, why = self._reclaim_locked(address, now, full)
+                    gone.append(self._pop_locked(k, why))
                 r = Reservation(self, owner, cost, address, slot)
                 self._pending[id(r)] = r
                 return r
         finally:
             self._notify(gone)
+
+    def _reclaim_locked(self, address: str | None, now: float, full: str) -> tuple[str, str]:
+        """What goes so that a new object from ``address`` fits a full lab (``full``:
+        "slots" or "memory"), and the reason its client is told: a finished game; while
+        ``address`` holds less than its fair share, the least recently used object of the
+        address holding the most over its share; else, for an address within its share,
+        whatever no player may come back to (a game in progress of an address within its
+        share is kept for ``game_keep_s``), least recently used first; for an address at
+        its share, its own session or abandoned game.
+
+        Raises:
+            LabFull: nothing may go (429).
+        """
+        cap = (
+            f"the lab was at its cap of {self.max_total} sessions and games or at its memory "
+            "budget"
+        )
+        keys = list(self._items)
+        k = self._pick(keys, _finished)
+        if k is not None:
+            return k, f"evicted to make room: {cap}, and a finished game's slot is free"
+        held = self._holdings_locked()
+        share = self._share_locked(held, address)
+        mine = held.get(address, 0)
+        if mine >= share:
+            k = self._own_victim([k for k in keys if self._addr.get(k) == address], now)
+            if k is not None:
+                return k, (
+                    f"evicted to make room: {cap}, and this network address held its fair "
+                    f"share of {share} (the least recently used of its own goes)"
+                )
+        else:
+            first: dict[str | None, int] = {}  # each address's least recently used object
+            for i, key in enumerate(keys):
+                first.setdefault(self._addr.get(key), i)
+            for a in sorted(first, key=lambda a: (-held.get(a, 0), first[a])):
+                if held.get(a, 0) <= share:
+                    break
+                k = self._pick([k for k in keys if self._addr.get(k) == a], lambda v: True)
+                if k is not None:
+                    return k, (
+                        f"evicted to make room for a newcomer: {cap}, and this network "
+                        f"address held {held[a]}, over its fair share of {share} (the least "
+                        "recently used goes)"
+                    )
+            k = self._pick(
+                keys, lambda v: not self._protected(v, now, own=self._addr.get(v.id) == address)
+            )
+            if k is not None:
+                return k, f"evicted to make room: {cap} (the least recently used goes)"
+        used = self._used_locked() / 2**20
+        memory = (
+            f", {used:.0f} MiB of its {(self.budget_bytes or 0) / 2**20:.0f} MiB memory budget"
+            if full == "memory"
+            else ""
+        )
+        if mine >= share:
+            raise LabFull(
+                f"the lab is full ({len(self._items)} sessions and games{memory}) and your "
+                f"network address holds {mine}, its fair share while {len(set(held) | {address})} "
+                f"addresses use the lab, all in use or games in progress (moved within "
+                f"{self.game_abandon_s:g} s); finish or delete one, or try again shortly"
+            )
+        raise LabFull(
+            f"the lab is full: {len(self._items)} sessions and games in use or games in "
+            f"progress{memory}, no address over its fair share of {share}; try again shortly"
+        )
 
     def hold(
         self, owner: str, cost: int, what: str = "a session", address: str | None = None

@@ -146,12 +146,18 @@ class LabSettings(BaseSettings):
     max_decision_s: float = Field(3.0, gt=0)
     """Most CPU time one decision of a session may take by :mod:`app.costs` (a 512x512
     lookahead decision would take minutes); over it a setup is refused with 413."""
-    max_sessions_per_address: int = Field(16, ge=1)
-    """Sessions and games the clients of one network address hold together: client ids
-    rotated from one address get one client's share."""
+    max_sessions_per_address: int | None = Field(None, ge=1)
+    """A hard cap on the sessions and games the clients of one network address hold
+    together, even when the lab has room. None (the default): no cap of its own; when the lab
+    is full an address keeps at most its fair share (``max_sessions`` over the addresses
+    holding something) while others wait (:class:`app.session_store.SessionStore`)."""
     game_keep_s: float = Field(600.0, ge=0)
-    """A game in progress touched within this long is never evicted to make room for
-    others (only by its own client's cap, or when idle for ``session_idle_s``)."""
+    """A game in progress touched within this long is not evicted for another address's
+    new sessions and games while its own address holds no more than its fair share (a
+    player thinking over a move keeps the game through a flood)."""
+    game_abandon_s: float = Field(180.0, ge=0)
+    """A game in progress not touched for this long is abandoned: it yields to new sessions
+    and games of its own client and network address."""
     large_bin_cells: int = Field(100 * 100, ge=1)
     """Bins of at least this many cells step on their own worker limiter."""
     large_step_workers: int = Field(1, ge=1, le=64)

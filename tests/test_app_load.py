@@ -69,8 +69,8 @@ def test_a_flood_through_the_api_then_a_fresh_browser_starts_a_game(tmp_path):
             r = c.post("/api/sessions", json={"policy": "human", "seed": 1}, headers=who(i))
             assert r.status_code == 201, r.text
         lab = c.app.state.lab
-        # one address: its rotating ids share one client's quota (issue 20)
-        assert len(lab.sessions) == lab.settings.max_sessions_per_address
+        # one address may fill the empty lab; its oldest sessions went for its newer ones
+        assert len(lab.sessions) == lab.settings.max_sessions
         fresh = TestClient(c.app)  # a new browser: it gets its cookie from this first call
         r = fresh.post("/api/games", json={"policy": "bottom-left", "player": "newcomer"})
         assert r.status_code == 201, r.text

@@ -221,23 +221,20 @@ def test_a_photo_over_the_request_limit_is_refused_with_what_fits(tmp_path):
 
 
 # ------------------------------------------------------------------ quotas and floods
-def test_rotating_ids_from_one_address_get_one_clients_share(tmp_path):
-    with make_client(tmp_path) as c:
+def test_rotating_ids_from_one_address_yield_to_another_address(tmp_path):
+    """Rotating client ids from one address may fill an empty lab, but when it is full a
+    newcomer from another address gets room, taken from the address holding the most."""
+    with make_client(tmp_path, max_sessions=32) as c:
         lab = c.app.state.lab
-        cap = lab.settings.max_sessions_per_address
-        for i in range(3 * cap):
+        for i in range(3 * 32):
             r = c.post("/api/sessions", json={"policy": "human"}, headers=who(i))
             assert r.status_code == 201, r.text
-        assert len(lab.sessions) == cap
+        assert len(lab.sessions) == 32
         other = TestClient(c.app, client=("10.0.0.9", 40000))
-        for i in range(cap):
-            assert (
-                other.post(
-                    "/api/sessions", json={"policy": "human"}, headers=who(500 + i)
-                ).status_code
-                == 201
-            )
-        assert len(lab.sessions) == 2 * cap
+        for i in range(16):
+            r = other.post("/api/sessions", json={"policy": "human"}, headers=who(500 + i))
+            assert r.status_code == 201, r.text
+        assert lab.sessions.holdings() == {"testclient": 16, "10.0.0.9": 16}
 
 
 @pytest.mark.parametrize("creates", [200, pytest.param(1600, marks=pytest.mark.slow)])
@@ -262,10 +259,11 @@ def test_a_paused_player_finds_the_game_after_a_flood(tmp_path, creates):
             assert r.status_code == 201, r.text
         r = c.get(f"/api/games/{g['id']}", headers=A)
         assert r.status_code == 200 and r.json()["human"]["steps"] == 2
-        # games from a flood of rotating ids are capped per address too: refused, not evicting
+        # a flood of games from rotating ids on the address holding the whole lab: they take
+        # the flood's sessions, never the paused game, then are refused
         codes = {
             c.post("/api/games", json={"policy": "bottom-left"}, headers=who(5000 + i)).status_code
-            for i in range(40)
+            for i in range(80)
         }
         assert codes == {201, 429}
         assert c.get(f"/api/games/{g['id']}", headers=A).status_code == 200
