@@ -14,14 +14,17 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from orepack.analysis import AnalysisConfig, GameAnalysis
 from orepack.errors import OrepackError
+from orepack.nfm import canonical_rotations, landing_np
 from orepack.ores import Library, parse_bin
 
-from .errors import LabFull, TooLarge, Unavailable
+from .errors import Conflict, LabFull, NotFound, TooLarge, Unavailable
+from .sessions import _ore_json, _rows
 
 __all__ = ["AnalysisSettings", "AnalysisJobs", "jobs_of"]
 
@@ -70,6 +73,8 @@ class AnalysisJobs:
         self.jobs: dict[str, Job] = {}
         self._queue: collections.deque[str] = collections.deque()
         self._task: asyncio.Task | None = None
+        self._retrying: asyncio.Semaphore | None = None  # made in the server's loop
+        self._retry_waiting = 0
 
     def job(self, game_id: str) -> Job | None:
         return self.jobs.get(game_id)
@@ -130,25 +135,7 @@ class AnalysisJobs:
             rec = lab.studies.game(job.game_id) if lab.studies is not None else None
             if rec is None:
                 raise Unavailable("the game's record is gone")
-            size = parse_bin(rec["bin"])
-            lib = (
-                Library.from_json(json.loads(rec["library_json"]))
-                if rec["library_json"]
-                else lab.catalog.library(rec["library"])
-            )
-            actions = [int(p["action"]) for p in rec["human"]["placements"]]
-
-            def build() -> GameAnalysis:
-                return GameAnalysis(
-                    lib,
-                    rec["instance"],
-                    size,
-                    rec["mode"],
-                    rec["seed"],
-                    actions,
-                    self.settings.config(),
-                )
-
+            size, build = self._builder(rec)
             ga = await blocking(lab, build, bin_size=size)
             while not ga.finished:
                 job.moves += await blocking(lab, ga.step, self.settings.chunk, bin_size=size)
@@ -162,6 +149,112 @@ class AnalysisJobs:
         except Exception as e:  # a bug must not stop the queue
             log.exception("analysis of %s failed", job.game_id)
             job.status, job.error = "failed", f"the analysis failed ({e.__class__.__name__})"
+
+    def _builder(self, rec: dict[str, Any]) -> tuple[tuple[int, int], Any]:
+        """The bin of a game record and a function that builds its :class:`GameAnalysis`
+        (the lab's analysis settings)."""
+        size = parse_bin(rec["bin"])
+        lib = (
+            Library.from_json(json.loads(rec["library_json"]))
+            if rec["library_json"]
+            else self.lab.catalog.library(rec["library"])
+        )
+        actions = [int(p["action"]) for p in rec["human"]["placements"]]
+
+        def build() -> GameAnalysis:
+            return GameAnalysis(
+                lib,
+                rec["instance"],
+                size,
+                rec["mode"],
+                rec["seed"],
+                actions,
+                self.settings.config(),
+            )
+
+        return size, build
+
+    # ------------------------------------------------------------------ retry a move
+    async def _at_move(self, rec: dict[str, Any], move: int, then: Any) -> Any:
+        """``then(analysis)`` on the state before the player's move ``move`` of a game
+        record, as one piece of the lab's work; at most one retry runs at a time and
+        ``max_queue`` wait (more: 429).
+
+        Raises:
+            NotFound: the game has no move ``move``. LabFull: too many waiting."""
+        n = len(rec["human"]["placements"])
+        if not 0 <= move < n:
+            raise NotFound(f"game {rec['id']!r} has {n} moves of the player (0..{n - 1})")
+        if self._retrying is None:
+            self._retrying = asyncio.Semaphore(1)
+        if self._retry_waiting >= self.settings.max_queue:
+            raise LabFull(
+                f"{self._retry_waiting} retries are waiting (at most {self.settings.max_queue}); "
+                "try again shortly"
+            )
+        from .deps import blocking
+
+        size, build = self._builder(rec)
+
+        def work() -> Any:
+            ga = build()
+            ga.seek(move)
+            return then(ga)
+
+        self._retry_waiting += 1
+        try:
+            async with self._retrying:
+                return await blocking(self.lab, work, bin_size=size)
+        finally:
+            self._retry_waiting -= 1
+
+    async def move_state(self, rec: dict[str, Any], move: int) -> dict[str, Any]:
+        """The state before the player's move ``move`` (docs/lab.md, *Retry a move*): the
+        bin, the ore (and in OP-2s the known next ore), the mask and every landing row, so a
+        page previews a placement without packing rules; ``played`` the move made."""
+        def then(ga: GameAnalysis) -> dict[str, Any]:
+            p = rec["human"]["placements"][move]
+            obs, info = ga.obs, ga.info
+            L, W = ga.env.bin_size
+            op2s = rec["mode"] == "op2s"
+            return {
+                "game": rec["id"],
+                "move": move,
+                "moves": len(rec["human"]["placements"]),
+                "bin_size": [L, W],
+                "bin": _rows(obs["bin"] > 0.5),
+                "placements": rec["human"]["placements"][:move],
+                "ore": _ore_json(info["ore"], info["ore_matrix"]),
+                "next_ore": _ore_json(info["next_ore"], info["next_ore_matrix"]) if op2s else None,
+                "mask": [bool(v) for v in info["action_mask"]],
+                "landing": landing_np(obs["nfm"]).tolist(),
+                "pd": round(float(info["pd"]), 6),
+                "played": {k: p[k] for k in ("rotation", "column", "row", "cells")},
+            }
+
+        return await self._at_move(rec, move, then)
+
+    async def retry(self, rec: dict[str, Any], move: int, rotation: int, column: int) -> dict:
+        """Another placement of move ``move``'s ore graded by the search
+        (:meth:`orepack.analysis.GameAnalysis.retry`). A rotation equal to an earlier one
+        is played as that one (the mask's rule, as in a game).
+
+        Raises:
+            Conflict: the column is outside the bin, or the ore does not fit there."""
+
+        def then(ga: GameAnalysis) -> dict[str, Any]:
+            W = ga.env.bin_size[1]
+            if column >= W:
+                raise Conflict(f"column {column} out of range 0..{W - 1} for this {W}-column bin")
+            k = int(canonical_rotations(np.asarray(ga.info["ore_matrix"]))[rotation])
+            a = k * W + column
+            if not bool(ga.info["action_mask"][a]):
+                raise Conflict(
+                    f"the ore does not fit at rotation {rotation}, column {column} of this state"
+                )
+            return {"game": rec["id"]} | ga.retry(a)
+
+        return await self._at_move(rec, move, then)
 
 
 def jobs_of(lab: Any) -> AnalysisJobs:

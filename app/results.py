@@ -21,6 +21,7 @@ RESULT_COLUMNS = (
     "player",
     "seed_index",
     "seed",
+    "position",
     "human_pd",
     "agent_pd",
     "difference",
@@ -31,8 +32,10 @@ RESULT_COLUMNS = (
 
 
 def result_rows(records: list[dict[str, Any]], acc: dict[str, float | None]) -> list[dict]:
-    """One row per finished game (:data:`RESULT_COLUMNS`): PDs as fractions, ``difference``
-    = human_pd - agent_pd, ``moves`` the human's placements, ``seconds_per_move`` the game's
+    """One row per finished game (:data:`RESULT_COLUMNS`): ``seed_index`` the seed's index in
+    the study (what pairs the games), ``position`` its place in the player's order (the
+    same but in a counterbalanced study), PDs as fractions, ``difference`` = human_pd -
+    agent_pd, ``moves`` the human's placements, ``seconds_per_move`` the game's
     wall time (start to end) over them, ``accuracy`` from its analysis (None until done)."""
     out = []
     for r in records:
@@ -43,6 +46,7 @@ def result_rows(records: list[dict[str, Any]], acc: dict[str, float | None]) -> 
                 "player": r["player"],
                 "seed_index": r["seed_index"],
                 "seed": r["seed"],
+                "position": r.get("position", r["seed_index"]),
                 "human_pd": round(r["human_pd"], 6),
                 "agent_pd": round(r["agent_pd"], 6),
                 "difference": round(r["human_pd"] - r["agent_pd"], 6),
@@ -121,11 +125,18 @@ def per_seed(rows: list[dict[str, Any]], seeds: tuple[int, ...]) -> list[dict[st
     return out
 
 
-def _cell(v: Any) -> Any:
-    """A CSV cell: empty for None; a text starting like a spreadsheet formula gets a ``'``."""
+#: the columns of free text, typed by people: the only ones a spreadsheet guard touches (a
+#: game id is the lab's own, ``-`` and ``_`` among its letters, and must stay as it is to open
+#: ``/replay/ID``)
+FREE_TEXT = frozenset({"player"})
+
+
+def _cell(v: Any, free_text: bool = False) -> Any:
+    """A CSV cell: empty for None; a free text starting like a spreadsheet formula gets a
+    ``'``."""
     if v is None:
         return ""
-    if isinstance(v, str) and v[:1] in ("=", "+", "-", "@", "\t", "\r"):
+    if free_text and isinstance(v, str) and v[:1] in ("=", "+", "-", "@", "\t", "\r"):
         return "'" + v
     return v
 
@@ -136,5 +147,5 @@ def results_csv(rows: list[dict[str, Any]]) -> str:
     w = csv.DictWriter(buf, fieldnames=list(RESULT_COLUMNS), lineterminator="\n")
     w.writeheader()
     for r in rows:
-        w.writerow({k: _cell(r[k]) for k in RESULT_COLUMNS})
+        w.writerow({k: _cell(r[k], k in FREE_TEXT) for k in RESULT_COLUMNS})
     return buf.getvalue()

@@ -13,6 +13,7 @@ from pydantic import (
     ConfigDict,
     Discriminator,
     Field,
+    StrictBool,
     StrictInt,
     Tag,
     field_validator,
@@ -196,11 +197,16 @@ class GameCreate(_Body):
 
 class StudyGameCreate(_Body):
     """A participant's next game of a study: the study sets library, instance, mode, seed,
-    policy and search, so the body has ``study`` and ``player`` only (422 for any other
-    field)."""
+    policy and search, so the body has ``study``, ``player`` and ``practice`` only (422 for
+    any other field)."""
 
     study: str = Field(..., min_length=1, max_length=64, description="the study's id")
     player: Player = "player"
+    practice: StrictBool = Field(
+        False,
+        description="the study's creator only: a practice game on the study's setup and agent, "
+        "on a seed outside the study, not counted",
+    )
 
 
 def _game_kind(v: Any) -> str:

@@ -5,9 +5,12 @@ leaderboard's ``games`` table; same WAL + ``synchronous=FULL``, one transaction 
   its setup and its study, written in the same hook that writes the leaderboard row (first),
   so a game on the leaderboard has its record; it is what an analysis re-plays.
 * ``analyses``: the cached analysis of a game (:mod:`orepack.analysis`), by game id.
-* ``studies``, ``study_players``, ``study_games``: a study's fixed setup and seeds, who plays
-  it (a player name belongs to the client that first used it in the study), and the games
-  started for each participant and seed.
+* ``studies``, ``study_players``, ``study_games``: a study's fixed setup, seeds and
+  instructions; who plays it (a participant is a client, a browser: one name per client and
+  study, and a name belongs to the client that first used it there; the participant's
+  rotation of the seed order and completion code); and the games dealt to each participant,
+  by seed and by place in their order, finished, open or lost (a game the lab lost unfinished
+  is never dealt again: no client plays a seed twice).
 
 The results of a study are computed from the records in :mod:`app.results`.
 """
@@ -15,6 +18,7 @@ The results of a study are computed from the records in :mod:`app.results`.
 from __future__ import annotations
 
 import json
+import secrets
 import sqlite3
 import threading
 import time
@@ -64,13 +68,17 @@ CREATE TABLE IF NOT EXISTS studies (
     seeds TEXT NOT NULL,
     policy TEXT NOT NULL,
     search INTEGER NOT NULL,
-    created_at REAL NOT NULL
+    created_at REAL NOT NULL,
+    instructions TEXT NOT NULL DEFAULT '',
+    counterbalance INTEGER NOT NULL DEFAULT 0
 );
 CREATE TABLE IF NOT EXISTS study_players (
     study TEXT NOT NULL,
     player TEXT NOT NULL,
     owner TEXT NOT NULL,
     joined_at REAL NOT NULL,
+    rotation INTEGER NOT NULL DEFAULT 0,
+    code TEXT NOT NULL DEFAULT '',
     PRIMARY KEY (study, player)
 );
 CREATE TABLE IF NOT EXISTS study_games (
@@ -79,10 +87,34 @@ CREATE TABLE IF NOT EXISTS study_games (
     player TEXT NOT NULL,
     seed_index INTEGER NOT NULL,
     started_at REAL NOT NULL,
-    finished INTEGER NOT NULL DEFAULT 0
+    finished INTEGER NOT NULL DEFAULT 0,
+    position INTEGER
 );
 CREATE INDEX IF NOT EXISTS study_games_by_player ON study_games (study, player, seed_index);
 """
+
+#: columns added since the first version of the tables: (table, column, declaration); a
+#: database of an older lab gets them at start (a game's ``position`` is then its seed index,
+#: a participant's completion code is drawn)
+_ADDED = (
+    ("studies", "instructions", "TEXT NOT NULL DEFAULT ''"),
+    ("studies", "counterbalance", "INTEGER NOT NULL DEFAULT 0"),
+    ("study_players", "rotation", "INTEGER NOT NULL DEFAULT 0"),
+    ("study_players", "code", "TEXT NOT NULL DEFAULT ''"),
+    ("study_games", "position", "INTEGER"),
+)
+
+#: ``study_games.finished``: the game ended (recorded), or the lab lost it unfinished (a
+#: restart, an eviction); its seed is not dealt again to that participant
+FINISHED, OPEN, LOST = 1, 0, -1
+
+#: the index of the participant's own participation (one per client and study)
+_INDEXES = "CREATE INDEX IF NOT EXISTS study_players_by_owner ON study_players (study, owner);"
+
+
+def completion_code() -> str:
+    """A participant's completion code: 8 hexadecimal digits, drawn when they join."""
+    return secrets.token_hex(4).upper()
 
 
 @dataclass(frozen=True)
@@ -100,6 +132,17 @@ class Study:
     policy: str
     search: int
     created_at: float
+    instructions: str = ""
+    counterbalance: bool = False
+
+    def order(self, rotation: int) -> list[int]:
+        """The seed indices in the order a participant of this ``rotation`` plays them: the
+        study's order, or with ``counterbalance`` its rotation by ``rotation`` places (row
+        ``rotation`` of the cyclic Latin square: over every ``len(seeds)`` participants each
+        seed is played once at each place)."""
+        n = len(self.seeds)
+        r = rotation % n if self.counterbalance else 0
+        return [(r + j) % n for j in range(n)]
 
     def to_json(self, me: str | None = None, operator: bool = False) -> dict[str, Any]:
         """The study as its creator (or the operator) sees it; to anyone else ``seeds`` is
@@ -107,6 +150,7 @@ class Study:
         whole ore stream before playing it."""
         d = asdict(self)
         d.pop("owner")
+        d["counterbalance"] = bool(self.counterbalance)
         d["mine"] = me is not None and me == self.owner
         d["seeds"] = list(self.seeds) if d["mine"] or operator else None
         d["n_seeds"] = len(self.seeds)
@@ -129,6 +173,13 @@ class Studies:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=FULL")
             self._db.executescript(_SCHEMA)
+            for table, col, decl in _ADDED:
+                have = {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
+                if col not in have:
+                    self._db.execute(f"ALTER TABLE {table} ADD COLUMN {col} {decl}")
+            # participants of an older lab: a code each (SQLite's own random bytes)
+            self._db.execute("UPDATE study_players SET code = hex(randomblob(4)) WHERE code = ''")
+            self._db.executescript(_INDEXES)
 
     def close(self) -> None:
         with self._lock:
@@ -265,6 +316,8 @@ class Studies:
         seeds: list[int],
         policy: str,
         search: int,
+        instructions: str = "",
+        counterbalance: bool = False,
     ) -> Study:
         s = Study(
             new_id(),
@@ -277,11 +330,14 @@ class Studies:
             policy,
             search,
             time.time(),
+            instructions,
+            bool(counterbalance),
         )
         self._write(
             (
                 "INSERT INTO studies (id, name, owner, library, instance, mode, seeds, policy, "
-                "search, created_at) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                "search, created_at, instructions, counterbalance) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 [
                     s.id,
                     s.name,
@@ -293,6 +349,8 @@ class Studies:
                     s.policy,
                     s.search,
                     s.created_at,
+                    s.instructions,
+                    int(s.counterbalance),
                 ],
             )
         )
@@ -305,6 +363,7 @@ class Studies:
             raise NotFound(f"no study {study_id!r}")
         r = rows[0]
         r["seeds"] = tuple(json.loads(r["seeds"]))
+        r["counterbalance"] = bool(r["counterbalance"])
         return Study(**r)
 
     def studies_of(self, owner: str) -> list[Study]:
@@ -330,72 +389,147 @@ class Studies:
             ("UPDATE game_records SET study = NULL WHERE study = ?", [study_id]),
         )
 
-    def claim_lock(self, study_id: str, player: str) -> threading.Lock:
-        """The lock that serialises starting the games of one participant."""
+    # ------------------------------------------------------------------ participants
+    def claim_lock(self, study_id: str, owner: str) -> threading.Lock:
+        """The lock that serialises one client's joining and starting games in a study."""
         with self._lock:
-            return self._claims.setdefault((study_id, player), threading.Lock())
+            return self._claims.setdefault((study_id, owner), threading.Lock())
 
-    def join(self, study_id: str, player: str, owner: str) -> None:
-        """Make ``player`` a participant of the study for ``owner`` (a name belongs to the
-        client that first played under it in this study).
+    def participant_of(self, study_id: str, owner: str) -> dict[str, Any] | None:
+        """This client's participant in the study (``player``, ``rotation``, ``code``), or
+        None; a client of an older lab that joined under several names is its first."""
+        rows = self._rows(
+            "SELECT player, rotation, code FROM study_players WHERE study = ? AND owner = ? "
+            "ORDER BY joined_at LIMIT 1",
+            [study_id, owner],
+        )
+        return rows[0] if rows else None
+
+    def join(self, s: Study, player: str, owner: str) -> dict[str, Any]:
+        """Make ``player`` the participant of client ``owner`` in study ``s`` (or find it):
+        one participant per client, and a name belongs to the client that first played
+        under it there. A new participant gets the next rotation of the seed order (the
+        number of participants before it, modulo the seeds) and a completion code. Call it
+        under :meth:`claim_lock` of ``(s.id, owner)``.
 
         Raises:
-            Conflict: another client plays under that name in this study."""
-        rows = self._rows(
-            "SELECT owner FROM study_players WHERE study = ? AND player = ?", [study_id, player]
+            Forbidden: ``owner`` created the study (it knows the seeds: practice instead).
+            Conflict: this client plays the study under another name (the detail names it),
+            or another client plays under ``player``."""
+        if owner == s.owner:
+            raise Forbidden(
+                "you created this study and know its seeds, so your games would not be blind: "
+                "they are not counted; open a practice game (practice: true) to try it"
+            )
+        mine = self.participant_of(s.id, owner)
+        if mine is not None and mine["player"] != player:
+            raise Conflict(
+                f"this browser plays study {s.name!r} as {mine['player']!r} (one participant "
+                f"per browser); continue as {mine['player']!r}"
+            )
+        if mine is not None:
+            return mine
+        self._write(
+            (
+                "INSERT OR IGNORE INTO study_players (study, player, owner, joined_at, rotation, "
+                "code) SELECT ?, ?, ?, ?, COUNT(*) % ?, ? FROM study_players WHERE study = ?",
+                [s.id, player, owner, time.time(), len(s.seeds), completion_code(), s.id],
+            )
         )
-        if rows and rows[0]["owner"] != owner:
+        rows = self._rows(
+            "SELECT player, owner, rotation, code FROM study_players WHERE study = ? AND "
+            "player = ?",
+            [s.id, player],
+        )
+        if rows[0]["owner"] != owner:
             raise Conflict(
                 f"the name {player!r} is taken in this study by another participant; "
                 "choose another name"
             )
-        if not rows:
-            self._write(
-                (
-                    "INSERT OR IGNORE INTO study_players (study, player, owner, joined_at) "
-                    "VALUES (?, ?, ?, ?)",
-                    [study_id, player, owner, time.time()],
-                )
-            )
+        return {k: rows[0][k] for k in ("player", "rotation", "code")}
 
-    def progress(self, study_id: str, player: str) -> tuple[int, list[str]]:
-        """``(next seed index, unfinished game ids on it)`` of a participant: the first seed
-        without a finished game."""
-        rows = self._rows(
-            "SELECT game_id, seed_index, finished FROM study_games WHERE study = ? AND player = ?",
+    def _dealt(self, study_id: str, player: str) -> list[dict[str, Any]]:
+        """The games dealt to a participant: ``game_id``, ``seed_index``, ``position`` (the
+        place in their order; a game of an older lab: its seed index) and ``finished``."""
+        return self._rows(
+            "SELECT game_id, seed_index, COALESCE(position, seed_index) AS position, finished "
+            "FROM study_games WHERE study = ? AND player = ?",
             [study_id, player],
         )
-        done = {r["seed_index"] for r in rows if r["finished"]}
+
+    def progress(self, study_id: str, player: str) -> tuple[int, list[str]]:
+        """``(next place in the participant's order, unfinished game ids at it)``: the first
+        place without a game that finished or was lost."""
+        rows = self._dealt(study_id, player)
+        dealt = {r["position"] for r in rows if r["finished"] != OPEN}
         nxt = 0
-        while nxt in done:
+        while nxt in dealt:
             nxt += 1
-        open_ = [r["game_id"] for r in rows if r["seed_index"] == nxt and not r["finished"]]
+        open_ = [r["game_id"] for r in rows if r["position"] == nxt and r["finished"] == OPEN]
         return nxt, open_
 
-    def add_study_game(self, study_id: str, player: str, seed_index: int, game_id: str) -> None:
+    def mark_lost(self, game_ids: list[str]) -> None:
+        """Unfinished games the lab no longer holds: their seed is not dealt again."""
+        self._write(
+            *[
+                (
+                    f"UPDATE study_games SET finished = {LOST} WHERE game_id = ? AND finished = ?",
+                    [g, OPEN],
+                )
+                for g in game_ids
+            ]
+        )
+
+    def add_study_game(
+        self, study_id: str, player: str, seed_index: int, game_id: str, position: int
+    ) -> None:
         self._write(
             (
-                "INSERT INTO study_games (game_id, study, player, seed_index, started_at) "
-                "VALUES (?, ?, ?, ?, ?)",
-                [game_id, study_id, player, seed_index, time.time()],
+                "INSERT INTO study_games (game_id, study, player, seed_index, started_at, "
+                "position) VALUES (?, ?, ?, ?, ?, ?)",
+                [game_id, study_id, player, seed_index, time.time(), position],
             )
         )
 
+    def standing(self, s: Study, player: str) -> dict[str, Any]:
+        """How far a participant got: ``done`` (games finished), ``lost`` (games the lab
+        lost unfinished), ``total``, ``complete`` (every seed dealt) and ``next`` (the
+        place of the next game in their order; null when complete)."""
+        rows = self._dealt(s.id, player)
+        done = len({r["position"] for r in rows if r["finished"] == FINISHED})
+        lost = len({r["position"] for r in rows if r["finished"] == LOST})
+        nxt, _ = self.progress(s.id, player)
+        n = len(s.seeds)
+        return {
+            "done": done,
+            "lost": lost,
+            "total": n,
+            "complete": nxt >= n,
+            "next": nxt if nxt < n else None,
+        }
+
     def participants(self, study_id: str) -> list[dict[str, Any]]:
-        rows = self._rows(
-            "SELECT p.player AS player, COUNT(DISTINCT CASE WHEN g.finished = 1 "
-            "THEN g.seed_index END) AS done FROM study_players p LEFT JOIN study_games g "
+        """Every participant in the order they joined: ``player``, ``done``, ``lost``,
+        ``rotation`` and ``code`` (the caller decides who sees the last two)."""
+        return self._rows(
+            "SELECT p.player AS player, p.rotation AS rotation, p.code AS code, "
+            f"COUNT(DISTINCT CASE WHEN g.finished = {FINISHED} THEN COALESCE(g.position, "
+            "g.seed_index) END) AS done, "
+            f"COUNT(DISTINCT CASE WHEN g.finished = {LOST} THEN COALESCE(g.position, "
+            "g.seed_index) END) AS lost "
+            "FROM study_players p LEFT JOIN study_games g "
             "ON g.study = p.study AND g.player = p.player WHERE p.study = ? "
             "GROUP BY p.player ORDER BY MIN(p.joined_at)",
             [study_id],
         )
-        return rows
 
     def study_records(self, study_id: str) -> list[dict[str, Any]]:
-        """The finished games of a study (with their seed index), in the order played."""
+        """The finished games of a study (with their seed index and place in their player's
+        order), in the order played."""
         rows = self._rows(
-            "SELECT r.*, g.seed_index AS seed_index FROM game_records r JOIN study_games g "
-            "ON g.game_id = r.id WHERE r.study = ? ORDER BY r.finished_at",
+            "SELECT r.*, g.seed_index AS seed_index, COALESCE(g.position, g.seed_index) AS "
+            "position FROM game_records r JOIN study_games g ON g.game_id = r.id "
+            "WHERE r.study = ? ORDER BY r.finished_at",
             [study_id],
         )
         for r in rows:

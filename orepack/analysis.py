@@ -188,6 +188,7 @@ class GameAnalysis:
         self.T = self.agent.stream_length(L, W)
         self.obs, self.info = self.env.reset(seed=self.seed)
         self.moves: list[dict[str, Any]] = []
+        self.at = 0  # the player's move the state is before
 
     @property
     def total(self) -> int:
@@ -195,7 +196,59 @@ class GameAnalysis:
 
     @property
     def finished(self) -> bool:
-        return len(self.moves) >= self.total
+        return self.at >= self.total
+
+    def seek(self, move: int) -> None:
+        """Play the player's moves up to ``move`` without analysing them: the state is then
+        the one before move ``move`` (what :meth:`retry` grades a placement on).
+
+        Raises:
+            OrepackError: ``move`` is not a move of the game, or already played."""
+        if not 0 <= int(move) < self.total:
+            raise OrepackError(f"move {move} is not a move of this game (0..{self.total - 1})")
+        if move < self.at:
+            raise OrepackError(
+                f"move {move} is already played (the state is before move {self.at})"
+            )
+        while self.at < move:
+            self._check(self.at, self.actions[self.at])
+            self._play()
+
+    def retry(self, action: int) -> dict[str, Any]:
+        """Grade ``action``, another placement of the current move's ore, as the analysis
+        grades the player's own: beside the network's top candidates and the placement the
+        player made, on the move's own futures (the same as the analysis's, so the other
+        placements keep their ``q``). The state does not change.
+
+        Returns ``{"move", "ore", "pd_before", "retry", "best", "loss", "se", "grade",
+        "played", "gain", "candidates"}``: ``retry`` and ``best`` as a move's ``human`` and
+        ``best``; ``loss``/``se``/``grade`` of the retry; ``played`` the placement made in
+        the game with its ``loss`` and ``grade`` in this same set; ``gain`` the retry's
+        ``q`` minus the played one's, in PD points.
+
+        Raises:
+            OrepackError: the game is over, or ``action`` is not allowed in the state."""
+        if self.finished:
+            raise OrepackError("every move of the game is played: nothing to retry")
+        t = self._prepare(self.at, (int(action),))
+        with torch.inference_mode():
+            pd = rollout_values_many(self.roll, [(t["after"], t["streams"])], self.horizon)[0]
+        mine = self._entry(t, pd, t["extra"][0])
+        played = self._entry(t, pd)
+        q = pd.double().mean(dim=1).numpy()
+        return {
+            "move": mine["move"],
+            "ore": mine["ore"],
+            "pd_before": mine["pd_before"],
+            "retry": mine["human"],
+            "best": mine["best"],
+            "loss": mine["loss"],
+            "se": mine["se"],
+            "grade": mine["grade"],
+            "played": played["human"] | {"loss": played["loss"], "grade": played["grade"]},
+            "gain": round(100.0 * float(q[t["extra"][0]] - q[t["h"]]), 4),
+            "candidates": mine["candidates"],
+        }
 
     def step(self, n: int = 1) -> list[dict[str, Any]]:
         """Analyse the next ``n`` moves (fewer at the end of the game), playing each; returns
@@ -204,8 +257,9 @@ class GameAnalysis:
         overhead once for several moves; the entries do not depend on ``n``."""
         todo = []
         with torch.inference_mode():
-            while len(todo) < n and len(self.moves) + len(todo) < self.total:
-                todo.append(self._prepare(len(self.moves) + len(todo)))
+            while len(todo) < n and not self.finished:
+                todo.append(self._prepare(self.at))
+                self._play()
             if not todo:
                 raise OrepackError("every move of the game is analysed")
             pds = rollout_values_many(
@@ -215,23 +269,38 @@ class GameAnalysis:
         self.moves += out
         return out
 
-    def _prepare(self, i: int) -> dict[str, Any]:
-        """Move ``i``'s placements (the network's top candidates and the player's), their
-        after-states and the move's futures; then the move is played."""
+    def _check(self, i: int, a: int, why: str = "") -> None:
+        """Raises OrepackError unless action ``a`` is allowed in the current state."""
+        what = why or "the record does not match the game's seed and setup"
+        W = self.env.bin_size[1]
+        if (
+            self.info.get("ore") is None
+            or not 0 <= a < 4 * W
+            or not bool(self.info["action_mask"][a])
+        ):
+            raise OrepackError(f"move {i}: action {a} is not allowed in the game's state ({what})")
+
+    def _play(self) -> None:
+        """Play the player's move of the current state."""
+        self.obs, _, _, _, self.info = self.env.step(self.actions[self.at])
+        self.at += 1
+
+    def _prepare(self, i: int, extra: Sequence[int] = ()) -> dict[str, Any]:
+        """Move ``i``'s placements (the network's top candidates, the player's and the
+        ``extra`` ones), their after-states and the move's futures, on the current state
+        (the one before move ``i``)."""
         a = self.actions[i]
         obs, info = self.obs, self.info
-        W = self.env.bin_size[1]
-        if info.get("ore") is None or not 0 <= a < 4 * W or not bool(info["action_mask"][a]):
-            raise OrepackError(
-                f"move {i}: action {a} is not allowed in the game's state (the record does "
-                "not match the game's seed and setup)"
-            )
+        self._check(i, a)
+        for x in extra:
+            self._check(i, x, "it does not fit there")
         d = self.agent.decide(obs, info)  # the network's ranking of its candidates
         probs = np.asarray(d.probabilities)
         ranked = [int(x) for x in np.argsort(-probs, kind="stable") if probs[x] > 0]
         acts = ranked[: self.config.candidates]
-        if a not in acts:
-            acts.append(a)
+        for x in (a, *extra):
+            if x not in acts:
+                acts.append(x)
         places = [placement_of(obs, info, x) for x in acts]
         base = np.asarray(obs["bin"], dtype=np.float32)
         after = np.repeat(base[None], len(acts), axis=0)
@@ -251,15 +320,17 @@ class GameAnalysis:
             "acts": acts,
             "places": places,
             "h": acts.index(a),
+            "extra": [acts.index(x) for x in extra],
             "after": torch.from_numpy(after),
             "streams": streams,
         }
-        self.obs, _, _, _, self.info = self.env.step(a)
         return prep
 
     @staticmethod
-    def _entry(t: dict[str, Any], pd: torch.Tensor) -> dict[str, Any]:
-        places, h = t["places"], t["h"]
+    def _entry(t: dict[str, Any], pd: torch.Tensor, h: int | None = None) -> dict[str, Any]:
+        """The entry of placement ``h`` of the move (default: the player's)."""
+        places = t["places"]
+        h = t["h"] if h is None else h
         q = pd.double().mean(dim=1).numpy()
         b = int(np.argmax(q))  # the first of equal values: the network's order
         if q[h] >= q[b]:

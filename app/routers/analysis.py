@@ -1,17 +1,18 @@
-"""The analysis of a finished game (``GET /api/games/{id}/analysis``) and its replay page."""
+"""The analysis of a finished game (``GET /api/games/{id}/analysis``), another placement of
+one of its moves graded (``.../analysis/moves/{move}/retry``) and its replay page."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Path, Request, Response
 from fastapi.responses import FileResponse
 
 from ..analysis_jobs import jobs_of
 from ..deps import ClientDep, LabDep, fast_json
 from ..errors import Conflict, Forbidden, NotFound, Unavailable
 from ..middleware import client_owner
-from ..schemas import error_responses
+from ..schemas import MoveRequest, error_responses
 from ..sessions import Game
 from .pages import STATIC_DIR
 from .studies import _operator
@@ -84,6 +85,55 @@ async def game_analysis(game_id: str, lab: LabDep, client: ClientDep, request: R
     ``status`` is ``"running"`` (HTTP 202, with ``progress`` and the moves analysed so far)
     until ``"done"`` (200, cached in the database). Any finished game, against any policy;
     409 for the caller's own game still in progress."""
+    code, body = analysis_view(lab, _visible_record(game_id, lab, client, request))
+    return fast_json(body, code)
+
+
+@router.get(
+    "/api/games/{game_id}/analysis/moves/{move}",
+    response_model=None,
+    responses=error_responses(403, 404, 409, 422, 429, 503),
+)
+async def move_state(
+    game_id: str,
+    move: Annotated[int, Path(ge=0, le=2**31 - 1)],
+    lab: LabDep,
+    client: ClientDep,
+    request: Request,
+) -> Response:
+    """The state before the player's move ``move`` (0-based) of a finished game: the bin,
+    the ore, the mask and every landing row, to try another placement there
+    (docs/lab.md, *Retry a move*)."""
+    rec = _visible_record(game_id, lab, client, request)
+    return fast_json(await jobs_of(lab).move_state(rec, move))
+
+
+@router.post(
+    "/api/games/{game_id}/analysis/moves/{move}/retry",
+    response_model=None,
+    responses=error_responses(403, 404, 409, 422, 429, 503),
+)
+async def retry_move(
+    game_id: str,
+    move: Annotated[int, Path(ge=0, le=2**31 - 1)],
+    body: MoveRequest,
+    lab: LabDep,
+    client: ClientDep,
+    request: Request,
+) -> Response:
+    """Another placement of move ``move``'s ore on the same state, graded by the search as
+    the analysis grades the move played (the same futures): its ``loss``, ``grade`` and
+    ``gain`` over the placement played (docs/lab.md, *Retry a move*); 409 where the ore
+    does not fit."""
+    rec = _visible_record(game_id, lab, client, request)
+    return fast_json(await jobs_of(lab).retry(rec, move, body.rotation, body.column))
+
+
+def _visible_record(game_id: str, lab: Any, client: str, request: Request) -> dict[str, Any]:
+    """The record of a finished game this client may see.
+
+    Raises:
+        Unavailable, Conflict (the client's own game in progress), NotFound, Forbidden."""
     if lab.studies is None:
         raise Unavailable("the database is not open")
     rec = lab.studies.game(game_id)
@@ -101,8 +151,7 @@ async def game_analysis(game_id: str, lab: LabDep, client: ClientDep, request: R
             "this game belongs to a study: its moves open to the study's creator and to the "
             "participants who have played that seed themselves"
         )
-    code, body = analysis_view(lab, rec)
-    return fast_json(body, code)
+    return rec
 
 
 @router.get("/replay/{game_id}", include_in_schema=False)

@@ -1,20 +1,23 @@
-"""Studies: the same seeds in the same order for every participant against the same agent,
-one game per seed; their results (JSON and CSV) and the study page."""
+"""Studies: the same seeds for every participant against the same agent, one game per seed
+(in the study's order, or counterbalanced: each participant's rotation of it), one
+participant per client; the creator's practice games; the results (JSON and CSV) and the
+study page."""
 
 from __future__ import annotations
 
+import secrets
 from typing import Any
 
 from fastapi import APIRouter, Request, Response
 from fastapi.responses import FileResponse
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
 
 from orepack.errors import OrepackError
 
 from ..analysis_jobs import jobs_of
 from ..catalog import HUMAN
 from ..deps import ClientDep, LabDep, blocking, fast_json
-from ..errors import Conflict, LabFull, NotFound, TooLarge, Unavailable
+from ..errors import Conflict, Forbidden, LabFull, NotFound, TooLarge, Unavailable
 from ..middleware import client_owner
 from ..results import curves, per_seed, result_rows, results_csv, summarize
 from ..schemas import POLICY_PATTERN, Search, Seed, StudyGameCreate, error_responses
@@ -25,6 +28,7 @@ from .pages import STATIC_DIR
 router = APIRouter(tags=["studies"])
 
 MAX_SEEDS = 100
+MAX_INSTRUCTIONS = 4000
 
 
 class StudyCreate(BaseModel):
@@ -49,6 +53,25 @@ class StudyCreate(BaseModel):
         description="null: the lab's default",
     )
     search: Search = 0
+    instructions: str = Field(
+        "",
+        max_length=MAX_INSTRUCTIONS,
+        description="plain text shown to each participant before their first seed (blank "
+        "lines separate paragraphs)",
+    )
+    counterbalance: StrictBool = Field(
+        False,
+        description="each participant plays the seeds in a rotation of their order (a cyclic "
+        "Latin square: participant k starts at seed k mod n); the results still pair by seed",
+    )
+
+    @field_validator("instructions")
+    @classmethod
+    def _instructions(cls, v: str) -> str:
+        lines = [line.rstrip() for line in v.replace("\r\n", "\n").split("\n")]
+        if not all(line.isprintable() for line in lines):
+            raise ValueError("instructions must be printable text (new lines are fine)")
+        return "\n".join(lines).strip("\n")
 
     @field_validator("name")
     @classmethod
@@ -102,6 +125,8 @@ async def create_study(body: StudyCreate, lab: LabDep, client: ClientDep) -> Res
             list(body.seeds),
             policy,
             body.search,
+            body.instructions,
+            body.counterbalance,
         )
         return fast_json(s.to_json(client_owner(client)) | {"url": f"/study/{s.id}"}, 201)
 
@@ -117,14 +142,32 @@ def my_studies(lab: LabDep, client: ClientDep) -> list[dict[str, Any]]:
 
 @router.get("/api/studies/{study_id}", responses=error_responses(404, 422, 503))
 def get_study(study_id: str, lab: LabDep, client: ClientDep, request: Request) -> dict[str, Any]:
-    """A study (anyone with its id): its setup, its participants and how far each got (the
-    seeds to its creator only)."""
+    """A study (anyone with its id): its setup and instructions, its participants and how
+    far each got, and ``me``: this client's participant (``player``, ``done``, ``lost``,
+    ``total``, ``complete``, ``next``, and ``code`` once complete), null until it joins.
+    The seeds, each participant's order and completion code to its creator only."""
     st = _studies(lab)
     s = st.study(study_id)
-    return s.to_json(client_owner(client), _operator(request)) | {
-        "participants": st.participants(study_id),
-        "url": f"/study/{s.id}",
-    }
+    owner = client_owner(client)
+    d = s.to_json(owner, _operator(request))
+    full = d["seeds"] is not None  # its creator or the operator
+    parts = []
+    for p in st.participants(study_id):
+        row = {"player": p["player"], "done": p["done"]}
+        if full:
+            complete = p["done"] + p["lost"] >= len(s.seeds)
+            row |= {
+                "lost": p["lost"],
+                "order": s.order(p["rotation"]),
+                "complete": complete,
+                "code": p["code"] if complete else None,
+            }
+        parts.append(row)
+    me, p = None, st.participant_of(s.id, owner)
+    if p is not None:
+        me = {"player": p["player"]} | st.standing(s, p["player"])
+        me["code"] = p["code"] if me["complete"] else None
+    return d | {"participants": parts, "me": me, "url": f"/study/{s.id}"}
 
 
 @router.delete(
@@ -207,30 +250,41 @@ async def create_study_game(
     body: StudyGameCreate, lab: Any, client: str, address: str | None = None
 ) -> Response:
     """``POST /api/games {"study", "player"}``: the participant's next seed of the study
-    (201), or its unfinished game on that seed while the lab holds it (200); 409 after the
-    last seed or for a name another participant plays under. Any other field is refused
-    (422) by :class:`StudyGameCreate`: the study sets the game."""
+    (201), or its unfinished game on that seed while the lab holds it (200). One participant
+    per client: another name from the same client is refused with 409 naming the first, as
+    is a name another client plays under; 409 after the last seed; 403 for the study's
+    creator, who knows the seeds. An unfinished game the lab lost (a restart, an eviction)
+    is not dealt again: the next seed comes. With ``practice: true`` the creator's practice
+    game (201): the study's setup and agent on a seed outside the study, not counted. Any
+    other field is refused (422) by :class:`StudyGameCreate`: the study sets the game."""
     st = _studies(lab)
     s = st.study(body.study)
     size = lab.resolve(s.library, s.instance, None)[2]
     me = client_owner(client)
+    if body.practice:
+        return await _practice_game(body, s, lab, client, address, size)
 
     def work() -> Response:
-        with st.claim_lock(s.id, body.player):
-            st.join(s.id, body.player, me)
-            idx, open_games = st.progress(s.id, body.player)
-            if idx >= len(s.seeds):
-                raise Conflict(
-                    f"{body.player!r} has played all {len(s.seeds)} seeds of study {s.name!r}"
-                )
-            info = {"id": s.id, "name": s.name, "seed_index": idx, "seeds": len(s.seeds)}
+        with st.claim_lock(s.id, me):
+            part = st.join(s, body.player, me)
+            pos, open_games = st.progress(s.id, body.player)
+            order = s.order(part["rotation"])
             for gid in open_games:
                 try:
                     g = lab.sessions.get(gid, client, Game)
                 except NotFound:
                     continue
+                info = _study_info(s, order[pos], pos)
                 with g.lock:
                     return fast_json(g.state() | {"study": info}, 200)
+            if open_games:  # none held: lost unfinished, its seed is not dealt again
+                st.mark_lost(open_games)
+                pos, _ = st.progress(s.id, body.player)
+            if pos >= len(s.seeds):
+                raise Conflict(
+                    f"{body.player!r} has played all {len(s.seeds)} seeds of study {s.name!r}"
+                )
+            idx = order[pos]
             g = lab.new_game(
                 client,
                 body.player,
@@ -244,11 +298,59 @@ async def create_study_game(
                 seed_shown=False,  # the experimenter's seed: the stream follows from it
             )
             g.study = s.id
-            st.add_study_game(s.id, body.player, idx, g.id)
+            st.add_study_game(s.id, body.player, idx, g.id, pos)
             if g.recorded:  # over at its start: recorded before it was tied to the study
                 st.set_study(g.id, s.id)
+            info = _study_info(s, idx, pos) | {"lost": bool(open_games)}
             with g.lock:
                 return fast_json(g.state() | {"study": info}, 201)
+
+    return await blocking(lab, work, bin_size=size)
+
+
+def _study_info(s: Any, seed_index: int, position: int) -> dict[str, Any]:
+    """The ``study`` of a study game's JSON: ``seed_index`` the seed's index in the study,
+    ``position`` its place in the participant's order, ``seeds`` how many."""
+    return {
+        "id": s.id,
+        "name": s.name,
+        "seed_index": seed_index,
+        "position": position,
+        "seeds": len(s.seeds),
+        "practice": False,
+    }
+
+
+async def _practice_game(
+    body: StudyGameCreate, s: Any, lab: Any, client: str, address: str | None, size: Any
+) -> Response:
+    """The creator's practice game: the study's setup and agent on a seed drawn outside its
+    seeds (so no participant's ores show on the leaderboard); an ordinary game, not tied to
+    the study.
+
+    Raises:
+        Forbidden: anyone but the study's creator."""
+    if client_owner(client) != s.owner:
+        raise Forbidden("only the study's creator may open a practice game of it")
+    seed = secrets.randbelow(2**31)
+    while seed in s.seeds:
+        seed = secrets.randbelow(2**31)
+
+    def work() -> Response:
+        g = lab.new_game(
+            client,
+            body.player,
+            s.library,
+            s.instance,
+            s.mode,
+            s.policy,
+            seed,
+            s.search,
+            address=address,
+        )
+        info = {"id": s.id, "name": s.name, "practice": True, "seeds": len(s.seeds)}
+        with g.lock:
+            return fast_json(g.state() | {"study": info}, 201)
 
     return await blocking(lab, work, bin_size=size)
 
