@@ -23,6 +23,10 @@ import torch.nn.functional as F
 from .candidates import OreBank, _planes, bl_key, correlate, neighbours
 from .nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
 
+#: ore boxes up to this side play on the compiled engine (:data:`orepack.fastplay.MAX_WIDTH`;
+#: kept here so the import of numba waits for the first playout)
+MAX_WIDTH = 62
+
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
 
 
@@ -173,6 +177,9 @@ def lookahead_contact_actions(
 
 
 BASES = ("greedy-contact", "lookahead-contact")
+#: the playout engines: compiled (:mod:`orepack.fastplay`, the default) and batched torch (the
+#: reference it is tested against)
+ENGINES = ("numba", "torch")
 
 
 def sample_streams(
@@ -193,10 +200,14 @@ class Rollouts:
     of the playout's own stream known, over the top ``top_k`` placements by edges).
     """
 
-    def __init__(self, bank: OreBank, base: str = "greedy-contact", top_k: int = 8):
+    def __init__(
+        self, bank: OreBank, base: str = "greedy-contact", top_k: int = 8, engine: str = "numba"
+    ):
         if base not in BASES:
             raise ValueError(f"base must be one of {BASES}, not {base!r}")
-        self.base, self.top_k = base, top_k
+        if engine not in ENGINES:
+            raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
+        self.base, self.top_k, self.engine = base, top_k, engine
         kb = bank.bank
         self.pool = torch.tensor(bank.pool, dtype=torch.long)
         self.N = len(bank.pool)
@@ -205,6 +216,18 @@ class Rollouts:
         self.kernels = kb.kernels[self.pool].reshape(self.N * 4, s, s)
         self.unique = kb.unique[self.pool]
         self._spectra: dict = {}  # the kernels' FFTs (library 2's ores), per ore and size
+        self._tables = None  # the compiled engine's tables of the pool (built on first use)
+
+    def tables(self):
+        """The pool's tables for the compiled engine (:class:`orepack.fastplay.PoolTables`)."""
+        if self._tables is None:
+            from .fastplay import PoolTables
+
+            kb = self.kb
+            self._tables = PoolTables(
+                kb.kernels[self.pool].numpy(), kb.edges[self.pool].numpy(), self.unique.numpy()
+            )
+        return self._tables
 
     def _pool_fits(self, bins: torch.Tensor) -> torch.Tensor:
         """``(n, N)`` bool: pool ore j fits somewhere in bin i (one shared convolution with
@@ -228,6 +251,18 @@ class Rollouts:
         big ores (FFTs) that test costs more than the steps it saves.
         """
         R, L, W = after.shape
+        if self.engine == "numba" and self.kb.size <= MAX_WIDTH:
+            from .fastplay import run_playouts
+
+            filled = run_playouts(
+                self.tables(),
+                after.numpy(),
+                streams.numpy(),
+                horizon,
+                self.base == "lookahead-contact",
+                self.top_k,
+            )
+            return torch.from_numpy(filled.astype(np.float32) / np.float32(L * W))
         T = streams.shape[1]
         bins = after.float().clone()
         pos = torch.zeros(R, dtype=torch.long)

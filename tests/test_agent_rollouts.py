@@ -54,18 +54,20 @@ def start_state(instance, seed, steps):
     return env, obs, info
 
 
+@pytest.mark.parametrize("engine", ["numba", "torch"])
 @pytest.mark.parametrize(
     "instance,base,horizon",
     [("S-5-1", "greedy-contact", None), ("S-5-3", "lookahead-contact", 8)]
-    + [("S-10-1", "greedy-contact", 5)],
+    + [("S-10-1", "greedy-contact", 5), ("S-10-2", "lookahead-contact", 10)],
 )
-def test_batched_playouts_match_a_one_by_one_loop(instance, base, horizon):
+def test_batched_playouts_match_a_one_by_one_loop(instance, base, horizon, engine):
     _, obs, _ = start_state(instance, seed=3, steps=12)
     bank = pool_bank("library1", instance)
     mats = [bank._mats[j] for j in bank.pool]
     W = obs["bin"].shape[1]
     ref = GreedyContact() if base == "greedy-contact" else LookaheadContact("library1", instance)
-    roll = Rollouts(bank, base, top_k=4 * W)  # all placements: lookahead-contact's own rule
+    # all placements: lookahead-contact's own rule
+    roll = Rollouts(bank, base, top_k=4 * W, engine=engine)
     streams = sample_streams(np.random.default_rng(5), len(mats), 3, 16)
     after = torch.from_numpy(obs["bin"]).float()[None].expand(3, -1, -1)
     got = roll.run(after, streams, horizon)
@@ -74,6 +76,45 @@ def test_batched_playouts_match_a_one_by_one_loop(instance, base, horizon):
     # a bin where nothing fits ends at once; an ore that fits nowhere is set aside
     full = torch.ones(1, *obs["bin"].shape)
     assert float(roll.run(full, streams[:1])[0]) == 1.0
+
+
+def _random_bins(rng, n, L, W, fill):
+    """Bins with random rectangles of occupied cells (holes, overhangs: where landing rows
+    are not a skyline)."""
+    b = np.zeros((n, L, W), np.float32)
+    for i in range(n):
+        for _ in range(int(fill * L * W / 6)):
+            x, y = rng.integers(L), rng.integers(W)
+            b[i, x : x + rng.integers(1, 4), y : y + rng.integers(1, 4)] = 1
+    return torch.from_numpy(b)
+
+
+@pytest.mark.parametrize(
+    "library,instance,bin_,horizon",
+    [
+        ("library1", "S-10-2", (20, 20), None),
+        ("library1", "S-5-3", (30, 36), 9),
+        ("library2", None, (60, 60), None),  # big ores (16-20 cells a side)
+        ("esicup_jakobs2", None, (12, 66), 12),  # a bin wider than one 64-bit word
+    ],
+)
+@pytest.mark.parametrize("base", ["greedy-contact", "lookahead-contact"])
+def test_compiled_playouts_play_the_torch_engines_moves(library, instance, bin_, horizon, base):
+    """The compiled engine's final PDs equal the batched torch engine's, playout by playout,
+    from empty, half-full and holed bins (one stream of ores fixes every move, so equal PDs
+    on many streams and bins means equal moves)."""
+    rng = np.random.default_rng(11)
+    bank = pool_bank(library, instance)
+    L, W = bin_
+    n = 6
+    after = torch.cat(
+        [torch.zeros(2, L, W), _random_bins(rng, 2, L, W, 0.3), _random_bins(rng, 2, L, W, 0.6)]
+    )
+    streams = sample_streams(rng, len(bank.pool), n, 2 * L * W // 4 + 16)
+    fast = Rollouts(bank, base, engine="numba").run(after, streams, horizon)
+    ref = Rollouts(bank, base, engine="torch").run(after, streams, horizon)
+    assert torch.equal(fast, ref)
+    assert bool((fast > after.mean(dim=(1, 2))).any())  # something was placed
 
 
 def test_rollout_search_q_is_the_mean_playout_on_shared_futures():
@@ -104,6 +145,11 @@ def test_rollout_search_q_is_the_mean_playout_on_shared_futures():
             [loop_playout(after, s.tolist(), mats, GreedyContact(), 10) for s in streams]
         )
         assert v == pytest.approx(want, abs=1e-6)
+
+
+def test_unknown_engine_is_refused():
+    with pytest.raises(ValueError, match="engine"):
+        Rollouts(pool_bank("library1", "S-5-1"), engine="cuda")
 
 
 def test_bad_search_options_are_refused():
