@@ -10,6 +10,7 @@ import importlib.util
 import logging
 import secrets
 import time
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from orepack.errors import OrepackError
@@ -29,9 +30,24 @@ from .studies import Studies
 if TYPE_CHECKING:
     from .view import LabViser
 
-__all__ = ["Lab", "LabStartupError"]
+__all__ = ["Lab", "LabStartupError", "Setup"]
 
 log = logging.getLogger("orepack.lab")
+
+
+@dataclass(frozen=True)
+class Setup:
+    """What a create builds, resolved (:meth:`Lab.resolve`) and, from :meth:`Lab.plan`,
+    charged (``cost``, ``what`` names it in messages): nothing is built yet."""
+
+    lib: Library
+    instance: str | None
+    size: tuple[int, int]
+    mode: str
+    policy: str | None
+    search: int = 0
+    cost: costs.Cost = costs.Cost(0, 0.0)
+    what: str = "a session"
 
 
 def set_torch_threads(n: int) -> None:
@@ -212,6 +228,40 @@ class Lab:
         lib, _pool, size, iid = resolve_instance(lib, inst, bin or None)
         return lib, iid, size
 
+    def plan(
+        self,
+        library: Any,
+        instance: Any,
+        bin: Any,
+        mode: str,
+        policy: str | None,
+        search: int = 0,
+        game: bool = False,
+    ) -> Setup:
+        """A setup resolved and charged, nothing built (microseconds): the routes plan before
+        their create waits for a stepping thread, so a refusal never queues.
+
+        Args:
+            library, instance, bin: what is packed (see :meth:`resolve`).
+            mode: ``op1s`` or ``op2s``.
+            policy: a policy name, a checkpoint file, ``human``, or None for the default.
+            search: the agent's decision-time search over its top N candidates (0: none).
+            game: a game (a human board beside the policy's) instead of one session.
+
+        Raises:
+            OrepackError: unknown library or instance, a bad bin, a game without a policy.
+            TooLarge: over ``settings.max_request_bytes`` or ``settings.max_decision_s``, or
+                over the whole memory budget (413).
+        """
+        if game and (policy or self.default_policy(mode)) == HUMAN:
+            raise OrepackError("the agent of a game needs a policy, not 'human'")
+        lib, iid, size = self.resolve(library, instance, None if game else bin)
+        what = f"a {size[0]}x{size[1]} {'game' if game else 'session'}"
+        boards = [(HUMAN, 0), (policy, search)] if game else [(policy, search)]
+        cost = self.charge(boards, mode, size, what)
+        self.sessions.check_fits(cost.bytes, what)
+        return Setup(lib, iid, size, mode, policy, int(search or 0), cost, what)
+
     def build_session(
         self,
         owner: str,
@@ -223,19 +273,16 @@ class Lab:
         seed: int | None,
         search: int = 0,
     ) -> Session:
-        """A new session (env + policy) for a setup, not held in the store: the REST sessions
-        (:meth:`new_session`), the games and the Viser tabs are all built here.
+        """A new session (env + policy) for a setup, not held in the store nor charged
+        (:meth:`new_session` holds one, :meth:`view_session` charges a Viser tab's).
 
         Args:
             owner: client id the session belongs to.
-            library, instance, bin: what is packed (see :meth:`resolve`).
-            mode: ``op1s`` or ``op2s``.
-            policy: a policy name, a checkpoint file, ``human``, or None for the default.
+            library, instance, bin, mode, policy, search: the setup (:meth:`plan`).
             seed: seed of the ore stream (random when None).
-            search: the agent's decision-time search over its top N candidates (0: none).
         """
         lib, iid, size = self.resolve(library, instance, bin)
-        return self._build(owner, lib, iid, size, mode, policy, seed, search)
+        return self._build(owner, Setup(lib, iid, size, mode, policy, search), seed)
 
     def charge(
         self, boards: list[tuple[str | None, int]], mode: str, size: tuple[int, int], what: str
@@ -262,47 +309,37 @@ class Lab:
         seed: int | None,
         search: int = 0,
         address: str | None = None,
+        setup: Setup | None = None,
     ) -> Session:
         """Build a session and hold it for ``owner`` (from network ``address``). It is
         charged by :mod:`app.costs` and its room (a slot and its memory) is reserved before
-        anything is built, so a refusal costs nothing.
+        anything is built, so a refusal costs nothing. ``setup``: this setup's
+        :meth:`plan`, made already.
 
         Raises:
-            LabFull: every slot or the memory budget is taken by sessions in use (429).
+            LabFull: no room can be made (429; :class:`app.session_store.SessionStore`).
             TooLarge: this setup costs more than one request may, or more than the whole
                 budget (413).
         """
-        lib, iid, size = self.resolve(library, instance, bin)
-        what = f"a {size[0]}x{size[1]} session"
-        cost = self.charge([(policy, search)], mode, size, what)
-        with self.sessions.reserve(owner, cost.bytes, what, address) as r:
-            s = self._build(owner, lib, iid, size, mode, policy, seed, search)
+        setup = setup or self.plan(library, instance, bin, mode, policy, search)
+        with self.sessions.reserve(owner, setup.cost.bytes, setup.what, address) as r:
+            s = self._build(owner, setup, seed)
             r.hold(s)
         return s
 
     def view_session(
-        self,
-        owner: str,
-        library: Any,
-        instance: Any,
-        bin: Any,
-        mode: str,
-        policy: str | None,
-        seed: int | None,
-        search: int = 0,
+        self, owner: str, setup: Setup, seed: int | None
     ) -> tuple[Session, Reservation]:
-        """A Viser tab's session, charged and held against the budget like a REST session
-        until the tab lets go of it (:meth:`SessionStore.release` of the returned room).
+        """A Viser tab's session of a :meth:`plan`, charged and held against the budget like
+        a REST session until the tab lets go of it (:meth:`SessionStore.release` of the
+        returned room).
 
         Raises:
-            TooLarge, LabFull: as :meth:`new_session`.
+            LabFull: as :meth:`new_session`.
         """
-        lib, iid, size = self.resolve(library, instance, bin)
-        what = f"a {size[0]}x{size[1]} session"
-        cost = self.charge([(policy, search)], mode, size, what)
-        room = self.sessions.hold(owner, cost.bytes, what, address="viser")
+        room = self.sessions.hold(owner, setup.cost.bytes, setup.what, address="viser")
         try:
-            s = self._build(owner, lib, iid, size, mode, policy, seed, search)
+            s = self._build(owner, setup, seed)
         except BaseException:
             self.sessions.release(room)
             raise
@@ -320,24 +357,22 @@ class Lab:
         search: int = 0,
         address: str | None = None,
         seed_shown: bool | None = None,
+        setup: Setup | None = None,
     ) -> Game:
         """Build a game (a human and an agent board on the same ore stream) and hold it.
         ``seed_shown``: whether the players may see the seed before the end (default: when
-        they chose it; a study's seed is the experimenter's and stays hidden).
+        they chose it; a study's seed is the experimenter's and stays hidden). ``setup``:
+        this game's :meth:`plan` (``game=True``), made already.
 
         Raises:
             LabFull, TooLarge: as :meth:`new_session`.
         """
-        if (policy or self.default_policy(mode)) == HUMAN:
-            raise OrepackError("the agent of a game needs a policy, not 'human'")
-        lib, iid, size = self.resolve(library, instance, None)
+        setup = setup or self.plan(library, instance, None, mode, policy, search, game=True)
         chosen = seed is not None if seed_shown is None else seed_shown
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
-        what = f"a {size[0]}x{size[1]} game"
-        cost = self.charge([(HUMAN, 0), (policy, search)], mode, size, what)
-        with self.sessions.reserve(owner, cost.bytes, what, address) as r:
-            human = self._build(owner, lib, iid, size, mode, HUMAN, seed)
-            agent = self._build(owner, lib, iid, size, mode, policy, seed, search)
+        with self.sessions.reserve(owner, setup.cost.bytes, setup.what, address) as r:
+            human = self._build(owner, setup, seed, HUMAN)
+            agent = self._build(owner, setup, seed)
             g = Game(
                 human,
                 agent,
@@ -351,27 +386,22 @@ class Lab:
         return g
 
     def _build(
-        self,
-        owner: str,
-        lib: Library,
-        iid: str | None,
-        size: tuple[int, int],
-        mode: str,
-        policy: str | None,
-        seed: int | None,
-        search: int = 0,
+        self, owner: str, setup: Setup, seed: int | None, policy: str | None = None
     ) -> Session:
+        """The session of ``setup`` (``policy``: another player on it, the human of a game)."""
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
-        name = policy or self.default_policy(mode)
+        name = policy or setup.policy or self.default_policy(setup.mode)
+        search = 0 if policy is not None else setup.search
         if search and name == HUMAN:
             raise OrepackError("search is for the policy 'agent', not 'human'")
-        setup = (lib, iid, size, mode)
+        lib, iid, size, mode = setup.lib, setup.instance, setup.size, setup.mode
+        env = (lib, iid, size, mode)
         if name == HUMAN:
-            board: Any = Board(*setup)
+            board: Any = Board(*env)
         elif self.policy_pool is None:
-            board = Board(*setup, self.catalog.make(name, lib, mode, size, search, iid))
+            board = Board(*env, self.catalog.make(name, lib, mode, size, search, iid))
         else:  # the env and the policy in a worker process (app/policy_workers.py)
-            make = functools.partial(self.policy_pool.board, setup, large=self.is_large(size))
+            make = functools.partial(self.policy_pool.board, env, large=self.is_large(size))
             board = self.catalog.make(name, lib, mode, size, search, iid, build=make)
         return Session(lib, iid, mode, board, name, seed, owner, search=search)
 

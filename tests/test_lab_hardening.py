@@ -74,7 +74,7 @@ def test_512_lookahead_and_friends_are_refused_before_any_work(tmp_path, monkeyp
         assert not built
         lab = c.app.state.lab
         with pytest.raises(TooLarge, match="bins up to"):
-            lab.view_session("viser:1", "library1", "S-20-1", "512x512", "op2s", "lookahead", 0)
+            lab.plan("library1", "S-20-1", "512x512", "op2s", "lookahead")
         assert not built and lab.sessions.used_bytes == 0
         # a bin that fits is served, and charged by its policy
         r = c.post("/api/sessions", json={"policy": "greedy-reward"}, headers=A)
@@ -85,7 +85,8 @@ def test_512_lookahead_and_friends_are_refused_before_any_work(tmp_path, monkeyp
 def test_viser_tab_sessions_are_held_against_the_budget(tmp_path):
     with make_client(tmp_path) as c:
         lab = c.app.state.lab
-        s, room = lab.view_session("viser:1", "library1", "S-5-1", None, "op1s", "bottom-left", 0)
+        setup = lab.plan("library1", "S-5-1", None, "op1s", "bottom-left")
+        s, room = lab.view_session("viser:1", setup, 0)
         assert s.policy is not None
         assert lab.sessions.used_bytes == costs.session_cost("bottom-left", *s.bin).bytes
         lab.sessions.release(room)

@@ -32,6 +32,9 @@ async def create_game(
 
         return await create_study_game(body, lab, client, address)
 
+    # resolved and charged before the create queues: a refusal (413) never waits
+    setup = lab.plan(body.library, body.instance, None, body.mode, body.policy, body.search, True)
+
     def work() -> Response:
         g = lab.new_game(
             client,
@@ -43,12 +46,12 @@ async def create_game(
             body.seed,
             body.search,
             address=address,
+            setup=setup,
         )
         with g.lock:
             return fast_json(g.state(), 201)
 
-    size = lab.resolve(body.library, body.instance, None)[2]
-    return await blocking(lab, work, bin_size=size)
+    return await blocking(lab, work, bin_size=setup.size)
 
 
 @router.get(

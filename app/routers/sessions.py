@@ -28,6 +28,9 @@ async def create_session(
 ) -> Response:
     """Start a session: ``{"id", "state"}``."""
 
+    # resolved and charged before the create queues: a refusal (413) never waits
+    setup = lab.plan(body.library, body.instance, body.bin, body.mode, body.policy, body.search)
+
     def work() -> Response:
         s = lab.new_session(
             client,
@@ -39,12 +42,12 @@ async def create_session(
             body.seed,
             body.search,
             address=address,
+            setup=setup,
         )
         with s.lock:
             return _out(s, status_code=201)
 
-    size = lab.resolve(body.library, body.instance, body.bin)[2]
-    return await blocking(lab, work, bin_size=size)
+    return await blocking(lab, work, bin_size=setup.size)
 
 
 @router.get(

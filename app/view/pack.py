@@ -195,15 +195,16 @@ class ClientView:
         search = SEARCH_CHOICES.index(self.g_search.value) * 4 if agent else 0
         try:
             # charged and held against the lab's budget like a REST session (app/costs.py)
-            s, room = self.lab.view_session(
-                f"viser:{self.client.client_id}",
+            setup = self.lab.plan(
                 self.g_library.value,
                 None if inst == ALL_ORES else inst,
                 self.g_bin.value.strip() or None,
                 self.g_mode.value,
                 self.g_policy.value,
-                int(self.g_seed.value),
                 search,
+            )
+            s, room = self.lab.view_session(
+                f"viser:{self.client.client_id}", setup, int(self.g_seed.value)
             )
         except OrepackError as e:
             self.notify("Cannot start this setup", str(e))
@@ -436,4 +437,7 @@ _HELP = """**orepack lab — Viser view**
   (heuristics) over the 4W actions.
 - Click a cell of the bin floor to read its NFM values.
 - The last placed ore is outlined in yellow. Each tab has its own session.
+- Without GPU acceleration the browser draws this view in software (slower: lower
+  *Steps / s* if *Play* stutters); Viser's notice saying so is closed at once, so that it
+  does not cover the bin.
 """
