@@ -14,7 +14,10 @@ loop over actions:
   contact), their after-states ``(C, L, W)`` and the ore's cells ``(C, L, W)``;
 * :func:`next_ore_terms`: per candidate, the best contact (edges) of each possible next ore on
   the after-state over its landing-row placements (0 when it fits nowhere), whether it fits,
-  and a "fits here" map (the share of the next ores' rotations that fit at each cell).
+  and a "fits here" map (the share of the next ores' rotations that fit at each cell);
+* :func:`coverage` / :func:`after_coverage`: per after-state, the cells that some position
+  where some rotation of some pool ore fits covers, and the *dead* cells (empty and covered by
+  no such position: no ore of the pool can ever fill them), from scratch and incrementally.
 
 This module sits below both users (the search baselines and the agent import it; it imports
 neither), with :func:`pool_bank` and the batched playouts of :mod:`orepack.playouts`.
@@ -44,6 +47,12 @@ __all__ = [
     "observed",
     "neighbours",
     "pool_bank",
+    "Coverage",
+    "coverage",
+    "after_coverage",
+    "fit_maps",
+    "spread",
+    "dead_penalised",
 ]
 
 
@@ -208,6 +217,11 @@ class Candidates:
     def __len__(self) -> int:
         return int(self.env.shape[0])
 
+    def take(self, idx: torch.Tensor) -> Candidates:
+        """The candidates ``idx`` (indices into these), of the same bins."""
+        f = {k: v[idx] for k, v in vars(self).items() if k != "count"}
+        return Candidates(**f, count=torch.bincount(f["env"], minlength=len(self.count)))
+
 
 def expand(
     bins: torch.Tensor,
@@ -285,6 +299,14 @@ def _fft_size(n: int) -> int:
         if r == 1:
             return m
         m += 1
+
+
+def _fft_len(n: int) -> int:
+    """An FFT length of at least ``n``: the next power of two when it is at most a quarter
+    longer (several times faster than other lengths with torch's CPU FFT), else
+    :func:`_fft_size`."""
+    p = 1 << (n - 1).bit_length()
+    return p if 4 * p <= 5 * n else _fft_size(n)
 
 
 def correlate(
@@ -526,6 +548,254 @@ def after_terms(
     if len(outs) == 1:
         return AfterTerms(*outs[0], rots, map_ores)
     return AfterTerms(*(torch.cat([o[j] for o in outs]) for j in range(3)), rots, map_ores)
+
+
+# ---------------------------------------------------------------------------- coverage
+#
+# A cell of a bin is *covered* when some position where some rotation of some pool ore fits
+# (does not overlap an occupied cell or a wall: any corner with NFM 0, not only the landing
+# rows) puts an ore cell on it; an empty cell that is not covered is *dead*: no ore of the
+# pool can ever be placed on it, since the bin only fills. The covered-count map is the fit
+# maps' transposed correlation with the ore kernels (each fitting corner spreads its
+# rotation's cells): ``N[z] = sum_k sum_d ker_k[d] * fit_k[z - d]``.
+
+#: most complex values a transform chunk of :func:`spread` holds (2 MB: chunks that stay in
+#: the cache are faster than larger ones)
+_SPREAD_VALUES = 1 << 18
+
+
+@dataclass
+class Coverage:
+    """Coverage of C after-states by the positions where a pool ore fits (:func:`coverage`).
+
+    ``dead_count`` and ``dead_share`` (dead cells over the bin's cells, ``L*W``: the packing
+    density the bin can no longer reach) are derived from ``dead``.
+    """
+
+    covered: torch.Tensor  # (C, L, W) bool: some fitting position of a pool ore covers it
+    dead: torch.Tensor  # (C, L, W) bool: empty and not covered
+    # (C, L, W) bool: covered by a landing-row position (the deepest fitting row of each
+    # rotation and column: the placements the env would make now); None unless asked for
+    landing: torch.Tensor | None = None
+
+    @property
+    def dead_count(self) -> torch.Tensor:
+        """``(C,)`` dead cells of each after-state (float)."""
+        return self.dead.flatten(1).sum(dim=1).float()
+
+    @property
+    def dead_share(self) -> torch.Tensor:
+        """``(C,)`` dead cells over the bin's cells."""
+        L, W = self.dead.shape[-2:]
+        return self.dead_count / float(L * W)
+
+
+def fit_maps(after: torch.Tensor, bank: OreBank, ores: tuple[int, ...]) -> torch.Tensor:
+    """``(C, K, L, W)`` bool: rotation ``j`` of the distinct rotations of ``ores``
+    (:meth:`OreBank.rotations`) fits with its corner at each cell of ``after (C, L, W)`` (its
+    no-fit matrix is 0 there), from scratch."""
+    C, L, W = after.shape
+    kern, _ = bank.rotations(ores)
+    s = kern.shape[-1]
+    planes = F.pad(after.float()[:, None], (0, s - 1, 0, s - 1), value=1.0)
+    return correlate(planes, kern, L, W, lambda h, w: bank.spectrum(ores, h, w)) < 0.5
+
+
+def spread(
+    fit: torch.Tensor,
+    bank: OreBank,
+    ores: tuple[int, ...],
+    size: tuple[int, int] | None = None,
+) -> torch.Tensor:
+    """The transposed correlation of ``fit (c, K, H, V)`` (K maps of corners, one per distinct
+    rotation of ``ores``) with the rotations: ``(c, H', V')``, how many (rotation, corner)
+    pairs of ``fit`` cover each cell ``[0, H') x [0, V')`` of the corners' frame (``size =
+    (H', V')``, at most ``(H + s - 1, V + s - 1)``; default ``(H, V)``).
+
+    A direct convolution for kernels under 8x8, through real FFTs summed over the rotations
+    for larger ones (the kernels' transforms are :meth:`OreBank.spectrum`'s; float32 error
+    far below the 0.5 that decides "covered")."""
+    c, K, H, V = fit.shape
+    Ho, Vo = size or (H, V)
+    kern, _ = bank.rotations(ores)
+    s = kern.shape[-1]
+    if Ho > H + s - 1 or Vo > V + s - 1:
+        raise ValueError(f"spread: size {(Ho, Vo)} beyond the full convolution of {(H, V)}")
+    f = fit.float()
+    if c == 0:
+        return torch.zeros(0, Ho, Vo)
+    if s < 8:
+        f = F.pad(f, (s - 1, max(0, Vo - V), s - 1, max(0, Ho - H)))
+        return F.conv2d(f, kern.flip(-2, -1)[None])[:, 0, :Ho, :Vo]
+    Hp, Vp = _fft_len(H + s - 1), _fft_len(V + s - 1)  # no wrap-around into [0, H+s-1)
+    kf = bank.spectrum(ores, Hp, Vp).conj().resolve_conj()  # a convolution here
+    step = max(1, _SPREAD_VALUES // (K * Hp * (Vp // 2 + 1)))
+    out = []
+    for i in range(0, c, step):
+        ff = torch.fft.rfft2(f[i : i + step], s=(Hp, Vp))
+        out.append(torch.fft.irfft2((ff * kf[None]).sum(dim=1), s=(Hp, Vp))[:, :Ho, :Vo])
+    return torch.cat(out)
+
+
+def _landing_only(fit: torch.Tensor) -> torch.Tensor:
+    """``fit (c, K, L, W)`` kept at the deepest fitting row of each rotation and column."""
+    L = fit.shape[-2]
+    rows = torch.arange(L).view(L, 1)
+    land = torch.where(fit, rows, -1).amax(dim=-2, keepdim=True)  # (c, K, 1, W)
+    return fit & (rows == land)
+
+
+def coverage(
+    after: torch.Tensor,
+    bank: OreBank,
+    ores: tuple[int, ...],
+    landing: bool = False,
+    chunk: int = 64,
+) -> Coverage:
+    """Coverage of ``after (C, L, W)`` by the positions where the pool ores ``ores`` (bank
+    indices) fit, from scratch (:func:`after_coverage` gets the same from the bin before each
+    placement, incrementally). ``landing`` adds the coverage by the landing-row positions
+    only."""
+    C, L, W = after.shape
+    cov, lan = [], []
+    for i in range(0, C, chunk):
+        a = after[i : i + chunk]
+        fit = fit_maps(a, bank, ores)
+        cov.append(spread(fit, bank, ores) > 0.5)
+        if landing:
+            lan.append(spread(_landing_only(fit), bank, ores) > 0.5)
+    covered = torch.cat(cov) if cov else torch.zeros(0, L, W, dtype=torch.bool)
+    land = (torch.cat(lan) if lan else torch.zeros(0, L, W, dtype=torch.bool)) if landing else None
+    return Coverage(covered, (after < 0.5) & ~covered, land)
+
+
+def after_coverage(
+    bins: torch.Tensor,
+    c: Candidates,
+    bank: OreBank,
+    ores: tuple[int, ...],
+    landing: bool = False,
+    chunk: int = 64,
+) -> Coverage:
+    """:func:`coverage` of the after-states of candidates ``c`` of ``bins (B, L, W)``,
+    computed incrementally: equal to ``coverage(c.after, ...)`` (tested).
+
+    Each bin's fit maps and covered counts are computed once. A placement removes, from the
+    positions where a pool rotation fits, only those that overlap its ore: corners in the
+    ``(2s+1)^2`` window around its own (its ore's pair maps, :meth:`OreBank.pair_maps`), so
+    the after-state's covered counts are the bin's minus the removed positions' spread,
+    which touches only the ``3s x 3s`` cells around the placement (one small transposed
+    correlation per candidate instead of one over the whole bin). ``landing`` (the landing-row
+    coverage, whose rows move anywhere in the window's columns) builds each after-state's fit
+    maps (the bin's with the window's removed) and spreads them whole.
+    """
+    B, L, W = bins.shape
+    C = len(c)
+    kern, _ = bank.rotations(ores)
+    K, s = kern.shape[0], kern.shape[-1]
+    if C == 0:
+        z = torch.zeros(0, L, W, dtype=torch.bool)
+        return Coverage(z, z, z if landing else None)
+    fit_b = fit_maps(bins, bank, ores)  # (B, K, L, W)
+    n_b = spread(fit_b, bank, ores)  # (B, L, W)
+    P = 2 * s + 1
+    ar = torch.arange(P)
+    # channel-last, + a sink cell (index L*W) where nothing fits: window cells outside read it
+    ob = torch.cat(
+        [fit_b.permute(0, 2, 3, 1).reshape(B, L * W, K), torch.zeros(B, 1, K, dtype=torch.bool)],
+        dim=1,
+    )
+    n_flat = torch.cat([n_b.reshape(B, L * W), torch.zeros(B, 1)], dim=1)
+    pair_free, _ = bank.pair_maps(ores, c.ore.unique())  # (N, 4, P*P, K)
+    Q = 3 * s  # the spread of the window's corners: cells -s .. 2s-1 from the placement
+    aq = torch.arange(Q)
+    cov, lan = [], []
+    for i0 in range(0, C, chunk):
+        sl = slice(i0, i0 + chunk)
+        env, x, y, o, k = c.env[sl], c.x[sl], c.y[sl], c.ore[sl], c.k[sl]
+        cc = len(env)
+        X, Y = x[:, None] - s + ar[None], y[:, None] - s + ar[None]  # (cc, P)
+        inb = ((X >= 0) & (X < L))[:, :, None] & ((Y >= 0) & (Y < W))[:, None, :]
+        cell = torch.where(inb, X[:, :, None] * W + Y[:, None, :], L * W).view(cc, P * P)
+        fit_w = _rows(ob, env[:, None] * (L * W + 1) + cell)  # (cc, P*P, K)
+        free = pair_free.flatten(0, 1).index_select(0, o * 4 + k)
+        removed = (fit_w & ~free).view(cc, P, P, K).permute(0, 3, 1, 2)
+        # the removed positions' spread over cells -s .. 2s-1 from the placement: window
+        # index e + s holds the corner at offset e, so spread's cell i is offset i - s
+        lost = spread(removed, bank, ores, size=(Q, Q))  # (cc, Q, Q)
+        XQ, YQ = x[:, None] - s + aq[None], y[:, None] - s + aq[None]  # (cc, Q)
+        inq = ((XQ >= 0) & (XQ < L))[:, :, None] & ((YQ >= 0) & (YQ < W))[:, None, :]
+        cq = torch.where(inq, XQ[:, :, None] * W + YQ[:, None, :], L * W).view(cc, Q * Q)
+        n = n_flat[env].scatter_add(1, cq, -lost.reshape(cc, Q * Q))
+        cov.append(n[:, : L * W].view(cc, L, W) > 0.5)
+        if landing:
+            fa = ob[env].scatter(1, cell[:, :, None].expand(cc, P * P, K), fit_w & free)
+            fa = fa[:, : L * W].view(cc, L, W, K).permute(0, 3, 1, 2)
+            lan.append(spread(_landing_only(fa), bank, ores) > 0.5)
+    covered = torch.cat(cov)
+    return Coverage(covered, (c.after < 0.5) & ~covered, torch.cat(lan) if landing else None)
+
+
+def dead_penalised(
+    bins: torch.Tensor,
+    c: Candidates,
+    bank: OreBank,
+    ores: tuple[int, ...],
+    score: torch.Tensor,
+    weight: float,
+    batch: int = 12,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``score - weight * dead cells of the after-state`` of candidates ``c`` of ``bins``,
+    computed only where it can decide each bin's argmax.
+
+    ``score (C,)`` (float64) is the candidates' score without the penalty. A placement never
+    makes a dead cell live (it only removes fitting positions), so a candidate's penalised
+    score is at most ``score - weight * dead cells of its bin``; candidates are scored in
+    rounds of at most ``batch`` a bin, best bound first, until no unscored one's bound
+    reaches its bin's best penalised score. The argmax of the result (first index on ties)
+    is the argmax of the penalty over every candidate (tested).
+
+    Returns the penalised score ``(C,)`` (``-inf`` where it was not needed) and the dead
+    cells ``(C,)`` (NaN there).
+    """
+    B = bins.shape[0]
+    C = len(c)
+    out = torch.full((C,), -torch.inf, dtype=torch.float64)
+    dead = torch.full((C,), torch.nan)
+    if C == 0:
+        return out, dead
+    if weight == 0:
+        return score.double().clone(), dead
+    d0 = spread(fit_maps(bins, bank, ores), bank, ores) < 0.5
+    d0 = (d0 & (bins < 0.5)).flatten(1).sum(dim=1).double()  # (B,) the bins' dead cells
+    bound = score.double() - float(weight) * d0[c.env]
+    # candidates in order of bin, then bound (best first): rank r within its bin
+    order = torch.argsort(-bound, stable=True)
+    order = order[torch.argsort(c.env[order], stable=True)]
+    rank = torch.empty(C, dtype=torch.long)
+    first = torch.cumsum(c.count, 0) - c.count
+    rank[order] = torch.arange(C) - first[c.env[order]]
+    done = torch.zeros(C, dtype=torch.bool)
+    best = torch.full((B,), -torch.inf, dtype=torch.float64)
+    r0 = 0
+    while True:
+        # the unscored candidates that can still reach their bin's best, a batch a bin
+        todo = ~done & (bound >= best[c.env]) & (rank < r0 + batch)
+        if not bool(todo.any()):
+            if not bool((~done & (bound >= best[c.env])).any()):
+                break
+            r0 += batch
+            continue
+        idx = todo.nonzero()[:, 0]
+        n = after_coverage(bins, c.take(idx), bank, ores).dead_count
+        dead[idx] = n
+        out[idx] = score.double()[idx] - float(weight) * n.double()
+        done[idx] = True
+        best = torch.full((B,), -torch.inf, dtype=torch.float64).scatter_reduce(
+            0, c.env, out, reduce="amax"
+        )
+        r0 += batch
+    return out, dead
 
 
 def pool_bank(library, instance: str | None) -> OreBank:

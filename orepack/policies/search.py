@@ -22,11 +22,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..candidates import Candidates, after_terms, expand, observed, pool_bank
+from ..candidates import Candidates, after_terms, dead_penalised, expand, observed, pool_bank
 from ..ores import Library
 from .base import Decision, decision
 
-__all__ = ["LookaheadContact", "ExpectimaxContact", "POLICIES", "pool_bank"]
+__all__ = ["LookaheadContact", "ExpectimaxContact", "ExpectimaxDead", "POLICIES", "pool_bank"]
 
 
 class _ContactSearch:
@@ -53,6 +53,11 @@ class _ContactSearch:
         """The next-ore term of each candidate ``c`` of ``bins``."""
         raise NotImplementedError
 
+    def score(self, bins: torch.Tensor, c: Candidates, score: torch.Tensor) -> torch.Tensor:
+        """The final score of each candidate from its score ``(C,)`` float64 (the terms and
+        the bottom-left tie-break; ``-inf``: not scored)."""
+        return score
+
     def decide(self, obs: dict[str, np.ndarray], info: dict[str, Any]) -> Decision:
         mask = np.asarray(obs["action_mask"]).astype(bool)
         W = mask.shape[0] // 4
@@ -64,7 +69,7 @@ class _ContactSearch:
             c = expand(bins, self.bank, ore, landing, m, self.top_k)
             total = c.edges + self.next_term(bins, c, info)
             tie = c.bl.double() / float(4 * W * bins.shape[1] + 1)
-        s = total.double().numpy() + 1e-6 * tie.numpy()
+            s = self.score(bins, c, total.double() + 1e-6 * tie).numpy()
         scores[c.action.numpy()] = s
         return decision(obs, info, int(c.action[int(np.argmax(s))]), scores=scores)
 
@@ -93,4 +98,36 @@ class ExpectimaxContact(_ContactSearch):
         return after_terms(bins, c, self.bank, tuple(self.bank.pool), maps=False).best.mean(dim=1)
 
 
-POLICIES = {"lookahead-contact": LookaheadContact, "expectimax-contact": ExpectimaxContact}
+class DeadPenalty:
+    """Mixin: the score minus ``weight`` per dead cell of the after-state (an empty cell that
+    no position where a pool ore fits covers: never fillable; :func:`dead_penalised`, which
+    scores only the candidates that can still be chosen)."""
+
+    weight = 1.0
+
+    def _init_weight(self, weight: float | None) -> None:
+        if weight is not None:
+            self.weight = float(weight)
+        self.pool = tuple(self.bank.pool)
+
+    def score(self, bins, c, score):
+        return dead_penalised(bins, c, self.bank, self.pool, score, self.weight)[0]
+
+
+class ExpectimaxDead(DeadPenalty, ExpectimaxContact):
+    """expectimax-contact's score minus ``weight`` per dead cell of the after-state."""
+
+    name = "expectimax-dead"
+    #: screened on screen seeds (docs/heuristics.md, "Dead cells")
+    weight = 1.0
+
+    def __init__(self, library=None, instance=None, bin=None, reward=None, top_k=None, weight=None):
+        super().__init__(library, instance, bin, reward, top_k)
+        self._init_weight(weight)
+
+
+POLICIES = {
+    "lookahead-contact": LookaheadContact,
+    "expectimax-contact": ExpectimaxContact,
+    "expectimax-dead": ExpectimaxDead,
+}
