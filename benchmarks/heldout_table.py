@@ -14,7 +14,8 @@ of the per-episode differences; over a set the mean of the tasks' means (tasks w
 with its 95 % CI from the tasks' own standard errors.
 
 A policy is ``NAME@MODE[:key=value,...]`` as in ``benchmarks/agent_table.py``
-(``agent@op1s:ckpt=runs/exit-s0/round-6,search=4``; ``m=M`` futures, ``base=POLICY`` the
+(``agent@op1s:ckpt=runs/exit-s0/round-6,search=4``; ``m=M`` futures, ``h=H`` the horizon
+(placements, ``end`` or ``auto``), ``base=POLICY`` the
 playouts' policy, ``margin=X``; ``pool=LIBRARY``: the agent's chance
 terms and search futures drawn from that library's pool instead of the one played). Results are cached in ``--cache`` (JSON
 per run) under a key of what can change them: the spec, the checkpoint's **tensors** (a hash
@@ -92,7 +93,7 @@ def make(spec: str, library, instance, bin_):
     if name == "agent":
         from orepack.agent.policy import make_agent
 
-        bad = sorted(set(opts) - {"search", "ckpt", "m", "base", "margin", "pool"})
+        bad = sorted(set(opts) - {"search", "ckpt", "m", "h", "base", "margin", "pool"})
         if bad:
             raise SystemExit(f"policy {spec!r}: unknown option {bad[0]!r}")
         kw = {"search": int(opts.get("search", 0)), "checkpoint": opts.get("ckpt")}
@@ -100,6 +101,10 @@ def make(spec: str, library, instance, bin_):
             kw["rollouts"] = int(opts["m"])
         if "base" in opts:
             kw["base"] = opts["base"]
+        if "h" in opts:
+            from orepack.agent.policy import parse_horizon
+
+            kw["horizon"] = parse_horizon(opts["h"])
         if "margin" in opts:
             kw["margin"] = float(opts["margin"])
         if "pool" in opts:

@@ -160,6 +160,7 @@ def run(bins, streams, horizon, lookahead, top_k, pool_test, hw, ncells, rows, b
     T = streams.shape[1]
     N = hw.shape[0]
     filled = np.zeros(R, np.int64)
+    steps = np.zeros(R, np.int64)
     E = np.empty((L + 2, (W + 2) // 64 + 2), np.uint64)
     up = np.empty((L, W), np.int64)
     land = np.zeros((4, W), np.int64)
@@ -257,4 +258,5 @@ def run(bins, streams, horizon, lookahead, top_k, pool_test, hw, ncells, rows, b
             filled[r] += ncells[j, k]
             pos += 1
             placed += 1
-    return filled
+        steps[r] = placed
+    return filled, steps

@@ -94,8 +94,8 @@ def run_playouts(
     lookahead: bool,
     top_k: int,
     pool_test: bool = True,
-) -> np.ndarray:
-    """Final filled cells ``(R,)`` of R playouts from ``after (R, L, W)`` (0/1), playout
+) -> tuple[np.ndarray, np.ndarray]:
+    """Final filled cells ``(R,)`` and placements ``(R,)`` of R playouts from ``after (R, L, W)`` (0/1), playout
     ``r`` drawing pool positions in order from ``streams[r]``; see :class:`PoolTables` and the
     module docstring for the rules. ``pool_test``: when an ore fits nowhere, test the whole
     pool at once (marks every ore that no longer fits; the same moves either way, since the
@@ -103,7 +103,7 @@ def run_playouts(
     b = np.ascontiguousarray(after, dtype=np.uint8).copy()
     base = b.reshape(b.shape[0], -1).sum(axis=1).astype(np.int64)
     s = np.ascontiguousarray(streams, dtype=np.int64)
-    add = _kernel()(
+    add, steps = _kernel()(
         b,
         s,
         -1 if horizon is None else int(horizon),
@@ -116,7 +116,7 @@ def run_playouts(
         tables.border,
         tables.unique,
     )
-    return base + add
+    return base + add, steps
 
 
 def warm_up() -> float:

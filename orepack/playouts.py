@@ -217,6 +217,7 @@ class Rollouts:
         self.unique = kb.unique[self.pool]
         self._spectra: dict = {}  # the kernels' FFTs (library 2's ores), per ore and size
         self._tables = None  # the compiled engine's tables of the pool (built on first use)
+        self.placements = 0  # placements the last run made, over all its playouts
 
     def tables(self):
         """The pool's tables for the compiled engine (:class:`orepack.fastplay.PoolTables`)."""
@@ -254,7 +255,7 @@ class Rollouts:
         if self.engine == "numba" and self.kb.size <= MAX_WIDTH:
             from .fastplay import run_playouts
 
-            filled = run_playouts(
+            filled, steps = run_playouts(
                 self.tables(),
                 after.numpy(),
                 streams.numpy(),
@@ -262,6 +263,7 @@ class Rollouts:
                 self.base == "lookahead-contact",
                 self.top_k,
             )
+            self.placements = int(steps.sum())
             return torch.from_numpy(filled.astype(np.float32) / np.float32(L * W))
         T = streams.shape[1]
         bins = after.float().clone()
@@ -320,4 +322,5 @@ class Rollouts:
             bins[idx] = place_batched(bins[idx], self.kb.kernels[ore], k, x, y)
             pos[idx] += 1
             placed[idx] += 1
+        self.placements = int(placed.sum())
         return bins.sum(dim=(1, 2)) / (L * W)
