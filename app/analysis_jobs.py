@@ -1,14 +1,18 @@
 """Analyses of finished games in the background (:mod:`orepack.analysis` on the records of
-:mod:`app.studies`), one game at a time, each move's search scheduled as one piece of the
-lab's work (:func:`app.deps.blocking`: the stepping threads, or the large-bin limiter with its
-duty cycle), so an analysis takes turns with the players' moves. Done analyses are cached in
-the database; the progress of a running one is held here (a restart forgets it, and the next
-request starts it again)."""
+:mod:`app.studies`), one game at a time. With policy workers (the default on two cores or
+more) an analysis runs in a process of its own at the lowest CPU priority
+(:class:`app.policy_workers.BackgroundWorker`, ``nice`` 19), so it takes only the CPU the
+players' steps leave; without, each chunk of moves is one piece of the lab's work
+(:func:`app.deps.blocking`: the stepping threads, or the large-bin limiter with its duty
+cycle) and takes turns with the players' moves. Done analyses are cached in the database;
+the progress of a running one is held here (a restart forgets it, and the next request
+starts it again)."""
 
 from __future__ import annotations
 
 import asyncio
 import collections
+import functools
 import json
 import logging
 from dataclasses import dataclass, field
@@ -24,6 +28,7 @@ from orepack.nfm import canonical_rotations, landing_np
 from orepack.ores import Library, parse_bin
 
 from .errors import Conflict, LabFull, NotFound, TooLarge, Unavailable
+from .policy_workers import BackgroundWorker
 from .sessions import _ore_json, _rows
 
 __all__ = ["AnalysisSettings", "AnalysisJobs", "jobs_of"]
@@ -48,6 +53,14 @@ class AnalysisSettings(BaseSettings):
     """analyses waiting at most; more are refused with 429"""
     max_moves: int = Field(2000, ge=1)
     """games with more human placements are not analysed (413)"""
+    background: bool | None = None
+    """analyses in a process of their own at CPU priority ``nice`` (None: when the lab runs
+    policy workers); false, in the lab's process on its stepping threads"""
+    nice: int = Field(19, ge=0, le=19)
+    """how much lower the background process's CPU priority is than the lab's"""
+    timeout_s: float = Field(3600.0, gt=0)
+    """one chunk of an analysis may take this long in the background process (a busy
+    machine gives it little CPU); over it the process is replaced and the analysis fails"""
 
     def config(self) -> AnalysisConfig:
         h = self.horizon if self.horizon in ("auto", "end") else int(self.horizon)
@@ -75,6 +88,7 @@ class AnalysisJobs:
         self._task: asyncio.Task | None = None
         self._retrying: asyncio.Semaphore | None = None  # made in the server's loop
         self._retry_waiting = 0
+        self._background: BackgroundWorker | None = None  # background_worker()
 
     def job(self, game_id: str) -> Job | None:
         return self.jobs.get(game_id)
@@ -126,7 +140,27 @@ class AnalysisJobs:
             finally:
                 self._queue.popleft()
 
+    def background_worker(self) -> BackgroundWorker | None:
+        """The low-priority process analyses run in (started with the first), or None when
+        they run in the lab's process (``settings.background``)."""
+        on = self.settings.background
+        if on is None:
+            on = getattr(self.lab, "policy_pool", None) is not None
+        if on and self._background is None:
+            s = self.settings
+            threads = self.lab.settings.torch_threads
+            self._background = BackgroundWorker(threads, s.nice, s.timeout_s)
+        return self._background if on else None
+
+    def close(self) -> None:
+        """Stop the background process (the lab stops)."""
+        if self._background is not None:
+            self._background.close()
+            self._background = None
+
     async def _run(self, job: Job) -> None:
+        import anyio
+
         from .deps import blocking
 
         lab = self.lab
@@ -136,11 +170,18 @@ class AnalysisJobs:
             if rec is None:
                 raise Unavailable("the game's record is gone")
             size, build = self._builder(rec)
-            ga = await blocking(lab, build, bin_size=size)
+            bg = self.background_worker()
+            chunk = self.settings.chunk
+            if bg is None:  # each chunk one piece of the lab's work, in turn with the moves
+                ga: Any = await blocking(lab, build, bin_size=size)
+                step = functools.partial(blocking, lab, ga.step, chunk, bin_size=size)
+            else:  # at low priority: no stepping thread, only the CPU the players leave
+                ga = await anyio.to_thread.run_sync(bg.analysis, *build.args)
+                step = functools.partial(anyio.to_thread.run_sync, ga.step, chunk)
             while not ga.finished:
-                job.moves += await blocking(lab, ga.step, self.settings.chunk, bin_size=size)
+                job.moves += await step()
                 job.done = len(job.moves)
-            result = ga.result()
+            result = await anyio.to_thread.run_sync(ga.result)
             if lab.studies is not None:
                 lab.studies.save_analysis(job.game_id, result)
             self.jobs.pop(job.game_id, None)
@@ -160,19 +201,9 @@ class AnalysisJobs:
             else self.lab.catalog.library(rec["library"])
         )
         actions = [int(p["action"]) for p in rec["human"]["placements"]]
-
-        def build() -> GameAnalysis:
-            return GameAnalysis(
-                lib,
-                rec["instance"],
-                size,
-                rec["mode"],
-                rec["seed"],
-                actions,
-                self.settings.config(),
-            )
-
-        return size, build
+        # a partial: its ``args`` build the same analysis in the background process
+        args = (lib, rec["instance"], size, rec["mode"], rec["seed"], actions)
+        return size, functools.partial(GameAnalysis, *args, self.settings.config())
 
     # ------------------------------------------------------------------ retry a move
     async def _at_move(self, rec: dict[str, Any], move: int, then: Any) -> Any:
@@ -212,6 +243,7 @@ class AnalysisJobs:
         """The state before the player's move ``move`` (docs/lab.md, *Retry a move*): the
         bin, the ore (and in OP-2s the known next ore), the mask and every landing row, so a
         page previews a placement without packing rules; ``played`` the move made."""
+
         def then(ga: GameAnalysis) -> dict[str, Any]:
             p = rec["human"]["placements"][move]
             obs, info = ga.obs, ga.info

@@ -123,6 +123,9 @@ class Lab:
         if self.viser is not None:
             self.viser.stop()
             self.viser = None
+        jobs = getattr(self, "_analysis_jobs", None)  # app/analysis_jobs.jobs_of
+        if jobs is not None:
+            jobs.close()
         self.sessions.clear()
         if self.policy_pool is not None:
             self.policy_pool.close()

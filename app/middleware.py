@@ -7,6 +7,13 @@ else, on every path (pages, static files, the API docs, websockets, unknown rout
 refuse a request before its body is read or a route is matched; a dependency runs only on
 the routes that declare it, after the body has been parsed. The Viser websocket is served
 by Viser's own server, so :func:`guard_viser` applies the same :class:`Access` rules there.
+
+Why one file of near 600 lines: it is the lab's whole perimeter, everything that runs
+before a route, and a security review reads it as one. The ``Host``, ``Origin`` and token
+rules (:class:`Access`) are applied by the HTTP middleware and by the Viser websocket guard
+alike, and the three middlewares answer their refusals through the same helpers
+(:func:`_deny`, :func:`_refuse`, :func:`_respond`), so a refusal looks the same wherever it
+comes from; split, each part would import the others' private helpers.
 """
 
 from __future__ import annotations
@@ -269,38 +276,57 @@ class AccessMiddleware:
             else:
                 await _deny(scope, send, 401, "wrong token in the Authorization header")
             return
-        if any(acc.token_ok(c) for c in cred["cookies"]):
-            await self.app(scope, receive, send)
+        by_cookie = any(acc.token_ok(c) for c in cred["cookies"])
+        by_query = cred["query"] is not None and acc.token_ok(cred["query"])
+        if not (by_cookie or by_query):
+            await _deny(
+                scope,
+                send,
+                401,
+                "this lab needs its token: open the address `orepack lab` printed "
+                "(it ends in ?token=...), or send the header 'Authorization: Bearer TOKEN'",
+            )
             return
-        if cred["query"] is not None and acc.token_ok(cred["query"]):
-            cookie = (
+        cookie = (
+            (
                 f"{acc.cookie_name(port)}={acc.token}; Path=/; HttpOnly; SameSite=Lax; "
                 "Max-Age=2592000"
             ).encode()
-            if scope["type"] == "http" and method in ("GET", "HEAD") and _wants_html(scope):
-                # a page: set the cookie and drop the token from the address bar
-                qs = scope.get("query_string", b"").decode("utf-8", "replace")
-                rest = parse_qsl(qs, keep_blank_values=True)
-                rest = [(k, v) for k, v in rest if k != TOKEN_QUERY]
-                loc = scope["path"] + ("?" + urlencode(rest) if rest else "")
-                headers = [(b"location", loc.encode("latin-1", "replace")), (b"set-cookie", cookie)]
-                await _respond(send, 303, headers + [(b"cache-control", b"no-store")], b"")
-                return
-
-            async def send_with_cookie(message: Message) -> None:
-                if message["type"] == "http.response.start":
-                    message["headers"] = [*message.get("headers", []), (b"set-cookie", cookie)]
-                await send(message)
-
-            await self.app(scope, receive, send_with_cookie)
-            return
-        await _deny(
-            scope,
-            send,
-            401,
-            "this lab needs its token: open the address `orepack lab` printed "
-            "(it ends in ?token=...), or send the header 'Authorization: Bearer TOKEN'",
+            if by_query
+            else None
         )
+        if cred["query"] is not None and _is_page(scope):
+            # a page opened with ?token= (the printed address, opened again once the cookie
+            # is set too): set the cookie and drop the token from the address bar
+            qs = scope.get("query_string", b"").decode("utf-8", "replace")
+            rest = [(k, v) for k, v in parse_qsl(qs, keep_blank_values=True) if k != TOKEN_QUERY]
+            loc = scope["path"] + ("?" + urlencode(rest) if rest else "")
+            headers = [(b"location", loc.encode("latin-1", "replace"))]
+            headers += [(b"set-cookie", cookie)] if cookie else []
+            await _respond(send, 303, headers + [(b"cache-control", b"no-store")], b"")
+            return
+        if cookie is None:
+            await self.app(scope, receive, send)
+            return
+
+        async def send_with_cookie(message: Message) -> None:
+            if message["type"] == "http.response.start":
+                message["headers"] = [*message.get("headers", []), (b"set-cookie", cookie)]
+            await send(message)
+
+        await self.app(scope, receive, send_with_cookie)
+
+
+def _is_page(scope: Scope) -> bool:
+    """A GET or HEAD of anything but the API (a page, a static file): its address may be
+    redirected without the token."""
+    path = scope["path"]
+    return (
+        scope["type"] == "http"
+        and scope.get("method") in ("GET", "HEAD")
+        and not path.startswith("/api/")
+        and path != "/openapi.json"
+    )
 
 
 def _wants_html(scope: Scope) -> bool:

@@ -48,7 +48,7 @@ from orepack.errors import OrepackError
 
 from .errors import Unavailable
 
-__all__ = ["PolicyPool", "RemoteBoard", "remote_cpu"]
+__all__ = ["PolicyPool", "RemoteBoard", "BackgroundWorker", "RemoteAnalysis", "remote_cpu"]
 
 log = logging.getLogger("orepack.lab")
 
@@ -63,14 +63,19 @@ def remote_cpu() -> float:
 # ---------------------------------------------------------------------------- worker side
 
 
-def _serve(conn, torch_threads: int) -> None:
-    """A worker's loop: ``(op, bid, args, drops)`` in, ``(ok, value, cpu_s)`` out."""
+def _serve(conn, torch_threads: int, nice: int = 0) -> None:
+    """A worker's loop: ``(op, bid, args, drops)`` in, ``(ok, value, cpu_s)`` out. ``nice``:
+    the process's CPU priority is lowered by that much first (a background worker)."""
+    import os
+
     import torch
 
     from orepack.policies import make_policy
 
     from .boards import Board
 
+    if nice:
+        os.nice(nice)
     torch.set_num_threads(torch_threads)
     boards: dict[int, Board] = {}
     while True:
@@ -90,6 +95,11 @@ def _serve(conn, torch_threads: int) -> None:
                 board = Board(*env_args, make_policy(name, **kw))
                 boards[bid] = board
                 value: Any = board.meta()
+            elif op == "analysis":  # a finished game's analysis (BackgroundWorker)
+                from orepack.analysis import GameAnalysis
+
+                boards[bid] = GameAnalysis(*args)
+                value = boards[bid].total
             elif op == "ping":
                 value = len(boards)
             else:
@@ -124,8 +134,9 @@ class _Worker:
     finds its next request waiting when it ends one, instead of idling until the lab's
     next thread gets the interpreter lock to send it."""
 
-    def __init__(self, ctx, index: int, torch_threads: int):
+    def __init__(self, ctx, index: int, torch_threads: int, nice: int = 0, name: str = "policy"):
         self.ctx, self.index, self.torch_threads = ctx, index, torch_threads
+        self.nice, self.name = nice, name
         self.send_lock = threading.Lock()  # sending, and replacing the process
         self.drops: collections.deque[int] = collections.deque()
         self.held = 0  # live boards placed here
@@ -137,8 +148,8 @@ class _Worker:
         self.conn, child = self.ctx.Pipe()
         self.proc = self.ctx.Process(
             target=_serve,
-            args=(child, self.torch_threads),
-            name=f"orepack-policy-{self.index}",
+            args=(child, self.torch_threads, self.nice),
+            name=f"orepack-{self.name}-{self.index}",
             daemon=True,
         )
         self.proc.start()
@@ -149,7 +160,7 @@ class _Worker:
         threading.Thread(
             target=self._read,
             args=(self.conn, self.pending),
-            name=f"orepack-policy-{self.index}-reader",
+            name=f"orepack-{self.name}-{self.index}-reader",
             daemon=True,
         ).start()
 
@@ -212,7 +223,7 @@ class _Worker:
         with self.send_lock:
             if self.generation != generation:
                 return
-            log.warning("policy worker %d replaced: %s", self.index, why)
+            log.warning("%s worker %d replaced: %s", self.name, self.index, why)
             self._stop(wait=0.5)
             self._spawn()
 
@@ -379,3 +390,96 @@ class RemoteBoard:
             self._live = False
             self._w.drops.append(self._bid)
             self._w.held -= 1  # a placement hint: a lost update only skews the balance
+
+
+# ---------------------------------------------------------------------------- background work
+
+
+class BackgroundWorker:
+    """One worker process at a low CPU priority for the work nobody waits for move by move:
+    the analyses of finished games (:mod:`app.analysis_jobs`). The kernel runs it only on
+    CPU time the lab and its policy workers leave (``nice`` 19: a weight of 15 against a
+    normal process's 1024), so the people's steps keep their latency however many analyses
+    are queued, and the analysis takes no stepping thread and no interpreter lock of the lab
+    process. Started on first use (the first analysis waits for its imports); a process that
+    dies or overruns ``timeout_s`` is replaced and the call raises
+    :class:`app.errors.Unavailable` (the caller starts its work again).
+
+    Args:
+        torch_threads: torch's intra-op threads in the process.
+        nice: how much lower its priority is than the lab's (0..19).
+        timeout_s: one call's answer may take this long (a starved process is slow, not
+            stuck: a full machine gives it almost nothing).
+    """
+
+    def __init__(self, torch_threads: int = 1, nice: int = 19, timeout_s: float = 3600.0):
+        self.torch_threads, self.nice, self.timeout_s = torch_threads, nice, timeout_s
+        self._w: _Worker | None = None
+        self._start = threading.Lock()
+        self._ids = itertools.count(1)
+
+    def _worker(self) -> _Worker:
+        with self._start:
+            if self._w is None:
+                ctx = mp.get_context("spawn")
+                self._w = _Worker(ctx, 0, self.torch_threads, self.nice, name="background")
+            return self._w
+
+    @property
+    def pid(self) -> int | None:
+        """The process id, once started."""
+        return self._w.proc.pid if self._w is not None else None
+
+    def call(self, op: str, bid: int, args: Any, generation: int | None = None) -> Any:
+        """``op`` in the process (its answer or its exception).
+
+        Raises:
+            Unavailable: the process stopped or overran ``timeout_s`` (it is replaced), or
+                was replaced since ``generation``."""
+        w = self._worker()
+        try:
+            ok, value, _ = w.call(op, bid, args, self.timeout_s, generation)
+        except _WorkerLost as e:
+            w.replace(str(e), e.generation)
+            raise Unavailable(f"the background worker stopped ({e}); try again") from None
+        if not ok:
+            raise value
+        return value
+
+    def analysis(self, *args: Any) -> RemoteAnalysis:
+        """``orepack.analysis.GameAnalysis(*args)`` in the process."""
+        return RemoteAnalysis(self, next(self._ids), args)
+
+    def close(self) -> None:
+        with self._start:
+            if self._w is not None:
+                self._w.stop()
+                self._w = None
+
+
+class RemoteAnalysis:
+    """The handle of a :class:`orepack.analysis.GameAnalysis` living in a
+    :class:`BackgroundWorker` (``step`` and ``result`` as there; ``finished`` counted here)."""
+
+    def __init__(self, worker: BackgroundWorker, bid: int, args: tuple[Any, ...]):
+        self._worker, self._bid = worker, bid
+        self._gen = worker._worker().generation
+        self.total: int = worker.call("analysis", bid, args, self._gen)
+        self.at = 0
+
+    @property
+    def finished(self) -> bool:
+        return self.at >= self.total
+
+    def step(self, n: int = 1) -> list[dict[str, Any]]:
+        out = self._worker.call("step", self._bid, (n,), self._gen)
+        self.at += len(out)
+        return out
+
+    def result(self) -> dict[str, Any]:
+        return self._worker.call("result", self._bid, (), self._gen)
+
+    def __del__(self):
+        w = getattr(self._worker, "_w", None) if hasattr(self, "_worker") else None
+        if w is not None and w.generation == getattr(self, "_gen", None):
+            w.drops.append(self._bid)  # freed with the next request to the process

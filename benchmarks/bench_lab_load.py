@@ -9,12 +9,23 @@ Runs against a lab it starts on free loopback ports (default) or against ``--url
     .venv/bin/python benchmarks/bench_lab_load.py --url http://127.0.0.1:8000 --json
     .venv/bin/python benchmarks/bench_lab_load.py --mixed             # + 2 clients on 512x512
     .venv/bin/python benchmarks/bench_lab_load.py --mixed --no-large-limiter   # as before
+    .venv/bin/python benchmarks/bench_lab_load.py --analyses 10 --policy agent --clients 4
+    .venv/bin/python benchmarks/bench_lab_load.py --analyses 10 --policy agent --clients 4 \
+        --analysis-modes background,in-process --rounds 2      # paired, a fresh lab each
 
 ``--mixed`` runs the small clients twice on the same lab: alone, then while ``--big-clients``
 clients step ``--big-bin`` sessions as fast as they can; it reports the small clients'
 latency both times and their ratio (head-of-line blocking shows as a ratio well over 1).
 ``--no-large-limiter`` starts the lab with big bins on the shared workers (the old
 scheduling), for the comparison.
+
+``--analyses N`` plays N games to their end (``--analysis-instance``, first allowed move),
+then runs the clients twice on the same lab: alone, then right after asking for the N games'
+analyses (one runs, the others queue); it reports the clients' latency both times, their
+ratio and how many moves were analysed meanwhile. ``--analysis-modes`` starts one lab per
+mode (``background``: a process of its own at nice 19, the default with policy workers;
+``in-process``: on the lab's stepping threads), ``--rounds`` times, so every pair of numbers
+comes from one lab minutes apart and the modes alternate on a machine whose load changes.
 
 Every loop is bounded (``--steps`` per client, a request timeout); nothing here asserts.
 """
@@ -172,6 +183,56 @@ def run_mixed(base: str, a: argparse.Namespace, pid: int | None) -> dict:
     }
 
 
+def finished_game(base: str, idx: int, instance: str) -> str:
+    """Play one game to its end (the first allowed move each time); its id."""
+    headers = {"X-Orepack-Client": f"bench-analysed-{idx:04d}"}
+    with httpx.Client(base_url=base, headers=headers, timeout=60) as c:
+        r = c.post(
+            "/api/games",
+            json={"library": "library1", "instance": instance, "seed": 100 + idx},
+        )
+        r.raise_for_status()
+        g = r.json()
+        for _ in range(5000):
+            if g["done"]:
+                return g["id"]
+            h = g["human"]
+            a, W = h["mask"].index(True), h["bin_size"][1]
+            r = c.post(f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W})
+            r.raise_for_status()
+            g = r.json()
+    raise SystemExit(f"game {g['id']} did not end")
+
+
+def analysed_moves(base: str, ids: list[str]) -> int:
+    """Moves analysed so far over these games (asking starts an analysis not yet asked for)."""
+    n = 0
+    with httpx.Client(base_url=base, timeout=60) as c:
+        for gid in ids:
+            body = c.get(f"/api/games/{gid}/analysis").json()
+            n += body.get("progress", {}).get("done", 0)
+    return n
+
+
+def run_analyses(base: str, a: argparse.Namespace, pid: int | None) -> dict:
+    """The clients alone, then while ``a.analyses`` finished games are analysed."""
+    ids = [finished_game(base, i, a.analysis_instance) for i in range(a.analyses)]
+    alone = run(base, a.clients, a.steps, a.policy, pid)
+    analysed0 = analysed_moves(base, ids)  # asks for all of them: one runs, the rest queue
+    time.sleep(a.analysis_warmup)
+    with_ = run(base, a.clients, a.steps, a.policy, pid)
+    keys = ("step_ms_p50", "step_ms_p95", "step_ms_p99", "http_5xx", "steps_per_s")
+    return {
+        "alone": {k: alone[k] for k in keys},
+        "with_analyses": {k: with_[k] for k in keys},
+        "p50_ratio": round(with_["step_ms_p50"] / alone["step_ms_p50"], 2),
+        "p99_ratio": round(with_["step_ms_p99"] / alone["step_ms_p99"], 2),
+        "analyses": a.analyses,
+        "analysis_instance": a.analysis_instance,
+        "moves_analysed_while_measured": analysed_moves(base, ids) - analysed0,
+    }
+
+
 def _stat(pid: int) -> list[str]:
     return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
 
@@ -301,12 +362,23 @@ def main() -> int:
     ap.add_argument("--big-bin", default="512x512")
     ap.add_argument("--big-policy", default="bottom-left")
     ap.add_argument("--big-warmup", type=float, default=5.0, help="seconds before measuring")
+    ap.add_argument("--analyses", type=int, default=0, help="finished games analysed meanwhile")
+    ap.add_argument("--analysis-instance", default="S-20-1")
+    ap.add_argument("--analysis-warmup", type=float, default=2.0, help="seconds before measuring")
+    ap.add_argument(
+        "--analysis-modes",
+        default=None,
+        help="comma list of background, in-process: one lab each (default: the lab's own)",
+    )
+    ap.add_argument("--rounds", type=int, default=1, help="labs per analysis mode, alternating")
     ap.add_argument(
         "--no-large-limiter",
         action="store_true",
         help="start the lab with big bins on the shared workers (the old scheduling)",
     )
     a = ap.parse_args()
+    if a.analyses and (a.analysis_modes or a.rounds > 1):
+        return paired_analyses(a)
     proc = None
     startup: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as data:
@@ -317,9 +389,12 @@ def main() -> int:
             proc, base, startup = start_lab(data, env)
         try:
             pid = proc.pid if proc else None
-            res = (
-                run_mixed(base, a, pid) if a.mixed else run(base, a.clients, a.steps, a.policy, pid)
-            )
+            if a.analyses:
+                res = run_analyses(base, a, pid)
+            elif a.mixed:
+                res = run_mixed(base, a, pid)
+            else:
+                res = run(base, a.clients, a.steps, a.policy, pid)
             res["large_limiter"] = not a.no_large_limiter
         finally:
             if proc is not None:
@@ -336,6 +411,36 @@ def main() -> int:
     else:
         for k, v in res.items():
             print(f"{k:18s} {v}")
+    return 0
+
+
+MODES = {"background": "true", "in-process": "false"}
+
+
+def paired_analyses(a: argparse.Namespace) -> int:
+    """``--analyses`` on a fresh lab per mode and round (modes alternating), one JSON line
+    each, then the p99 ratios by mode."""
+    modes = (a.analysis_modes or "background").split(",")
+    bad = [m for m in modes if m not in MODES]
+    if bad:
+        raise SystemExit(f"--analysis-modes: unknown {bad}; choose from {sorted(MODES)}")
+    ratios: dict[str, list[float]] = {m: [] for m in modes}
+    for r in range(a.rounds):
+        for m in modes:
+            with tempfile.TemporaryDirectory() as data:
+                proc, base, _ = start_lab(data, {"OREPACK_LAB_ANALYSIS_BACKGROUND": MODES[m]})
+                try:
+                    res = run_analyses(base, a, proc.pid)
+                finally:
+                    proc.send_signal(signal.SIGINT)
+                    try:
+                        proc.wait(timeout=30)
+                    except subprocess.TimeoutExpired:
+                        proc.kill()
+            res |= {"mode": m, "round": r, "load_avg_1min": round(os.getloadavg()[0], 2)}
+            print(json.dumps(res), flush=True)
+            ratios[m].append(res["p99_ratio"])
+    print(json.dumps({"p99_ratio": ratios, "cpus": os.cpu_count()}))
     return 0
 
 
