@@ -10,7 +10,15 @@ import pytest
 import torch
 
 from orepack.agent.checkpoint import load_agent, save_agent
-from orepack.agent.net import N_FEATS, N_MAPS, AfterStateNet, AgentConfig, build_inputs
+from orepack.agent.net import (
+    INPUTS,
+    N_FEATS,
+    N_MAPS,
+    AfterStateNet,
+    AgentConfig,
+    build_inputs,
+    widen,
+)
 from orepack.agent.policy import AgentPolicy, search_values
 from orepack.candidates import OreBank
 from orepack.env import OrePackEnv
@@ -46,6 +54,58 @@ def test_inputs_shapes_and_candidates_are_feasible():
     )
     assert hidden.feats[:, 7].sum() == 0 and hidden.maps[:, 3].sum() == 0
     assert inp.feats[:, 7].min() == 1
+
+
+def test_v2_inputs_add_the_pools_coverage_and_dead_cells():
+    """v2 = v1's maps and features + the covered and dead maps and three dead-cell features,
+    which agree with a brute-force count of the dead cells (no fitting position of any pool
+    rotation covers them) before and after each placement."""
+    from orepack.nfm import overlap_counts_np
+
+    e, bank = engine_state(steps=14)
+    args = (e.bins, bank, e.cur.clamp(min=0), e.nxt, e.landing(), e.action_masks(), 12)
+    v1, v2 = build_inputs(*args), build_inputs(*args, inputs="v2")
+    assert v2.maps.shape[1:2] == (INPUTS["v2"][0],) and v2.feats.shape[1] == INPUTS["v2"][1]
+    torch.testing.assert_close(v2.maps[:, :N_MAPS], v1.maps)
+    torch.testing.assert_close(v2.feats[:, :N_FEATS], v1.feats)
+    mats = [bank._mats[j] for j in bank.pool]
+
+    def dead(b):
+        cov = np.zeros_like(b, dtype=bool)
+        for m in mats:
+            c = overlap_counts_np(b, m)
+            for k in range(4):
+                r = np.rot90(m, k)
+                for x, y in zip(*np.nonzero(c[k] == 0), strict=True):
+                    cov[x : x + r.shape[0], y : y + r.shape[1]] |= r.astype(bool)
+        return (b == 0) & ~cov
+
+    c = v2.cand
+    for i in range(0, len(c), 5):
+        after = c.after[i].numpy().astype(np.uint8)
+        d = dead(after)
+        np.testing.assert_array_equal(v2.maps[i, 5].numpy().astype(bool), d)
+        before = dead(e.bins[c.env[i]].numpy().astype(np.uint8)).sum()
+        assert float(v2.feats[i, N_FEATS]) * 8 == pytest.approx(d.sum() - before)
+        L, W = after.shape
+        assert float(v2.feats[i, N_FEATS + 2]) == pytest.approx(d.sum() / (L * W) * 4)
+
+
+def test_a_widened_network_scores_as_the_narrow_one():
+    torch.manual_seed(3)
+    net = AfterStateNet(AgentConfig(channels=4, hidden=16, top_k=6)).eval()
+    wide = widen(net).eval()
+    assert wide.cfg.inputs == "v2" and net.cfg.inputs == "v1"
+    e, bank = engine_state(steps=5)
+    args = (e.bins, bank, e.cur.clamp(min=0), e.nxt, e.landing(), e.action_masks(), 6)
+    i1, i2 = build_inputs(*args), build_inputs(*args, inputs="v2")
+    with torch.no_grad():
+        a, b = net(i1.maps, i1.feats, i1.cand.env, e.B), wide(i2.maps, i2.feats, i2.cand.env, e.B)
+    torch.testing.assert_close(a, b)
+    # a checkpoint written before the input sets existed reads as v1
+    assert AgentConfig.from_json({"channels": 4, "hidden": 16, "top_k": 6}).inputs == "v1"
+    with pytest.raises(ValueError, match="inputs"):
+        AgentConfig(inputs="v9")
 
 
 @pytest.mark.parametrize(

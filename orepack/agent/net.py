@@ -8,6 +8,11 @@ bottom-left; K = ``AgentConfig.top_k``, 12, as expectimax-contact), and for each
   the pool's ore rotations that fit with their corner at each cell of the after-state (the
   pool's no-fit matrices on the after-state, pooled); the same for the known next ore (OP-2s;
   zeros when the next ore is not known);
+* with ``inputs="v2"`` (:data:`INPUTS`) two more maps, what the pool can still fill
+  (:func:`orepack.candidates.after_coverage`): the cells that some fitting position of some
+  rotation of some pool ore covers, and the **dead** cells (empty and covered by none: never
+  fillable); and three more features: the cells the placement kills (dead after minus dead
+  before), the same relative to the bin's best candidate, and the after-state's dead share;
 * ``N_FEATS`` cheap features a conv learns slowly: the current ore's edges in contact (share
   of its perimeter and count), enclosed one-cell holes, landing height, its area; the pool's
   mean best next-ore contact on the after-state and the share of pool ores that still fit; a
@@ -31,12 +36,24 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..candidates import Candidates, OreBank, after_terms, expand
+from ..candidates import Candidates, OreBank, after_coverage, after_terms, coverage, expand
 
-__all__ = ["AgentConfig", "AfterStateNet", "Inputs", "build_inputs", "N_FEATS", "N_MAPS"]
+__all__ = [
+    "AgentConfig",
+    "AfterStateNet",
+    "Inputs",
+    "build_inputs",
+    "widen",
+    "INPUTS",
+    "N_FEATS",
+    "N_MAPS",
+]
 
 N_MAPS = 4
 N_FEATS = 14
+#: the input sets: (maps, features) of each. "v1": the maps and features above; "v2": + the
+#: coverage and dead-cell maps and the three dead-cell features
+INPUTS = {"v1": (4, 14), "v2": (6, 17)}
 
 
 @dataclass(frozen=True)
@@ -47,6 +64,20 @@ class AgentConfig:
     """candidate embedding size"""
     top_k: int = 12
     """candidates per decision: the top-K feasible placements by edges in contact"""
+    inputs: str = "v1"
+    """the input set (:data:`INPUTS`; checkpoints written before it existed are "v1")"""
+
+    def __post_init__(self):
+        if self.inputs not in INPUTS:
+            raise ValueError(f"inputs must be one of {', '.join(INPUTS)}, not {self.inputs!r}")
+
+    @property
+    def n_maps(self) -> int:
+        return INPUTS[self.inputs][0]
+
+    @property
+    def n_feats(self) -> int:
+        return INPUTS[self.inputs][1]
 
     def to_json(self) -> dict:
         return asdict(self)
@@ -78,6 +109,7 @@ def build_inputs(
     landing: torch.Tensor,
     mask: torch.Tensor,
     top_k: int = 16,
+    inputs: str = "v1",
 ) -> Inputs:
     """Candidates and the agent's inputs for B bins.
 
@@ -85,6 +117,7 @@ def build_inputs(
         bins: ``(B, L, W)``; ore: ``(B,)`` bank index of the current ore; nxt: ``(B,)`` bank
             index of the known next ore or -1 (OP-1s, or none); landing ``(B, 4, W)``,
             mask ``(B, 4W)`` of the current ore.
+        inputs: the input set (:data:`INPUTS`, the network's ``cfg.inputs``).
     """
     B, L, W = bins.shape
     c = expand(bins, bank, ore, landing, mask, top_k)
@@ -135,7 +168,17 @@ def build_inputs(
         ],
         dim=1,
     )
-    maps = torch.stack([c.after, c.cells, fmap, kmap], dim=1)
+    maps = [c.after, c.cells, fmap, kmap]
+    if inputs == "v2":
+        cov = after_coverage(bins, c, bank, pool)
+        dead0 = coverage(bins, bank, pool).dead_count  # (B,) the bins' own dead cells
+        dead = cov.dead_count
+        killed = dead - dead0[c.env]
+        least = -_segment_max(-killed, c.env, B)[c.env]
+        extra = [killed / 8, (killed - least) / 8, dead / (L * W) * 4]
+        feats = torch.cat([feats, torch.stack(extra, dim=1)], dim=1)
+        maps += [cov.covered.float(), cov.dead.float()]
+    maps = torch.stack(maps, dim=1)
     tie = c.bl.double() / float(4 * W * L + 1)
     return Inputs(c, maps, feats, (score.double() + 1e-6 * tie).float(), area / (L * W))
 
@@ -147,10 +190,10 @@ class AfterStateNet(nn.Module):
         super().__init__()
         self.cfg = cfg = cfg or AgentConfig()
         ch, h = cfg.channels, cfg.hidden
-        self.conv1 = nn.Conv2d(N_MAPS, ch, 3, stride=2, padding=1)
+        self.conv1 = nn.Conv2d(cfg.n_maps, ch, 3, stride=2, padding=1)
         self.conv2 = nn.Conv2d(ch, 2 * ch, 3, stride=2, padding=1)
         self.conv_out = nn.Linear(4 * ch, h)
-        self.feat = nn.Sequential(nn.Linear(N_FEATS, h), nn.ReLU(), nn.Linear(h, h))
+        self.feat = nn.Sequential(nn.Linear(cfg.n_feats, h), nn.ReLU(), nn.Linear(h, h))
         self.mix = nn.Sequential(nn.ReLU(), nn.Linear(2 * h, h), nn.ReLU())
         self.w_cand = nn.Linear(h, h, bias=False)
         self.w_ctx = nn.Linear(h, h)
@@ -186,6 +229,22 @@ class AfterStateNet(nn.Module):
         logits = self.v(torch.tanh(self.w_cand(e) + self.w_ctx(ctx)[env]))[:, 0]
         value = self.value_head(e)[:, 0]
         return logits, value
+
+
+def widen(net: AfterStateNet, inputs: str = "v2") -> AfterStateNet:
+    """A network of the input set ``inputs`` that scores every candidate as ``net`` does: its
+    weights copied, those of the new maps and features zero (a warm start for learning what
+    the new inputs add)."""
+    cfg = AgentConfig(**{**net.cfg.to_json(), "inputs": inputs})
+    out = AfterStateNet(cfg)
+    sd = net.state_dict()
+    mine = out.state_dict()
+    for k, v in sd.items():
+        w = torch.zeros_like(mine[k])
+        w[tuple(slice(0, n) for n in v.shape)] = v
+        mine[k] = w
+    out.load_state_dict(mine)
+    return out
 
 
 def segment_log_softmax(logits: torch.Tensor, env: torch.Tensor, n_env: int) -> torch.Tensor:

@@ -103,7 +103,7 @@ def search_values(
     counts = overlap_counts(bins, bank.kernels[j])
     land = landing_from_counts(counts)
     mask = mask_from_landing(land, bank.bank.unique[j])
-    inp = build_inputs(bins, bank, j, torch.full_like(j, -1), land, mask, leaf_k)
+    inp = build_inputs(bins, bank, j, torch.full_like(j, -1), land, mask, leaf_k, net.cfg.inputs)
     c = inp.cand
     best = torch.zeros(N * M)
     fits = c.count > 0
@@ -189,7 +189,9 @@ class AgentPolicy:
             bins, landing, ore, m = observed(obs, info, self.bank)
             nm = info.get("next_ore_matrix") if self.mode == "op2s" else None
             nxt = torch.tensor([self.bank.index(nm) if nm is not None else -1])
-            inp = build_inputs(bins, self.bank, ore, nxt, landing, m, self.net.cfg.top_k)
+            inp = build_inputs(
+                bins, self.bank, ore, nxt, landing, m, self.net.cfg.top_k, self.net.cfg.inputs
+            )
             c = inp.cand
             logits, value = self.net(inp.maps, inp.feats, c.env, 1)
             p = torch.softmax(logits, dim=0)

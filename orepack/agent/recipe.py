@@ -58,7 +58,12 @@ def instance_engines(
 
 
 def observe(
-    eng: PackEngine, bank: OreBank, p_known: float, rng: np.random.Generator, top_k: int
+    eng: PackEngine,
+    bank: OreBank,
+    p_known: float,
+    rng: np.random.Generator,
+    top_k: int,
+    inputs: str = "v1",
 ) -> tuple[Inputs, torch.Tensor]:
     """The network's inputs for every bin of ``eng`` and the next ore each of them shows
     (``-1`` where hidden: each bin shows it with probability ``p_known``, one draw of ``rng``
@@ -66,7 +71,7 @@ def observe(
     known = torch.from_numpy(rng.random(eng.B) < p_known)
     nxt = torch.where(known, eng.nxt, torch.full_like(eng.nxt, -1))
     inp = build_inputs(
-        eng.bins, bank, eng.cur.clamp(min=0), nxt, eng.landing(), eng.action_masks(), top_k
+        eng.bins, bank, eng.cur.clamp(min=0), nxt, eng.landing(), eng.action_masks(), top_k, inputs
     )
     return inp, nxt
 
