@@ -23,6 +23,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from ._jsonio import atomic_path, write_atomic
 from .errors import OrepackError
 from .nn import ActorCritic, NetConfig, QNetwork
 
@@ -31,6 +32,7 @@ __all__ = [
     "save_checkpoint",
     "load_checkpoint",
     "checkpoint_paths",
+    "write_pair",
     "build_network",
     "HEADS",
 ]
@@ -90,8 +92,6 @@ def save_checkpoint(path: str | Path, net: nn.Module, meta: dict[str, Any]) -> t
     Returns:
         The two paths written.
     """
-    from safetensors.torch import save_file
-
     jpath, wpath = checkpoint_paths(path)
     jpath.parent.mkdir(parents=True, exist_ok=True)
     head = "actor-critic" if isinstance(net, ActorCritic) else ("dueling-q" if net.dueling else "q")
@@ -104,9 +104,18 @@ def save_checkpoint(path: str | Path, net: nn.Module, meta: dict[str, Any]) -> t
         "network": net.cfg.to_json(),
         "tensors": {k: list(v.shape) for k, v in state.items()},
     }
-    save_file(state, str(wpath), metadata={"format": FORMAT, "config": jpath.name})
-    jpath.write_text(json.dumps(doc, indent=1) + "\n")
+    write_pair(jpath, wpath, state, doc, FORMAT)
     return jpath, wpath
+
+
+def write_pair(jpath: Path, wpath: Path, state: dict, doc: dict, fmt: str) -> None:
+    """Write a checkpoint's weights and then its JSON, each whole or not at all (beside and
+    renamed): the JSON, whose presence says "trained", comes last."""
+    from safetensors.torch import save_file
+
+    with atomic_path(wpath) as tmp:
+        save_file(state, str(tmp), metadata={"format": fmt, "config": jpath.name})
+    write_atomic(jpath, json.dumps(doc, indent=1) + "\n")
 
 
 def _refuse(where: Path, what: str) -> OrepackError:

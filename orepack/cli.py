@@ -452,30 +452,78 @@ def _one_line(e: Exception) -> str | None:
     return f"{where}: {first.get('msg', 'invalid')}{more}"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command != "lab":
-        # The one place a command's torch threads are set (the process starts here). Decisions
-        # and training steps are many small tensor ops: on shared cores a second OpenMP thread
-        # only spin-waits (measured several times slower under load), and one thread keeps a
-        # seeded training run reproducible. (The lab sets it itself, in app.lab.Lab.start
-        # once its ports are checked, so a taken port fails fast: settings.torch_threads.)
-        import torch
+def _exit_now(status: int) -> None:
+    """End the process with ``status`` at once. The interrupt has already gone up through every
+    ``with`` and ``finally`` (files closed, caches renamed or their parts removed) and the
+    atexit handlers run here (Ray's shutdown, temporary folders); what is skipped is the
+    interpreter's teardown of every module, which takes 0.4 s after importing torch alone and
+    1.4-2.4 s after a training run under load (measured with SIGINT on this machine)."""
+    import atexit
+    import os
 
-        torch.set_num_threads(1)
     try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):
+                pass
+        os._exit(status)
+
+
+def _by_interrupt(e: BaseException) -> bool:
+    """Whether ``e`` was raised by a KeyboardInterrupt (one in its chain of causes)."""
+    seen: set[int] = set()
+    cur: BaseException | None = e
+    while cur is not None and id(cur) not in seen:
+        if isinstance(cur, KeyboardInterrupt):
+            return True
+        seen.add(id(cur))
+        cur = cur.__cause__ or cur.__context__
+    return False
+
+
+def _interrupted(command: str, argv: Sequence[str] | None) -> int:
+    print(f"{command}: interrupted", file=sys.stderr)
+    if argv is None:
+        _exit_now(130)
+    return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one verb; its exit status (2: bad input; 130: stopped by Ctrl-C, which every verb
+    honours at once: the solvers' waits included, and the caches written beside and renamed,
+    so a stopped run leaves no half file). Called as the command (``argv`` None), an interrupt
+    ends the process at once (:func:`_exit_now`); called with ``argv``, main returns 130."""
+    command = "orepack"
+    try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        command = f"orepack {args.command}"
+        if args.command != "lab":
+            # The one place a command's torch threads are set (the process starts here).
+            # Decisions and training steps are many small tensor ops: on shared cores a
+            # second OpenMP thread only spin-waits (measured several times slower under load),
+            # and one thread keeps a seeded training run reproducible. (The lab sets it
+            # itself, in app.lab.Lab.start once its ports are checked, so a taken port fails
+            # fast: settings.torch_threads.)
+            import torch
+
+            torch.set_num_threads(1)
         return int(args.func(args) or 0)
     except OrepackError as e:
-        print(f"orepack {args.command}: error: {e}", file=sys.stderr)
+        print(f"{command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        return 130
+        return _interrupted(command, argv)
     except Exception as e:
+        if _by_interrupt(e):  # numba's compiled loops hand Ctrl-C on as a SystemError
+            return _interrupted(command, argv)
         line = _one_line(e)
         if line is None:
             raise
-        print(f"orepack {args.command}: error: {line}", file=sys.stderr)
+        print(f"{command}: error: {line}", file=sys.stderr)
         return 2
 
 

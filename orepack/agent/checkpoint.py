@@ -16,7 +16,7 @@ from typing import Any
 
 import torch
 
-from ..checkpoints import checkpoint_paths
+from ..checkpoints import checkpoint_paths, write_pair
 from ..errors import OrepackError
 from .net import AfterStateNet, AgentConfig
 
@@ -27,9 +27,8 @@ VERSION = 1
 
 
 def save_agent(path: str | Path, net: AfterStateNet, meta: dict[str, Any]) -> tuple[Path, Path]:
-    """Write ``path.safetensors`` and ``path.json``; returns the two paths."""
-    from safetensors.torch import save_file
-
+    """Write ``path.safetensors`` and ``path.json`` (each whole or not at all); returns the two
+    paths."""
     jpath, wpath = checkpoint_paths(path)
     jpath.parent.mkdir(parents=True, exist_ok=True)
     state = {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
@@ -41,8 +40,7 @@ def save_agent(path: str | Path, net: AfterStateNet, meta: dict[str, Any]) -> tu
         "network": net.cfg.to_json(),
         "tensors": {k: list(v.shape) for k, v in state.items()},
     }
-    save_file(state, str(wpath), metadata={"format": FORMAT, "config": jpath.name})
-    jpath.write_text(json.dumps(doc, indent=1) + "\n")
+    write_pair(jpath, wpath, state, doc, FORMAT)
     return jpath, wpath
 
 

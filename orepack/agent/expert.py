@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .._jsonio import atomic_path, write_atomic
 from ..candidates import OreBank
 from ..errors import OrepackError
 from ..generate import TRAIN_SEEDS, TaskSpace, generated_task, train_seed
@@ -280,9 +281,8 @@ def _save_labels(path: Path, labs: list[dict]) -> None:
         for f in LABEL_FIELDS:
             arrays[f"{i}/{f}"] = g[f]
         arrays[f"{i}/shape"] = np.asarray(g["shape"])
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    tmp.replace(path)
+    with atomic_path(path) as tmp, tmp.open("wb") as f:
+        np.savez_compressed(f, **arrays)
 
 
 def _load_labels(path: Path) -> list[dict]:
@@ -388,11 +388,10 @@ def train_expert(
             "init_train": init_meta.get("train"),
         }
         save_agent(out / f"round-{rnd}", net, meta)
-        torch.save(opt.state_dict(), out / "optimizer.pt")
+        with atomic_path(out / "optimizer.pt") as tmp:
+            torch.save(opt.state_dict(), tmp)
         state = {"config": asdict(cfg), "rounds_done": rnd, "history": history, "init": init}
-        tmp = state_path.with_suffix(".tmp")
-        tmp.write_text(json.dumps(state, indent=1) + "\n")
-        tmp.replace(state_path)
+        write_atomic(state_path, json.dumps(state, indent=1) + "\n")
         log(
             f"round {rnd}: {n_states} states ({row['states_per_cpu_s']:.1f}/cpu-s), pd "
             f"{row['episode_pd']:.4f}, loss_pi {losses['loss_pi']:.3f}, loss_v "

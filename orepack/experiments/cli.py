@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from .._jsonio import write_atomic
 from ..errors import OrepackError
 from .figures import board_figure, write_figures
 from .harness import Harness
@@ -65,7 +66,7 @@ def reproduce(
             prefill(prof, outp, log)
     # torch threads: set once by ``orepack`` (cli.py)
     results = Harness(prof, outp, log, progress, cached_only=cached_only).run()
-    (outp / "results.json").write_text(json.dumps(_jsonable(results), indent=1) + "\n")
+    write_atomic(outp / "results.json", json.dumps(_jsonable(results), indent=1) + "\n")
     write_tables(results, outp)
     write_figures(results, outp)
     board_figure(results, outp, prof.timing_instances[0])
@@ -90,7 +91,7 @@ def reproduce(
             run["history"] = old.pop("history", []) + [old]
         except json.JSONDecodeError:
             pass
-    (outp / "run.json").write_text(json.dumps(run, indent=1) + "\n")
+    write_atomic(outp / "run.json", json.dumps(run, indent=1) + "\n")
     results["run"] = run
     return results
 

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from .._jsonio import atomic_path
 from ..distributed import require_ray
 from ..errors import OrepackError
 from .harness import Harness, checkpoint_name
@@ -122,9 +123,8 @@ class RayHarness(Harness):
         self.models.mkdir(parents=True, exist_ok=True)
         # the JSON last: its presence is what says "trained" (Harness.checkpoint)
         for fname in sorted(files, key=lambda f: f.endswith(".json")):
-            tmp = self.models / f"{fname}.part"
-            tmp.write_bytes(files[fname])
-            tmp.replace(self.models / fname)
+            with atomic_path(self.models / fname) as tmp:
+                tmp.write_bytes(files[fname])
 
     # ------------------------------------------------------------------ cells that wait
     def online_cell(self, m: Any, table: str, iid: str) -> dict | None:

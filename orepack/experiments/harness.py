@@ -13,7 +13,6 @@ import copy
 import hashlib
 import json
 import math
-import os
 import sys
 import time
 from collections.abc import Callable
@@ -23,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from .._jsonio import write_atomic
 from ..errors import OrepackError
 from ..ores import load_instances
 from .profiles import (
@@ -115,9 +115,7 @@ class Harness:
         """Cache a cell (written beside and renamed: a killed run leaves no half file)."""
         path = self.cell_path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + f".{os.getpid()}.part")
-        tmp.write_text(json.dumps({"key": self.keyed(key), "value": value}) + "\n")
-        tmp.replace(path)
+        write_atomic(path, json.dumps({"key": self.keyed(key), "value": value}) + "\n")
 
     # ------------------------------------------------------------------ learners
     def train_learner(

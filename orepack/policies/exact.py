@@ -40,6 +40,7 @@ re-solves it with the current ore forced are one solver; apart they would share 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Sequence
 from typing import Any
@@ -87,6 +88,43 @@ def _candidates(
                     if free[cells].all():
                         out.append((t, k, x, y, cells))
     return out
+
+
+def _solve(solver: Any, model: Any) -> Any:
+    """``solver.Solve(model)`` that Ctrl-C stops at once.
+
+    CP-SAT would catch SIGINT itself and only end the current solve as if its time were up,
+    so a command that solves again and again (``toledo-seq``, the reproduce cells) would run
+    on. Here the solve runs in a helper thread with CP-SAT's own handler off, while the main
+    thread waits in steps of 50 ms, where Python raises ``KeyboardInterrupt``; the search is
+    then stopped (``StopSearch``, repeated until the solve has really started and ended) and
+    the interrupt goes on up, so no half result is returned or cached. Off the main thread
+    (a Ray worker, a test's thread) there is no SIGINT to wait for: it solves in place."""
+    solver.parameters.catch_sigint_signal = False
+    if threading.current_thread() is not threading.main_thread():
+        return solver.Solve(model)
+    out: list[Any] = []
+    done = threading.Event()  # not Thread.join: an interrupted join can mark it ended
+
+    def work() -> None:
+        try:
+            out.append(solver.Solve(model))
+        finally:
+            done.set()
+
+    threading.Thread(target=work, daemon=True).start()
+    try:
+        while not done.wait(0.05):
+            pass
+    except KeyboardInterrupt:
+        while not done.is_set():  # a process must not exit while CP-SAT runs (it aborts)
+            try:
+                solver.StopSearch()
+                done.wait(0.05)
+            except KeyboardInterrupt:
+                pass
+        raise
+    return out[0]
 
 
 def _grid_for(pool: Sequence[Ore], L: int, W: int, budget: int) -> int:
@@ -203,7 +241,7 @@ def solve_toledo(
         solver.parameters.max_time_in_seconds = float(time_limit) * 4 + 5  # safety cap
     else:
         solver.parameters.max_time_in_seconds = float(time_limit)
-    status = solver.Solve(model)
+    status = _solve(solver, model)
     elapsed = time.perf_counter() - t0
     base = int(occ.sum())
     placements: list[PlannedPlacement] = []
@@ -397,7 +435,7 @@ def solve_window(
     solver.parameters.random_seed = int(seed)
     solver.parameters.max_deterministic_time = float(time_limit)
     solver.parameters.max_time_in_seconds = float(time_limit) * 4 + 5
-    status = solver.Solve(model)
+    status = _solve(solver, model)
     chosen = []
     if status in (cp_model.OPTIMAL, cp_model.FEASIBLE):
         chosen = [c[:4] for i, c in enumerate(cands) if solver.BooleanValue(v[i])]

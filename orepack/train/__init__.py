@@ -95,9 +95,16 @@ def train(
         cfg = Config(**common)
     except TypeError as e:  # an override that is not a config field
         raise OrepackError(f"bad training option: {e}") from None
-    if ray is None:
-        return run(cfg, out, name, progress)
-    return _train_on_ray(algo, run, cfg, out, name, progress, ray, workers)
+    try:
+        if ray is None:
+            return run(cfg, out, name, progress)
+        return _train_on_ray(algo, run, cfg, out, name, progress, ray, workers)
+    except BaseException:  # an error or Ctrl-C: no half-written log is left beside the old one
+        if out is not None:
+            from .common import RunLog
+
+            RunLog.discard(out, name)
+        raise
 
 
 def _train_on_ray(algo, run, cfg, out, name, progress, address: str, workers: int) -> dict:

@@ -432,6 +432,11 @@ class RunLog:
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
 
+    @staticmethod
+    def discard(out: Path, name: str) -> None:
+        """Remove the log a failed or stopped run was writing (the previous run's stays)."""
+        (Path(out) / f"{name}.csv.part").unlink(missing_ok=True)
+
     def close(self) -> None:
         if self._bar is not None:
             self._bar.stop()
