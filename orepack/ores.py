@@ -382,7 +382,14 @@ def resolve_instance(
     else:
         insts = load_instances()
         if instance not in insts:
-            raise LibraryError(f"unknown instance {instance!r}; known: {', '.join(insts)}")
+            own = [i for i, v in insts.items() if v.library == lib.name]
+            raise LibraryError(
+                f"unknown instance {instance!r} in library {lib.name!r}; its instances: "
+                + ", ".join(own)
+                if own
+                else f"unknown instance {instance!r}: library {lib.name!r} has no instances "
+                "(leave the instance out to play its whole pool)"
+            )
         inst = insts[instance]
     if inst is not None and inst.library != lib.name:
         raise LibraryError(

@@ -79,7 +79,8 @@ def test_evaluate_library_file_and_bin(tmp_path, capsys):
         (["--policy", "random", "--library", "missing.json"], "missing.json: no such file"),
         (
             ["--policy", "random", "--library", "library1", "--instance", "S-99"],
-            "unknown instance 'S-99'",
+            "unknown instance 'S-99' in library 'library1'; its instances: S-5-1, S-5-2, "
+            "S-5-3, S-5-4, S-10-1, S-10-2, S-15-1, S-20-1\n",
         ),
         (["--policy", "random", "--library", "library1", "--bin", "2x2"], "larger than the bin"),
         (["--policy", "random", "--library", "library1", "--bin", "abc"], "not of the form LxW"),
@@ -91,6 +92,17 @@ def test_bad_input_exit_2(args, message, capsys):
     err = capsys.readouterr().err
     assert rc == 2 and message in err
     assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_unknown_instance_of_a_library_without_instances(tmp_path, capsys):
+    from orepack.ores import load_library
+
+    doc = {**load_library("generalization").to_json(), "name": "mine"}
+    p = tmp_path / "mine.json"
+    p.write_text(json.dumps(doc))
+    rc = main(["evaluate", "--policy", "random", "--library", str(p), "--instance", "S-1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "library 'mine' has no instances" in err and "E1" not in err
 
 
 def test_malformed_library_file(tmp_path, capsys):
