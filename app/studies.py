@@ -468,6 +468,10 @@ class Studies:
         open_ = [r["game_id"] for r in rows if r["position"] == nxt and r["finished"] == OPEN]
         return nxt, open_
 
+    def finished_seeds(self, study_id: str, player: str) -> set[int]:
+        """The seed indices a participant has finished a game on."""
+        return {r["seed_index"] for r in self._dealt(study_id, player) if r["finished"] == FINISHED}
+
     def mark_lost(self, game_ids: list[str]) -> None:
         """Unfinished games the lab no longer holds: their seed is not dealt again."""
         self._write(

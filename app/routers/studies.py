@@ -184,12 +184,18 @@ def _results(
     lab: Any, study_id: str, client: str, request: Request
 ) -> tuple[Any, list[dict[str, Any]], list[dict], bool]:
     """The study, its records, its rows and whether this client may see the seeds (its
-    creator, the operator); for anyone else the rows' ``seed`` is null."""
+    creator, the operator); for anyone else the rows' ``seed`` is null. Each row's ``open``:
+    whether this client may open that game's replay (as ``may_see`` decides: the creator,
+    the operator, and on the seeds this client's participant has finished)."""
     st = _studies(lab)
     s = st.study(study_id)
     recs = st.study_records(study_id)
     rows = result_rows(recs, st.accuracies([r["id"] for r in recs]))
-    seen = s.to_json(client_owner(client), _operator(request))["seeds"] is not None
+    owner = client_owner(client)
+    seen = s.to_json(owner, _operator(request))["seeds"] is not None
+    mine = st.participant_of(s.id, owner)
+    played = st.finished_seeds(s.id, mine["player"]) if mine else set()
+    rows = [r | {"open": seen or r["seed_index"] in played} for r in rows]
     if not seen:
         rows = [r | {"seed": None} for r in rows]
     return s, recs, rows, seen

@@ -1,12 +1,22 @@
-// A study: create one (/study/new), share its link, play its next seed (on /play), read its
-// results (GET /api/studies/{id}/results): the summary the server computes, the rows, and
-// two plots drawn here in SVG. The statistics are the server's; this page only shows them.
+// A study: create one (/study/new), share its link, take part (one participant per
+// browser: the name is asked once), read its results (GET /api/studies/{id}/results): the
+// summary the server computes, the rows, and two plots drawn here in SVG. What shows depends
+// on who looks (the server says: `mine` for the creator, `me` for this browser's participant):
+// the creator sees the seeds, the share and panel links, a practice game, each participant's
+// order and completion code, and may delete the study; a participant sees the instructions,
+// their next seed or, once every seed is played, their completion code; someone new sees the
+// instructions and a name to take part under. The statistics are the server's.
 import { api, escapeHtml, mountTopbar, pct } from "./common.js";
 import { clearSvg, scale, svgEl } from "./svgplot.js";
 
 const $ = (id) => document.getElementById(id);
-const studyId = decodeURIComponent(location.pathname.split("/").filter(Boolean).pop() || "new");
+const parts = location.pathname.split("/").filter(Boolean); // ["study", ID]
+const studyId = decodeURIComponent(parts[1] || "new");
+const params = new URLSearchParams(location.search);
 let poll = null;
+
+const show = (id, on = true) => $(id).classList.toggle("hidden", !on);
+const msg = (id, text, kind = "err") => { $(id).innerHTML = text ? `<div class="msg ${kind}">${escapeHtml(text)}</div>` : ""; };
 
 init();
 
@@ -17,61 +27,131 @@ async function init() {
   try {
     s = await api("GET", `/api/studies/${encodeURIComponent(studyId)}`);
   } catch (e) {
-    $("sub").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
+    msg("view-msg", e.message);
     return;
   }
   window.orepackStudy = s; // for scripts and the browser tests
-  $("view").hidden = false;
+  const creator = s.seeds != null; // the creator (or the operator, with the token)
+  const who = creator ? "creator" : s.me ? "participant" : "new";
+  document.body.dataset.viewer = who;
   $("title").textContent = `Study: ${s.name}`;
-  $("setup").textContent = `${s.library} ${s.instance || "all ores"} · ${s.mode}`;
-  $("agent").textContent = s.label;
-  // the seeds themselves to the study's creator only (a participant could work out the ores)
-  $("seeds").textContent = s.seeds ? `${s.n_seeds}: ${s.seeds.join(", ")}` : `${s.n_seeds} (shown to the study's creator)`;
-  $("share").value = `${location.origin}/study/${encodeURIComponent(s.id)}`;
-  $("copy").onclick = async () => {
-    $("share").select();
-    try { await navigator.clipboard.writeText($("share").value); } catch (e) { document.execCommand("copy"); }
-  };
-  $("player").value = localStorage.getItem("orepack.player") || "";
-  const syncPlay = () => {
-    const name = $("player").value.trim();
-    $("play").href = `/play?study=${encodeURIComponent(s.id)}&player=${encodeURIComponent(name)}`;
-    const p = (s.participants || []).find((x) => x.player === name);
-    $("me").textContent = name ? `${p ? p.done : 0} of ${s.n_seeds} seeds played` : "";
-  };
-  $("player").oninput = syncPlay;
-  $("play").onclick = (ev) => {
-    if (!$("player").value.trim()) { ev.preventDefault(); $("view-msg").innerHTML = `<div class="msg err">Enter your name first.</div>`; return; }
-    localStorage.setItem("orepack.player", $("player").value.trim());
-  };
-  syncPlay();
-  if (s.mine) {
-    $("delete").hidden = false;
-    $("delete").onclick = async () => {
-      if (!confirm(`Delete the study "${s.name}"? Its games stay on the leaderboard.`)) return;
-      try { await api("DELETE", `/api/studies/${encodeURIComponent(s.id)}`); location.href = "/study/new"; }
-      catch (e) { $("view-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`; }
-    };
+  headActions(s);
+  about(s, creator);
+  if (creator) ownerCard(s);
+  else if (s.me && s.me.complete) completeCard(s);
+  else joinCard(s);
+  // the instructions before the first seed (and to the creator, as participants see them)
+  const instr = (s.instructions || "").trim();
+  if (instr && !(s.me && s.me.complete)) {
+    $("instr-text").innerHTML = instr.split(/\n\s*\n/).map((p) => `<p>${escapeHtml(p)}</p>`).join("");
+    show("instructions");
   }
   $("csv").href = `/api/studies/${encodeURIComponent(s.id)}/results.csv`;
   loadResults();
 }
 
+// controls only for whoever can use them: anyone may start a study; only its creator delete it
+function headActions(s) {
+  const box = $("head-actions");
+  box.innerHTML = `<a class="btn" href="/study/new">New study</a>`;
+  if (!s.mine) return;
+  const del = document.createElement("button");
+  del.className = "btn danger";
+  del.id = "delete";
+  del.textContent = "Delete study";
+  del.onclick = async () => {
+    if (!confirm(`Delete the study "${s.name}"? Its games stay on the leaderboard.`)) return;
+    try { await api("DELETE", `/api/studies/${encodeURIComponent(s.id)}`); location.href = "/study/new"; }
+    catch (e) { msg("view-msg", e.message); }
+  };
+  box.appendChild(del);
+}
+
+function about(s, creator) {
+  show("about");
+  $("setup").textContent = `${s.library} ${s.instance || "all ores"} · ${s.mode}`;
+  $("agent").textContent = s.label;
+  // the seeds themselves to the study's creator only (a participant could work out the ores)
+  $("seeds").textContent = creator ? `${s.n_seeds}: ${s.seeds.join(", ")}` : `${s.n_seeds}`;
+  $("order").textContent = s.counterbalance ? "counterbalanced: each participant starts at another seed" : "the same for everyone";
+}
+
+function ownerCard(s) {
+  show("owner");
+  const link = `${location.origin}/study/${encodeURIComponent(s.id)}`;
+  $("share").value = link;
+  $("panel-link").textContent = `${link}?participant={PARTICIPANT_ID}`;
+  $("copy").onclick = async () => {
+    $("share").select();
+    try { await navigator.clipboard.writeText($("share").value); } catch (e) { document.execCommand("copy"); }
+  };
+  $("practice").href = `/play?study=${encodeURIComponent(s.id)}&practice=1`;
+  const tb = document.querySelector("#parts tbody");
+  tb.innerHTML = s.participants.length ? s.participants.map((p) => `<tr><td>${escapeHtml(p.player)}</td>
+    <td class="num">${p.done} of ${s.n_seeds}</td><td class="num">${p.lost}</td>
+    <td class="mono">${p.order.map((i) => i + 1).join(" → ")}</td>
+    <td class="mono">${p.code ? escapeHtml(p.code) : `<span class="muted">not complete</span>`}</td></tr>`).join("")
+    : `<tr><td colspan="5" class="muted">No participant yet: share the link.</td></tr>`;
+}
+
+function completeCard(s) {
+  const m = s.me;
+  show("complete");
+  $("code").textContent = m.code;
+  $("complete-text").textContent = `${m.player}, you have played every seed of this study (${m.done} of ${m.total}` +
+    (m.lost ? `; ${m.lost} game${m.lost > 1 ? "s were" : " was"} lost unfinished by the lab and not dealt again` : "") + ").";
+}
+
+function joinCard(s) {
+  show("join");
+  const m = s.me;
+  const fromPanel = (params.get("participant") || "").trim();
+  const name = $("player");
+  if (m) { // this browser takes part already: under that name only
+    name.value = m.player;
+    name.readOnly = true;
+    $("join-title").textContent = `You take part as ${m.player}`;
+    $("join-note").textContent = "One participant per browser: your games continue under this name." +
+      (fromPanel && fromPanel !== m.player ? ` (The id in this link, ${fromPanel}, is not used.)` : "");
+  } else if (fromPanel) {
+    name.value = fromPanel;
+    name.readOnly = true;
+    $("join-note").textContent = "Your name is the participant id your link carries.";
+  } else {
+    name.value = localStorage.getItem("orepack.player") || "";
+    $("join-note").textContent = "The name you choose is yours in this study: this browser plays under it only.";
+  }
+  const played = m ? m.done + m.lost : 0;
+  $("play").textContent = played ? `Play your next seed (${played + 1} of ${s.n_seeds})` : "Play your first seed";
+  $("me").textContent = m ? `${m.done} of ${s.n_seeds} seeds played` : `${s.n_seeds} seeds, one game each`;
+  const sync = () => {
+    $("play").href = `/play?study=${encodeURIComponent(s.id)}&player=${encodeURIComponent(name.value.trim())}`;
+  };
+  name.oninput = sync;
+  $("play").onclick = (ev) => {
+    if (!name.value.trim()) { ev.preventDefault(); msg("view-msg", "Enter your name first."); return; }
+    localStorage.setItem("orepack.player", name.value.trim());
+  };
+  sync();
+}
+
 // ------------------------------------------------------------------ create
 async function createForm() {
-  $("create").hidden = false;
+  show("create");
   $("title").textContent = "New study";
+  $("sub").textContent = "Fix a setup, its seeds and the agent; share the link. Each participant plays every seed once.";
   let libs = [], pols = [], info = null;
   try {
     [libs, pols, info] = await Promise.all([api("GET", "/api/libraries"), api("GET", "/api/policies"), api("GET", "/api/lab")]);
   } catch (e) {
-    $("create-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
+    msg("create-msg", e.message);
     return;
   }
   for (const l of libs) $("c-library").insertAdjacentHTML("beforeend", `<option>${escapeHtml(l.name)}</option>`);
-  const fillInstances = () => {
+  const fillInstances = (want) => {
     const lib = libs.find((l) => l.name === $("c-library").value);
     $("c-instance").innerHTML = (lib ? lib.instances.map((i) => `<option>${escapeHtml(i.id)}</option>`).join("") : "") + `<option value="">all ores</option>`;
+    if (want && [...$("c-instance").options].some((o) => o.value === want)) $("c-instance").value = want;
   };
   const fillPolicies = () => {
     const mode = $("c-mode").value;
@@ -85,10 +165,12 @@ async function createForm() {
     $("c-search").disabled = !agent;
     if (!agent) $("c-search").value = "0";
   };
-  $("c-library").onchange = fillInstances;
+  // the same defaults as /play: library1, instance S-5-1
+  if (libs.some((l) => l.name === "library1")) $("c-library").value = "library1";
+  $("c-library").onchange = () => fillInstances();
   $("c-mode").onchange = fillPolicies;
   $("c-policy").onchange = syncSearch;
-  fillInstances();
+  fillInstances("S-5-1");
   fillPolicies();
   $("c-go").onclick = async () => {
     const seeds = $("c-seeds").value.split(/[\s,;]+/).filter(Boolean).map(Number);
@@ -100,14 +182,24 @@ async function createForm() {
       policy: $("c-policy").value || null,
       search: parseInt($("c-search").value, 10) || 0,
       seeds,
+      instructions: $("c-instructions").value,
+      counterbalance: $("c-counter").checked,
     };
     try {
       const s = await api("POST", "/api/studies", body);
       location.href = s.url;
     } catch (e) {
-      $("create-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
+      msg("create-msg", e.message);
     }
   };
+  try { // this browser's studies, to come back to
+    const mine = await api("GET", "/api/studies");
+    if (mine.length) {
+      show("mine");
+      $("mine-rows").innerHTML = mine.map((s) => `<tr><td><a href="/study/${encodeURIComponent(s.id)}">${escapeHtml(s.name)}</a></td>
+        <td>${escapeHtml(s.library)} ${escapeHtml(s.instance || "all ores")} · ${s.mode} · ${escapeHtml(s.label)}</td><td class="num">${s.n_seeds}</td></tr>`).join("");
+    }
+  } catch (e) { /* the form works without the list */ }
 }
 
 // ------------------------------------------------------------------ results
@@ -116,11 +208,11 @@ async function loadResults() {
   try {
     r = await api("GET", `/api/studies/${encodeURIComponent(studyId)}/results`);
   } catch (e) {
-    $("view-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
+    msg("view-msg", e.message);
     return;
   }
-  $("results").hidden = false;
-  $("plots").hidden = !r.rows.length;
+  show("results");
+  show("plots", r.rows.length > 0); // no empty plot cards
   summaryTable(r.summary);
   rowsTable(r.rows);
   if (r.rows.length) { pdPlot(r.curves); seedPlot(r.per_seed); }
@@ -143,12 +235,13 @@ function summaryTable(sm) {
 
 function rowsTable(rows) {
   const tb = document.querySelector("#rows tbody");
-  tb.innerHTML = rows.length ? "" : `<tr><td colspan="10" class="muted">No finished games yet.</td></tr>`;
+  tb.innerHTML = rows.length ? "" : `<tr><td colspan="11" class="muted">No finished games yet.</td></tr>`;
   for (const r of rows) {
-    tb.insertAdjacentHTML("beforeend", `<tr><td>${escapeHtml(r.player)}</td><td class="num">${r.seed_index + 1}</td><td class="num">${r.seed ?? "–"}</td>
+    tb.insertAdjacentHTML("beforeend", `<tr><td>${escapeHtml(r.player)}</td><td class="num">${r.seed_index + 1}</td><td class="num">${r.seed ?? "–"}</td><td class="num">${r.position + 1}</td>
       <td class="num">${pct(r.human_pd)}</td><td class="num">${pct(r.agent_pd)}</td><td class="num">${pp(r.difference)}</td>
       <td class="num">${r.moves}</td><td class="num">${r.seconds_per_move == null ? "—" : r.seconds_per_move.toFixed(1)}</td>
-      <td class="num">${r.accuracy == null ? "…" : r.accuracy.toFixed(1)}</td><td><a href="/replay/${encodeURIComponent(r.game)}">replay</a></td></tr>`);
+      <td class="num">${r.accuracy == null ? "…" : r.accuracy.toFixed(1)}</td>
+      <td>${r.open ? `<a href="/replay/${encodeURIComponent(r.game)}">replay</a>` : `<span class="small muted" title="a seed's games open once you have played it">after you play it</span>`}</td></tr>`);
   }
 }
 
