@@ -428,7 +428,7 @@ def test_schema_valid_requests_are_served(tmp_path):
         # a study's game: the study sets the rest, and the schema says so
         study = schemas["StudyGameCreate"]
         assert study["additionalProperties"] is False and study["required"] == ["study"]
-        assert set(study["properties"]) == {"study", "player"}
+        assert set(study["properties"]) == {"study", "player", "practice"}
         assert schemas["GameCreate"]["additionalProperties"] is False
         body = c.get("/openapi.json").json()["paths"]["/api/games"]["post"]["requestBody"]
         assert {x["$ref"] for x in body["content"]["application/json"]["schema"]["oneOf"]} == {

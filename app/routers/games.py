@@ -19,14 +19,15 @@ router = APIRouter(prefix="/api", tags=["games"])
     "/games",
     status_code=201,
     response_model=None,
-    responses={201: {"model": GameOut}} | error_responses(400, 404, 409, 413, 422, 429),
+    responses={201: {"model": GameOut}} | error_responses(400, 403, 404, 409, 413, 422, 429),
 )
 async def create_game(
     body: GameBody, lab: LabDep, client: ClientDep, address: AddressDep
 ) -> Response:
     """Both boards start on the same ore stream (same seed): ``{"id", "human", "agent"}``.
-    With ``study`` (``{"study", "player"}``, nothing else): the participant's next seed of
-    that study (routers/studies.py)."""
+    With ``study`` (``{"study", "player", "practice"}``, nothing else): the participant's next
+    seed of that study, or its creator's practice game (routers/studies.py; 403 for the
+    creator's own counted game or another's practice)."""
     if isinstance(body, StudyGameCreate):
         from .studies import create_study_game
 
