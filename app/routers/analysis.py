@@ -111,7 +111,7 @@ async def move_state(
 @router.post(
     "/api/games/{game_id}/analysis/moves/{move}/retry",
     response_model=None,
-    responses=error_responses(403, 404, 409, 422, 429, 503),
+    responses=error_responses(400, 403, 404, 409, 413, 422, 429, 503),
 )
 async def retry_move(
     game_id: str,
