@@ -212,3 +212,47 @@ def test_a_tab_session_is_charged_and_a_costly_setup_refused(view):
     assert title == "Cannot start this setup" and "bins up to" in body, body
     view.close()
     assert store.used_bytes == 0  # closing the tab gives its room back
+
+
+def test_the_first_view_reads_before_any_step(view, monkeypatch):
+    """The empty bin was near-white on Viser's white background until a step placed an ore:
+    every frame now gets a slate backdrop that the pale floor stands out from."""
+    from orepack_lab.view.scene import BACKDROP_RGB, FLOOR_RGB, backdrop
+
+    def luma(rgb) -> float:
+        r, g, b = np.asarray(rgb, np.float64).reshape(-1, 3).mean(axis=0)
+        return 0.2126 * r + 0.7152 * g + 0.0722 * b
+
+    img = backdrop()
+    assert img.dtype == np.uint8 and img.shape == (64, 2, 3)
+    assert tuple(img[0, 0]) == BACKDROP_RGB[0] and tuple(img[-1, 1]) == BACKDROP_RGB[1]
+    assert luma(FLOOR_RGB) - luma(img) > 100  # floor against backdrop
+    sent: list = []
+    sc = view.client.scene
+    real = sc.set_background_image
+    monkeypatch.setattr(
+        sc, "set_background_image", lambda image, **kw: (sent.append(image), real(image, **kw))
+    )
+    view.new_session()  # a new episode clears the scene: the backdrop comes back with it
+    assert sent and sent[-1] is not None and (sent[-1] == img).all()
+    assert view.session.steps == 0
+
+
+def test_the_software_rendering_notice_is_closed():
+    """Viser's page raises a notice of its own over the view's top left when WebGL runs in
+    software; the lab closes it by its id when the tab connects."""
+    from pathlib import Path
+
+    import viser
+
+    from orepack_lab.view.server import SOFTWARE_NOTICE, close_software_notice
+
+    sent: list = []
+    client = SimpleNamespace(_websock_connection=SimpleNamespace(queue_message=sent.append))
+    assert close_software_notice(client)
+    assert type(sent[0]).__name__ == "RemoveNotificationMessage"
+    assert sent[0].uuid == SOFTWARE_NOTICE
+    assert close_software_notice(SimpleNamespace()) is False  # a Viser without it: no error
+    src = Path(viser.__file__).parent / "client" / "src" / "BrowserWarning.tsx"
+    if src.exists():  # the id the installed Viser's page uses for that notice
+        assert f'"{SOFTWARE_NOTICE}"' in src.read_text()

@@ -1,6 +1,9 @@
 """Real browser tests in headless Chromium (``/usr/bin/chromium``, WebGL through SwiftShader):
 draw and save an ore, play a human game to the end and find it on the leaderboard, open the
-Viser view and see the bin rendered."""
+Viser view and see the bin rendered; what a person sees at 1366 px and on a 390 px phone
+(hidden controls hidden, nothing wider than the screen, the ore and its buttons in view on
+/play, a tap that previews before a second tap drops, the final board beside the result, the
+studies linked from the front page and the top bar, the Viser view legible before a step)."""
 
 from __future__ import annotations
 
@@ -29,6 +32,12 @@ ARGS = [
     "--disable-sync",
     "--no-first-run",
 ]
+# a cheap analysis for the replays these tests open (its quality is tested in test_analysis.py)
+CHEAP_ANALYSIS = {
+    "OREPACK_LAB_ANALYSIS_CANDIDATES": "2",
+    "OREPACK_LAB_ANALYSIS_ROLLOUTS": "2",
+    "OREPACK_LAB_ANALYSIS_HORIZON": "2",
+}
 
 
 def _serve_lab(data: Path, *extra: str):
@@ -38,7 +47,7 @@ def _serve_lab(data: Path, *extra: str):
     proc = subprocess.Popen(
         lab_cmd(port, vport, data, *extra),
         cwd=ROOT,
-        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"},
+        env=os.environ | {"OREPACK_LAB_SIMULATOR": "false"} | CHEAP_ANALYSIS,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -171,11 +180,45 @@ def test_play_a_human_game_to_the_end_and_see_it_on_the_leaderboard(lab, page):
     assert page.locator("#cur-name").inner_text() == "—"
     cur = _rgb(page.locator("#cur").screenshot())
     assert len(np.unique(cur.reshape(-1, 3) // 16, axis=0)) <= 3  # blank, no ore cells
+    # the result does not hide the final board: it is under it, every part of the board shows
+    _final_board_beside_the_result(page)
+    page.set_viewport_size({"width": 390, "height": 844})  # and on a phone
+    page.wait_for_function(
+        "() => document.getElementById('human').getBoundingClientRect().right <= 390"
+    )
+    over.scroll_into_view_if_needed()
+    _final_board_beside_the_result(page, one_screen=True)
     page.goto(lab["base"] + "/leaderboard")
     page.locator("#table tbody tr td b", has_text="browser-player").wait_for(timeout=10_000)
     row = page.locator("#table tbody tr", has_text="browser-player").first.inner_text()
     assert f"{100 * pd:.1f} %" in row
     assert not page.errors
+
+
+BOARD_AND_RESULT = """() => {
+  const b = document.getElementById('human').getBoundingClientRect();
+  const o = document.getElementById('h-over').getBoundingClientRect();
+  const hits = [];  // what is on top at the board's centre, corners and edges' middles
+  for (const fx of [0.05, 0.5, 0.95]) for (const fy of [0.05, 0.5, 0.95]) {
+    const el = document.elementFromPoint(b.left + fx * b.width, b.top + fy * b.height);
+    hits.push(el ? el.id : null);
+  }
+  return { board: [b.top, b.bottom, b.left, b.right], over: [o.top, o.bottom], hits,
+           vh: innerHeight, vw: document.documentElement.clientWidth };
+}"""
+
+
+def _final_board_beside_the_result(page, one_screen: bool = False) -> None:
+    g = page.evaluate(BOARD_AND_RESULT)
+    top, bottom, left, right = g["board"]
+    assert g["over"][0] >= bottom, g  # the result below the board, not over it
+    assert left >= 0 and right <= g["vw"], g
+    if one_screen:  # the board and the result in sight together
+        assert top >= 0 and g["over"][1] <= g["vh"], g
+    else:
+        page.locator("#human").scroll_into_view_if_needed()
+        g = page.evaluate(BOARD_AND_RESULT)
+    assert set(g["hits"]) == {"human"}, g  # nothing covers any part of the board
 
 
 def _not_blank(png: bytes) -> tuple[int, float]:
@@ -186,6 +229,20 @@ def _not_blank(png: bytes) -> tuple[int, float]:
     return colours, float(img.std())
 
 
+def _legibility(img: np.ndarray) -> dict[str, float]:
+    """How an image of the Viser canvas reads: the bin floor (its centre) against the backdrop
+    (the top and bottom eighths of its right half), the share of near-white pixels, the
+    spread of the colours."""
+    h, w, _ = img.shape
+    backdrop = np.concatenate([img[: h // 8, w // 2 :], img[-h // 8 :, w // 2 :]])
+    floor = img[int(0.45 * h) : int(0.55 * h), int(0.4 * w) : int(0.6 * w)]
+    return {
+        "contrast": float(floor.mean() - backdrop.mean()),
+        "near_white": float((img.min(axis=2) >= 235).mean()),
+        "std": float(img.std()),
+    }
+
+
 def test_viser_view_renders_the_bin(lab, browser, tmp_path):
     # a small window: SwiftShader renders every pixel on the CPU (and the CPU may be busy)
     ctx = browser.new_context(viewport={"width": 900, "height": 620})
@@ -193,6 +250,22 @@ def test_viser_view_renders_the_bin(lab, browser, tmp_path):
     page.set_default_timeout(120_000)
     page.goto(lab["viser"] + "/")
     page.get_by_text("New episode").wait_for()
+    # before any step: the bin stands out from its backdrop (it was near-white on white) ...
+    for _ in range(40):  # the first frames come as SwiftShader renders them
+        shot = page.locator("canvas").first.screenshot()
+        look = _legibility(_rgb(shot))
+        if look["contrast"] > 60 and look["near_white"] < 0.4:
+            break
+        page.wait_for_timeout(500)
+    (tmp_path / "viser-first.png").write_bytes(shot)
+    assert look["contrast"] > 60 and look["near_white"] < 0.4 and look["std"] > 40, look
+    # ... and Viser's software-WebGL notice does not cover the view's top left
+    page.get_by_text("Software WebGL rendering detected").wait_for(state="hidden", timeout=10_000)
+    box = page.locator("canvas").first.bounding_box()
+    on_top = page.evaluate(
+        "([x, y]) => document.elementFromPoint(x, y).tagName", [box["x"] + 40, box["y"] + 40]
+    )
+    assert on_top == "CANVAS", on_top
     page.get_by_text("Step", exact=True).click()
     page.get_by_text("No-fit matrix per rotation").first.wait_for()
     page.wait_for_timeout(3000)
@@ -402,15 +475,21 @@ LAYOUT = """() => {
 }"""
 
 
-def test_pages_fit_a_390_px_phone(lab, browser):
-    """/play at a 390 px viewport scrolled sideways and the nav clipped (issue 20): every page
-    now fits the width, the nav wraps, and a game starts with boards that fit."""
+def test_pages_fit_a_390_px_phone(lab, browser, replay_id):
+    """/play at a 390 px viewport scrolled sideways and the nav clipped, and /replay was
+    1286 px wide: every page now fits the width, the nav wraps, and a game starts with boards
+    that fit."""
     ctx = browser.new_context(viewport={"width": 390, "height": 844})
     pg = ctx.new_page()
     try:
-        for path in ("/play", "/", "/draw", "/leaderboard"):
+        for path in ("/play", "/", "/draw", "/leaderboard", "/study/new", f"/replay/{replay_id}"):
             pg.goto(lab["base"] + path)
             pg.locator(".nav a").first.wait_for()
+            _what_a_stranger_sees(pg, path)
+            if path.startswith("/replay/"):
+                for board in ("#human", "#agent"):
+                    box = pg.locator(board).bounding_box()
+                    assert box["x"] >= 0 and box["x"] + box["width"] <= 390, (board, box)
             if path == "/play":
                 pg.locator("#policy option").first.wait_for(state="attached")
                 pg.select_option("#policy", "bottom-left")
@@ -419,5 +498,189 @@ def test_pages_fit_a_390_px_phone(lab, browser):
             out = pg.evaluate(LAYOUT)
             assert out["sw"] <= out["vw"] == 390, (path, out)
             assert not out["nav_clipped"] and out["links"] >= 4, (path, out)
+    finally:
+        ctx.close()
+
+
+# ---------------------------------------------------------------------------- what each sees
+def _finished_game(base: str, client: str = "browser-replay-01") -> str:
+    """An ordinary game played to its end through the API (the first allowed action each
+    move, against bottom-left): its id."""
+    with httpx.Client(base_url=base, headers={"X-Orepack-Client": client}, timeout=30) as c:
+        g = c.post(
+            "/api/games",
+            json={
+                "player": "replayer",
+                "library": "library1",
+                "instance": "S-5-1",
+                "policy": "bottom-left",
+                "seed": 2,
+            },
+        ).json()
+        while not g["done"]:
+            s = g["human"]
+            a = [i for i, ok in enumerate(s["mask"]) if ok][0]
+            W = s["bin_size"][1]
+            g = c.post(f"/api/games/{g['id']}/move", json={"rotation": a // W, "column": a % W})
+            g = g.json()
+        return g["id"]
+
+
+@pytest.fixture(scope="module")
+def replay_id(lab):
+    return _finished_game(lab["base"])
+
+
+SHOWN_HIDDEN = """() => [...document.querySelectorAll('[hidden]')]
+  .filter((e) => e.getClientRects().length > 0).map((e) => e.id || e.className || e.tagName)"""
+
+
+def _what_a_stranger_sees(pg, path: str) -> None:
+    """No element with the hidden attribute shows; on an ordinary game's replay no Study
+    link; on the new-study form no delete button and no empty plot or result cards."""
+    assert pg.evaluate(SHOWN_HIDDEN) == [], path
+    if path.startswith("/replay/"):
+        pg.locator("#moves tbody tr").first.wait_for()
+        assert pg.get_by_role("link", name="Study", exact=True).count() == 0
+        assert pg.get_by_role("link", name="Leaderboard", exact=True).first.is_visible()
+    if path == "/study/new":
+        pg.locator("#c-policy option").first.wait_for(state="attached")
+        assert pg.locator("#create").is_visible()
+        assert pg.get_by_role("button", name="Delete study").count() == 0
+        assert not pg.locator("#plots").is_visible() and not pg.locator("#results").is_visible()
+
+
+def test_hidden_controls_stay_hidden(lab, browser, replay_id):
+    """lab.css set display on .btn and .grid with no [hidden] rule, so /study/new showed
+    "Delete study" and empty plot cards, and an ordinary replay a "Study" button to '#'
+    (at 390 px: test_pages_fit_a_390_px_phone)."""
+    ctx = browser.new_context(viewport={"width": 1366, "height": 768})
+    pg = ctx.new_page()
+    try:
+        for path, ready in (
+            ("/", "#kv .k"),
+            ("/play", "#policy option"),
+            ("/draw", "#editor"),
+            ("/leaderboard", ".nav a.active"),
+            ("/study/new", "#c-policy option"),
+            (f"/replay/{replay_id}", "#moves tbody tr"),
+        ):
+            pg.goto(lab["base"] + path)
+            pg.locator(ready).first.wait_for(state="attached")
+            _what_a_stranger_sees(pg, path)
+    finally:
+        ctx.close()
+
+
+@pytest.mark.parametrize("width", [1366, 390])
+def test_the_front_page_and_the_top_bar_lead_to_the_studies(lab, browser, width):
+    ctx = browser.new_context(viewport={"width": width, "height": 844})
+    pg = ctx.new_page()
+    try:
+        pg.goto(lab["base"] + "/")
+        card = pg.locator("main a.tool", has_text="Studies")
+        assert card.is_visible() and card.get_attribute("href") == "/study/new"
+        nav = pg.locator(".nav a", has_text="Studies")
+        nav.wait_for()
+        box = nav.bounding_box()
+        assert box["x"] >= 0 and box["x"] + box["width"] <= width
+        nav.click()
+        pg.wait_for_url("**/study/new")
+        pg.locator("#create").wait_for()
+        # the top bar marks where one is, on a study's own page too
+        assert "active" in pg.locator(".nav a", has_text="Studies").get_attribute("class")
+    finally:
+        ctx.close()
+
+
+IN_VIEW = """(ids) => ids.map((id) => {
+  const el = document.getElementById(id), r = el.getBoundingClientRect();
+  const hit = document.elementFromPoint(r.left + r.width / 2, r.top + r.height / 2);
+  return { id, seen: r.top >= 0 && r.bottom <= innerHeight && r.left >= 0
+                     && r.right <= document.documentElement.clientWidth,
+           uncovered: !!hit && (hit === el || el.contains(hit)) };
+})"""
+
+# the colour drawn at a cell of the human board, read from the canvas
+CELL_RGB = """([x, y]) => {
+  const c = document.getElementById('human'), [L, W] = window.orepackGame.human.bin_size;
+  const f = c.width / W;  // bitmap pixels per cell; the column hints sit above the bin
+  const d = c.getContext('2d').getImageData(Math.floor((y + 0.5) * f),
+                                            Math.floor(c.height - (L - x - 0.5) * f), 1, 1).data;
+  return [d[0], d[1], d[2]];
+}"""
+
+FLOOR = (248, 250, 252)  # an empty cell (#f8fafc)
+GHOST = (142, 204, 200)  # the preview over an empty cell: rgba(13, 148, 136, 0.45) on FLOOR
+
+
+def _is_ghost(rgb) -> bool:
+    return all(abs(a - b) <= 12 for a, b in zip(rgb, GHOST, strict=True))
+
+
+def test_play_on_a_phone_keeps_the_ore_in_view_and_a_tap_previews(lab, browser):
+    """On /play at 390 px after Start, the ore, the rotate buttons and Drop were below the
+    screen under a 139 px sticky bar, and a tap dropped at once: the board and its controls
+    now share one screen, a first tap previews and a second tap on it drops."""
+    ctx = browser.new_context(
+        viewport={"width": 390, "height": 844},
+        device_scale_factor=2,
+        is_mobile=True,
+        has_touch=True,
+    )
+    pg = ctx.new_page()
+    errors: list[str] = []
+    pg.on("pageerror", lambda e: errors.append(str(e)))
+    controls = ["human", "cur", "rot-ccw", "rot-cw", "drop"]
+    try:
+        pg.goto(lab["base"] + "/play?seed=7")
+        pg.locator("#policy option").first.wait_for(state="attached")
+        pg.select_option("#instance", "S-5-1")
+        pg.select_option("#policy", "bottom-left")
+        pg.tap("#start")
+        pg.wait_for_function("() => window.orepackGame && window.orepackGame.human")
+        pg.wait_for_timeout(300)  # the scroll to the board
+        for c in pg.evaluate(IN_VIEW, controls):
+            assert c["seen"] and c["uncovered"], c
+        # the rotate buttons turn the ore shown (and stay where they are)
+        pg.tap("#rot-cw")
+        assert pg.locator("#rot").inner_text().startswith("k = 3")
+        pg.tap("#rot-ccw")
+        assert pg.locator("#rot").inner_text().startswith("k = 0")
+        board = pg.locator("#human")
+        for move in range(2):
+            info = pg.evaluate(PICK)
+            b = info["best"]
+            for _ in range(b["k"]):
+                pg.tap("#rot-ccw")
+            rows = pg.evaluate(f"() => window.orepackGame.human.ore.rotations[{b['k']}]")
+            cell = next(
+                (b["x"] + i, b["y"] + j)  # b["x"]: the landing row of the ore's top
+                for i, r in enumerate(rows)
+                for j, v in enumerate(r)
+                if v == "1"
+            )
+            box = board.bounding_box()
+            cs = box["width"] / info["W"]
+            c = b["y"] + (b["w"] - 1) // 2  # the page centres the ore on the tapped column
+            at = {"x": (c + 0.5) * cs, "y": box["height"] - 2 * cs}
+            board.tap(position=at)  # the first tap previews: nothing is sent
+            pg.wait_for_timeout(150)
+            assert pg.evaluate("() => window.orepackGame.human.steps") == info["moves"]
+            assert _is_ghost(pg.evaluate(CELL_RGB, list(cell))), pg.evaluate(CELL_RGB, list(cell))
+            assert "tap again" in pg.locator("#h-status").inner_text()
+            if move == 0:
+                board.tap(position=at)  # a second tap on the preview drops the ore
+            else:
+                pg.tap("#drop")  # or the Drop button
+            pg.wait_for_function(
+                f"() => window.orepackGame.human.steps > {info['moves']}", timeout=15_000
+            )
+            rgb = pg.evaluate(CELL_RGB, list(cell))
+            assert not _is_ghost(rgb) and tuple(rgb) != FLOOR, rgb  # the ore is there now
+            for c in pg.evaluate(IN_VIEW, controls):
+                assert c["seen"] and c["uncovered"], c
+        assert pg.evaluate("() => document.documentElement.scrollWidth") <= 390
+        assert not errors
     finally:
         ctx.close()

@@ -80,3 +80,32 @@ def test_perceive_returns_the_debug_image_and_scale(client):
     assert np.abs(img.astype(int) - photo.astype(int)).sum(axis=2).astype(bool).mean() > 0.01
     green = (img[:, :, 1] > 200) & (img[:, :, 0] < 60) & (img[:, :, 2] < 60)
     assert green.sum() > 50
+
+
+def test_csv_guards_free_text_and_keeps_ids_that_open_the_replay(client):
+    """The spreadsheet guard turned a game id starting with '-' into "'-...", which no longer
+    opened /replay: it now touches the player's name (free text) only."""
+    import csv
+    import io
+
+    from orepack_lab.results import RESULT_COLUMNS, results_csv
+
+    gid = "-Zq3_x-8AbCdEfGhIjKlMn"  # ids are URL-safe base64: '-' and '_' among the letters
+    row = dict.fromkeys(RESULT_COLUMNS) | {
+        "game": gid,
+        "player": "=HYPERLINK(1)",
+        "seed_index": 0,
+        "seed": 3,
+        "human_pd": 0.5,
+        "agent_pd": 0.75,
+        "difference": -0.25,
+    }
+    out = list(csv.DictReader(io.StringIO(results_csv([row]))))[0]
+    assert out["game"] == gid  # intact
+    assert out["player"] == "'=HYPERLINK(1)"  # a formula typed as a name stays text
+    assert out["difference"] == "-0.25" and out["seed"] == "3"  # numbers are numbers
+    assert out["accuracy"] == ""
+    # the id as the CSV has it opens the replay page and reaches the API (an unknown game)
+    r = client.get(f"/replay/{out['game']}")
+    assert r.status_code == 200 and "replay.js" in r.text
+    assert client.get(f"/api/games/{out['game']}/analysis").status_code == 404

@@ -17,7 +17,25 @@ from .meshes import HEIGHT, PALETTE, brighten, extrude_cells, outline_segments
 if TYPE_CHECKING:
     from ..sessions import Session
 
-__all__ = ["BinScene", "cell_size"]
+__all__ = ["BinScene", "cell_size", "backdrop", "FLOOR_RGB", "BACKDROP_RGB"]
+
+# The bin's colours against the page: a pale floor with a slate grid inside dark walls, on a
+# slate backdrop, so the first frame reads before any ore is placed (Viser's white
+# background and a near-white floor made the empty bin white on white).
+FLOOR_RGB = (226, 232, 240)
+GRID_RGB, SECTION_RGB = (148, 163, 184), (100, 116, 139)
+WALL_RGB = (51, 65, 85)
+BACKDROP_RGB = ((100, 116, 139), (51, 65, 85))  # top and bottom of the backdrop's gradient
+GHOST_RGB, GHOST_EDGE_RGB = (250, 204, 21), (194, 65, 12)
+
+
+def backdrop(h: int = 64) -> np.ndarray:
+    """The scene's backdrop: an ``h x 2`` RGB image, a vertical gradient between
+    :data:`BACKDROP_RGB` (Viser stretches it over the canvas)."""
+    t = np.linspace(0.0, 1.0, h)[:, None, None]
+    top, bottom = (np.asarray(c, np.float64) for c in BACKDROP_RGB)
+    img = top * (1 - t) + bottom * t
+    return np.repeat(img, 2, axis=1).round().astype(np.uint8)
 
 
 def cell_size(s: Session) -> float:
@@ -56,7 +74,8 @@ class BinScene:
         L, W = s.bin
         c = cell_size(s)
         self.ore_nodes = []
-        sc.reset()
+        sc.reset()  # clears the backdrop too
+        sc.set_background_image(backdrop(), format="png")
         sc.set_up_direction("+z")
         # softer light than the default: ore tops keep their colour instead of washing out
         sc.configure_environment_map("warehouse", environment_intensity=0.15)
@@ -64,7 +83,7 @@ class BinScene:
         floor_cells = np.argwhere(np.ones((L, W), bool))
         V, F = extrude_cells(floor_cells, L, c, 0.02 * c, z0=-0.02 * c)
         floor = sc.add_mesh_simple(
-            "/bin/floor", V, F, color=(236, 239, 243), flat_shading=True, cast_shadow=False
+            "/bin/floor", V, F, color=FLOOR_RGB, flat_shading=True, cast_shadow=False
         )
         floor.on_click(on_floor_click)
         sc.add_grid(
@@ -74,8 +93,8 @@ class BinScene:
             cell_size=c,
             section_size=5 * c,
             position=(W * c / 2, L * c / 2, 0.001),
-            cell_color=(205, 210, 218),
-            section_color=(160, 168, 180),
+            cell_color=GRID_RGB,
+            section_color=SECTION_RGB,
             shadow_opacity=0.2,
         )
         t, hgt = 0.25 * c, 1.2 * c
@@ -87,10 +106,11 @@ class BinScene:
         ):
             sc.add_box(
                 f"/bin/wall_{name}",
-                color=(120, 130, 145),
+                color=WALL_RGB,
                 dimensions=dims,
                 position=pos,
-                opacity=0.35 if name == "bottom" else 0.55,
+                # the near wall lighter: the ores behind it stay in sight
+                opacity=0.5 if name == "bottom" else 0.85,
                 cast_shadow=False,
             )
         sc.add_label(
@@ -183,8 +203,8 @@ class BinScene:
                 "/bin/ghost",
                 V,
                 F,
-                color=(255, 214, 0),
-                opacity=0.45,
+                color=GHOST_RGB,
+                opacity=0.7,
                 flat_shading=True,
                 cast_shadow=False,
                 side="double",
@@ -192,8 +212,8 @@ class BinScene:
             sc.add_line_segments(
                 "/bin/ghost_outline",
                 outline_segments(np.asarray(ghost), L, c, HEIGHT * c + 0.004),
-                (234, 88, 12),
-                thickness=0.08 * c,
+                GHOST_EDGE_RGB,
+                thickness=0.1 * c,
             )
         else:
             sc.remove_by_name("/bin/ghost")

@@ -14,9 +14,29 @@ from .pack import ClientView
 if TYPE_CHECKING:
     from ..lab import Lab
 
-__all__ = ["LabViser"]
+__all__ = ["LabViser", "SOFTWARE_NOTICE", "close_software_notice"]
 
 log = logging.getLogger("orepack.lab")
+
+#: the id of the notice Viser's page shows by itself when the browser renders WebGL in
+#: software (no GPU): it stays until closed, over the top left of the 3D view
+SOFTWARE_NOTICE = "webgl-software-rendering"
+
+
+def close_software_notice(client: Any) -> bool:
+    """Close Viser's software-rendering notice in ``client``'s page (the Help tab says so).
+
+    Viser has no public call for a notice its page raised itself; the message that closes a
+    notification by id is sent on the tab's connection. False (logged) where this Viser
+    lacks it: the notice then stays, nothing else changes."""
+    try:
+        from viser._messages import RemoveNotificationMessage
+
+        client._websock_connection.queue_message(RemoveNotificationMessage(SOFTWARE_NOTICE))
+    except (ImportError, AttributeError, TypeError):
+        log.debug("cannot close Viser's software-rendering notice", exc_info=True)
+        return False
+    return True
 
 
 class LabViser:
@@ -80,6 +100,7 @@ class LabViser:
             self.server = None
 
     def _connect(self, client: Any) -> None:
+        close_software_notice(client)
         with self._lock:
             full = len(self.views) >= self.lab.settings.viser_max_clients
         if full:

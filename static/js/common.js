@@ -63,7 +63,9 @@ export function toast(text, kind = "") {
 export async function topbar() {
   const here = location.pathname.replace(/\/$/, "") || "/";
   for (const a of document.querySelectorAll(".nav a")) {
-    if (a.getAttribute("href") === here) a.classList.add("active");
+    // a section's link is active on its pages too (Studies on /study/ID)
+    const section = a.dataset.section;
+    if (a.getAttribute("href") === here || (section && here.startsWith(section))) a.classList.add("active");
   }
   try {
     const info = await api("GET", "/api/lab");
@@ -212,6 +214,7 @@ export const TOPBAR = `
   <a href="/play">Human vs agent</a>
   <a href="/draw">Draw &amp; upload ores</a>
   <a href="/leaderboard">Leaderboard</a>
+  <a href="/study/new" data-section="/study/">Studies</a>
   <a href="/viser">3D view</a>
   <a href="/docs">API</a>
 </nav>

@@ -1,6 +1,8 @@
 // Human versus agent: both boards get the same ore stream (same seed). The preview of where
 // the ore lands comes from the state's no-fit matrix and mask; the server refuses a masked
-// move (409) and the board stays as it was.
+// move (409) and the board stays as it was. A mouse previews by pointing and drops with a
+// click; a finger's first tap previews and a second tap on the same placement drops. On a
+// phone the board is sized so that it and the ore's card under it fit one screen.
 import { api, colorOf, drawBoard, drawOre, escapeHtml, mountTopbar, pct, toast } from "./common.js";
 
 const $ = (id) => document.getElementById(id);
@@ -14,6 +16,10 @@ let busy = false;
 let chart = null;
 let ids = [];
 let study = null; // ?study=ID: the games are that study's seeds, in order (routers/studies.py)
+let armed = null; // touch: the placement ({k, y}) a first tap previewed; a second tap there drops
+let pointer = "mouse"; // the kind of pointer that pressed the board last
+let chrome = null; // one column: the height of everything but the board in the two cards
+const phone = window.matchMedia("(max-width: 640px)"); // lab.css's phone layout
 
 init();
 
@@ -45,10 +51,12 @@ async function init() {
   $("rot-cw").onclick = () => rotate(-1);
   const hc = $("human");
   hc.addEventListener("mousemove", onMouse);
-  hc.addEventListener("click", (ev) => { onMouse(ev); drop(); });
+  hc.addEventListener("pointerdown", (ev) => { pointer = ev.pointerType || "mouse"; });
+  hc.addEventListener("click", onBoardClick);
   hc.addEventListener("wheel", (ev) => { ev.preventDefault(); rotate(ev.deltaY > 0 ? -1 : 1); }, { passive: false });
   hc.addEventListener("contextmenu", (ev) => { ev.preventDefault(); rotate(1); });
   document.addEventListener("keydown", onKey);
+  window.addEventListener("resize", () => { chrome = null; if (game) render(); else drawEmpty(); });
   loadTop();
   drawEmpty();
 }
@@ -154,20 +162,41 @@ async function start() {
   ids = lib ? lib.ores.map((o) => o.id) : [];
   k = 0;
   y = Math.floor((game.human.bin_size[1] - 1) / 2);
+  armed = null;
   $("h-name").textContent = game.player;
   $("a-name").textContent = game.agent.policy;
-  $("h-over").classList.add("hidden");
+  $("h-over").hidden = true;
   $("next-wrap").classList.toggle("hidden", game.human.mode !== "op2s");
   setStatus("h-status", "Your move: place the ore.", "");
+  chrome = null;
   render();
-  $("human").focus();
+  $("human").focus({ preventScroll: true });
+  // the board, the ore, its rotations and the drop button in sight
+  if (!inView($("human")) || !inView($("drop"))) $("human").closest(".card").scrollIntoView({ block: "start" });
+}
+
+function inView(el) {
+  const r = el.getBoundingClientRect();
+  return r.top >= 0 && r.bottom <= window.innerHeight && r.left >= 0 && r.right <= document.documentElement.clientWidth;
 }
 
 // ---------------------------------------------------------------- preview from NFM + mask
-// boards up to 460 px, narrower on a phone (the card's padding and the page's margins)
+// boards up to 460 px, narrower on a phone (the card's padding and the page's margins); when
+// the arena is one column, also short enough that the board's card and the ore's card under
+// it fit the screen's height (what else they hold is measured once a game, so the board does
+// not jump when a status line wraps)
 function boardSide() {
-  return Math.max(120, Math.min(460, document.documentElement.clientWidth - 64));
+  const wide = Math.min(460, document.documentElement.clientWidth - 64);
+  const cols = getComputedStyle($("arena")).gridTemplateColumns.trim().split(/\s+/).length;
+  if (cols > 1) return Math.max(120, wide);
+  if (chrome === null) {
+    const card = $("human").closest(".card");
+    chrome = card.offsetHeight - $("human").offsetHeight + $("orecard").offsetHeight + 24;
+  }
+  return Math.max(120, Math.min(wide, window.innerHeight - chrome));
 }
+
+function orePx(big) { return phone.matches ? (big ? 64 : 48) : (big ? 120 : 80); }
 
 function rotationRows(state, kk) { return state.ore.rotations[kk]; }
 
@@ -194,8 +223,8 @@ function drawEmpty() {
   const side = boardSide();
   drawBoard($("human"), empty, { top: HINT, maxW: side, maxH: side });
   drawBoard($("agent"), empty, { top: HINT, maxW: side, maxH: side });
-  drawOre($("cur"), ["0"], "#cbd5e1", 120);
-  drawOre($("nxt"), ["0"], "#cbd5e1", 80);
+  drawOre($("cur"), ["0"], "#cbd5e1", orePx(true));
+  drawOre($("nxt"), ["0"], "#cbd5e1", orePx(false));
 }
 
 function render() {
@@ -216,19 +245,19 @@ function render() {
   $("a-counts").textContent = `placed ${a.placed} · set aside ${a.misfits} · moves ${a.steps}` +
     (a.decision_ms != null ? ` · ${a.decision_ms.toFixed(1)} ms per decision` : "");
   if (h.ore && !h.done && !game.done) {
-    drawOre($("cur"), rotationRows(h, k), colorOf(h.ore.id, ids), 120);
+    drawOre($("cur"), rotationRows(h, k), colorOf(h.ore.id, ids), orePx(true));
     $("cur-name").textContent = `${h.ore.id} · ${h.ore.area} cells`;
   } else {
-    drawOre($("cur"), ["0"], "#cbd5e1", 120);
+    drawOre($("cur"), ["0"], "#cbd5e1", orePx(true));
     $("cur-name").textContent = "—";
   }
   $("rot").textContent = `k = ${k} · ${90 * k}°`;
   if (h.next_ore && !h.done && !game.done) {
-    drawOre($("nxt"), h.next_ore.rows, colorOf(h.next_ore.id, ids), 80);
-    $("nxt-name").textContent = h.next_ore.id;
+    drawOre($("nxt"), h.next_ore.rows, colorOf(h.next_ore.id, ids), orePx(false));
+    $("nxt-name").textContent = `next: ${h.next_ore.id}`;
   } else {
     // game over (or no next ore): the panels show nothing left to place
-    drawOre($("nxt"), ["0"], "#cbd5e1", 80);
+    drawOre($("nxt"), ["0"], "#cbd5e1", orePx(false));
     $("nxt-name").textContent = "—";
   }
   $("drop").disabled = !pv || busy;
@@ -251,13 +280,16 @@ function drawHints(canvas, s, cs) {
 function showEnd() {
   const h = game.human.pd, a = game.agent.pd;
   const verdict = h > a + 1e-9 ? "You beat the agent!" : h < a - 1e-9 ? "The agent wins this one." : "A tie.";
+  // under the board, not over it: the final board stays in sight
   const over = $("h-over");
-  over.innerHTML = `<div><div style="font-size:18px;font-weight:700;margin-bottom:6px">${verdict}</div>
-    <div class="mono" style="margin-bottom:10px">you ${pct(h)} · agent ${pct(a)}</div>
-    <div class="row" style="justify-content:center">${study && study.index + 1 >= study.seeds ? "" : `<button class="btn primary" id="again">${study ? "Next seed" : "Play again"}</button>`}
+  over.innerHTML = `<div class="verdict">${verdict}</div>
+    <div class="mono">you ${pct(h)} · agent ${pct(a)}</div>
+    <div class="row">${study && study.index + 1 >= study.seeds ? "" : `<button class="btn primary" id="again">${study ? "Next seed" : "Play again"}</button>`}
     <a class="btn" id="replay" href="/replay/${encodeURIComponent(game.id)}">Replay with analysis</a>
-    ${study ? `<a class="btn" href="/study/${encodeURIComponent(study.id)}">Study results</a>` : `<a class="btn" href="/leaderboard">Leaderboard</a>`}</div></div>`;
-  over.classList.remove("hidden");
+    ${study ? `<a class="btn" href="/study/${encodeURIComponent(study.id)}">Study results</a>` : `<a class="btn" href="/leaderboard">Leaderboard</a>`}</div>`;
+  const first = over.hidden;
+  over.hidden = false;
+  if (first && !inView(over)) over.scrollIntoView({ block: "nearest" });
   if ($("again")) $("again").onclick = () => { if (!study) $("seed").value = randomSeed(); start(); };
   setStatus("h-status", "Game over: recorded on the leaderboard.", "ok");
   loadTop();
@@ -306,9 +338,23 @@ function onMouse(ev) {
   if (ny !== y) { y = ny; render(); }
 }
 
+// a mouse click drops where the pointer previews; a tap previews, a second tap there drops
+function onBoardClick(ev) {
+  if (!game || game.human.done || busy) return;
+  onMouse(ev);
+  if (pointer === "mouse") { drop(); return; }
+  if (armed && armed.k === k && armed.y === y) { drop(); return; }
+  armed = { k, y };
+  const pv = preview();
+  if (!pv) return;
+  setStatus("h-status", pv.ok ? `Column ${pv.column}, rotation ${k}: tap again (or Drop) to place it here.`
+    : `Rotation ${k}, column ${pv.column}: the ore does not fit there (masked); tap another column.`, pv.ok ? "" : "err");
+}
+
 function rotate(d) {
   if (!game || !game.human.ore) return;
   k = (k + d + 4) % 4;
+  armed = null;
   render();
 }
 
@@ -338,6 +384,7 @@ async function drop() {
     return;
   }
   busy = true;
+  armed = null;
   try {
     game = await api("POST", `/api/games/${game.id}/move`, { rotation: pv.rotation, column: pv.column });
     setStatus("h-status", game.human.done ? "Your bin is full." : "Placed. Next ore.", "ok");
