@@ -13,6 +13,11 @@ leaderboard's ``games`` table; same WAL + ``synchronous=FULL``, one transaction 
   is never dealt again: no client plays a seed twice).
 
 The results of a study are computed from the records in :mod:`app.results`.
+
+Why this file is long (about 540 lines): it is the one module that reads and writes these five
+tables, so the rules they keep (a game on the leaderboard has its record, one participant per
+client and study, a seed dealt once to a participant, who may see a study game's moves) each
+live in one place, beside the schema and the migration of an older lab's database.
 """
 
 from __future__ import annotations
