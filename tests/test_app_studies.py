@@ -363,6 +363,10 @@ def test_one_browser_is_one_participant_and_never_plays_a_seed_twice(tmp_path):
         assert creator["me"] is None and creator["seeds"] == [11, 12]
         (p,) = creator["participants"]
         assert p["code"] == me["code"] and p["order"] == [0, 1] and p["complete"]
+        # a replay link only where it opens: bob's own seeds, the creator's all, a stranger's none
+        for who, opens in ((B, True), (D, True), (C, False)):
+            rows = c.get(f"/api/studies/{sid}/results", headers=who).json()["rows"]
+            assert len(rows) == 2 and all(r["open"] is opens for r in rows)
         # a game the lab loses unfinished (here a restart) is not dealt again
         g = _next(c, sid, "cy", C).json()
         assert g["study"]["seed_index"] == 0
