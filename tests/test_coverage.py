@@ -164,3 +164,39 @@ def test_dead_cell_policies_are_registered_and_avoid_dead_cells():
     j = int((c.action == a).nonzero()[0, 0])
     best = (c.edges - pol.weight * dead).max()
     assert float(c.edges[j] - pol.weight * dead[j]) == float(best)
+
+
+def test_label_signal_measures_on_synthetic_labels():
+    """benchmarks/label_signal.py's measures: labels of pure signal have reliability 1; a scorer
+    equal to the true values correlates 1 with a half and gains the true difference over a
+    scorer that picks the worst candidate; a noise-only half gives reliability near 0."""
+    import argparse
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "label_signal.py"
+    spec = importlib.util.spec_from_file_location("label_signal", path)
+    ls = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ls)
+    rng = np.random.default_rng(0)
+    a = argparse.Namespace(
+        futures=8, versus="worst", top=2, scorers=["worst", "true"], bootstrap=50
+    )
+
+    def states(noise: float, signal: float = 1.0):
+        out = []
+        for e in range(20):
+            mu = rng.normal(size=5) * signal
+            q = mu[:, None] + noise * rng.normal(size=(5, 8))
+            out.append({"episode": str(e), "q": q, "scores": {"true": mu, "worst": -mu}})
+        return out
+
+    res = ls.analyse(states(0.0), a)["point"]
+    assert res["rel_all"] == pytest.approx(1.0) and res["all:true"] == pytest.approx(1.0)
+    assert res["all:worst"] == pytest.approx(-1.0)
+    assert res["gain:true"] > 0 and res["changed:true"] == 1.0
+    assert res["gain:search-A"] == pytest.approx(res["gain:true"])
+    noisy = ls.analyse(states(1.0, signal=0.0), a)
+    assert abs(noisy["point"]["rel_all"]) < 0.2
+    lo, hi = noisy["ci"]["gain:search-A"]
+    assert lo < 0 < hi  # picking on one half of noise gains nothing on the other

@@ -197,6 +197,8 @@ METHODS: list[Method] = [
     Method("lookahead", "lookahead (OP-2s)", "heuristic", "op2s"),
     Method("lookahead-contact", "lookahead-contact (OP-2s)", "search", "op2s"),
     Method("expectimax-contact", "expectimax-contact (OP-1s)", "search", "op1s"),
+    Method("dead-contact", "dead-contact (OP-1s)", "search", "op1s"),
+    Method("expectimax-dead", "expectimax-dead (OP-1s)", "search", "op1s"),
     Method("bottom-left", "bottom-left", "heuristic"),
     Method("random", "random", "heuristic"),
 ]
@@ -254,4 +256,9 @@ PAIRS = [
     ("agent-search-op2s", "lookahead-contact"),
     ("agent-search-op1s", "albano-seq"),
     ("agent-search-op2s", "albano-seq"),
+    ("dead-contact", "greedy-contact"),
+    ("dead-contact", "expectimax-contact"),
+    ("expectimax-dead", "expectimax-contact"),
+    ("agent-op1s", "dead-contact"),
+    ("agent-search-op1s", "dead-contact"),
 ]
