@@ -16,6 +16,10 @@ bin) and 60x60 (library 2, all seven big ores), both engines in the same run:
   candidates played out on 64 futures each;
 * **the move analysis** of a finished 20x20 game (85 greedy-contact moves on S-5-1, seed 7:
   ``orepack.analysis.analyse_game``, 4 candidates + the player's x 16 futures a move): seconds;
+* **training collection**: env steps per CPU-second of the batched env engine alone
+  (``orepack.vector.PackEngine``, 16 library-1 S-10-1 bins, random legal moves, masks and
+  observations included), to set beside the trainers' 216-293 env steps per second
+  (docs/scaling.md): what a faster engine could save them;
 * **the search's decision**: the median CPU milliseconds of the agent with its rollout search
   (4 candidates x 8 futures) against greedy-contact's on the same states, interleaved, with
   the playouts to the end (``horizon=end``) and with the default horizon (``auto``).
@@ -181,6 +185,22 @@ def analysis_seconds(engine):
         an.Rollouts = orig
 
 
+def engine_rate(steps=200):
+    from orepack.vector import PackEngine
+
+    eng = PackEngine("library1", "S-10-1", None, "op2s", num_envs=16)
+    eng.reset(seeds=list(range(16)))
+    rng = np.random.default_rng(0)
+    t = time.thread_time()
+    for _ in range(steps):
+        m = eng.action_masks()
+        eng.observe()
+        a = [int(rng.choice(np.flatnonzero(r.numpy()))) if bool(r.any()) else 0 for r in m]
+        eng.step(torch.tensor(a))
+        eng.reset_done()
+    return steps * 16 / (time.thread_time() - t)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--states", type=int, default=12, help="states per bin")
@@ -234,6 +254,10 @@ def main(argv=None) -> int:
                 f"\nanalysis of a {n}-move 20x20 game, {eng} engine: {w:.2f} s wall, {c:.2f} s CPU",
                 flush=True,
             )
+    print(
+        f"\ntraining collection: the env engine alone, {engine_rate():,.0f} env steps/CPU-s",
+        flush=True,
+    )
     print("\n| bin | horizon | engine | greedy-contact CPU ms | agent + search 4 CPU ms | ratio |")
     print("|---|---|---|---|---|---|")
     for name, (lib, inst, _, sts) in data.items():

@@ -96,7 +96,7 @@ class AnalysisConfig:
     rollouts: int = 16
     """sampled ore futures per move, the same for every placement"""
     horizon: int | str | None = "auto"
-    """as the agent's search: ``auto`` (to the end on bins up to 1 024 cells, 6 placements
+    """as the agent's search: ``auto`` (to the end on bins up to 4 096 cells, 6 placements
     on larger ones), ``end``/None, or a number of placements"""
     base: str = "greedy-contact"
     """the playouts' base policy"""

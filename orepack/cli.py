@@ -287,7 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
         type=_horizon,
         default=None,
         help="with --search: placements per playout, 'end' (to the end of the episode) or "
-        "'auto' (the default: to the end on bins of up to 1024 cells, 6 placements on larger)",
+        "'auto' (the default: to the end on bins of up to 4096 cells, 6 placements on larger)",
     )
     _add_ray(sp)
 

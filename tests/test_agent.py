@@ -265,9 +265,9 @@ def test_search_horizon_auto_follows_the_bin_size():
     from orepack.errors import OrepackError
 
     pol = _policy("op1s", search=2)
-    assert pol.horizon_for(20, 20) is None and pol.horizon_for(32, 32) is None
-    assert 32 * 32 <= AUTO_CELLS < 40 * 60
-    assert pol.horizon_for(60, 60) == AUTO_HORIZON == pol.horizon_for(40, 60)
+    assert pol.horizon_for(20, 20) is None and pol.horizon_for(60, 60) is None
+    assert 64 * 64 <= AUTO_CELLS < 80 * 60  # to the end up to 4 096 cells (compiled playouts)
+    assert pol.horizon_for(80, 60) == AUTO_HORIZON == pol.horizon_for(128, 128)
     assert _policy("op1s", search=2, horizon=3).horizon_for(20, 20) == 3
     assert _policy("op1s", search=2, horizon=None).horizon_for(60, 60) is None
     for bad in (0, "x", True):

@@ -48,12 +48,12 @@ from ..generate import TRAIN_SEEDS, TaskSpace, generated_task, train_seed
 from ..playouts import Rollouts, sample_streams
 from ..vector import PackEngine
 from .checkpoint import load_agent, save_agent
-from .net import N_FEATS, N_MAPS, AfterStateNet, segment_log_softmax
+from .net import AfterStateNet, segment_log_softmax, widen
 from .recipe import add_config_args, config_kwargs, fit_step, masked_mse, mean_losses, observe
 
 __all__ = ["ExpertConfig", "label_task", "train_expert", "task_of", "LABEL_FIELDS"]
 
-LABEL_FIELDS = ("maps", "feats", "count", "q", "choice", "vt")
+LABEL_FIELDS = ("maps", "feats", "count", "q", "choice", "vt", "qf")
 LIB1_INSTANCES = ("S-5-1", "S-5-2", "S-5-3", "S-5-4", "S-10-1", "S-10-2", "S-15-1", "S-20-1")
 
 
@@ -67,10 +67,20 @@ class ExpertConfig:
     """library-1 instances per round (in turn)"""
     envs: int = 2
     """bins (whole episodes) per task"""
-    search: int = 4
-    """candidates searched per state (the network's top ones of its 12)"""
-    rollouts: int = 16
+    search: int = 12
+    """candidates searched per state (the network's top ones of its 12: all by default)"""
+    rollouts: int = 32
     """sampled ore futures per searched candidate (common to all candidates of a state)"""
+    targets: str = "values"
+    """``values``: the policy target is ``softmax(q / tau_points)`` over the searched
+    candidates, q their mean final PDs, no pull toward the network's own choice, and the move
+    played is the best q; ``choice``: the earlier target, the search's choice kept to the
+    network's unless better by ``margin``, mixed with ``softmax(q / tau)`` by ``soft``"""
+    tau_points: float = 0.05
+    """``targets="values"``: the softmax temperature in PD points"""
+    inputs: str = "v2"
+    """the network's input set (``orepack.agent.net.INPUTS``); an init of another set is
+    widened (``orepack.agent.net.widen``: the same scores, zero weights on the new inputs)"""
     margin: float = 0.002
     """the search leaves the network's choice only for a gain of more than this"""
     explore: float = 0.1
@@ -136,7 +146,8 @@ def label_task(
     """Play ``len(seeds)`` episodes of task ``ref`` with the agent + its rollout search and
     label every visited state (module docstring). Returns ``{"shape": (L, W), "maps": (S, K,
     4, L, W) uint8, "feats": (S, K, F), "count": (S,), "q": (S, K) (NaN: not searched),
-    "choice": (S,), "vt": (S, K), "pd": final PDs, "decisions", "seconds"}``."""
+    "choice": (S,), "vt": (S, K), "qf": (S, K, rollouts) float16 each future's final PD (NaN:
+    not searched), "pd": final PDs, "decisions", "seconds"}``."""
     from .net import AgentConfig
 
     torch.set_num_threads(1)
@@ -161,7 +172,7 @@ def label_task(
     while not bool(eng.done.all()):
         active = ~eng.done
         with torch.inference_mode():
-            inp, nxt = observe(eng, bank, c_.p_known, rng, K)
+            inp, nxt = observe(eng, bank, c_.p_known, rng, K, net.cfg.inputs)
             c = inp.cand
             logits, _ = net(inp.maps, inp.feats, c.env, eng.B)
             segs = _segments(c.count)
@@ -186,20 +197,24 @@ def label_task(
             if top is None:
                 continue
             m = len(top)
-            q = q_all[a : a + m * c_.rollouts].reshape(m, c_.rollouts).mean(dim=1)
+            qf_m = q_all[a : a + m * c_.rollouts].reshape(m, c_.rollouts)
+            q = qf_m.mean(dim=1)
             a += m * c_.rollouts
             i = int(torch.argmax(q))
-            pick = int(top[i]) if float(q[i] - q[0]) > c_.margin else int(top[0])
+            margin = c_.margin if c_.targets == "choice" else -1.0
+            pick = int(top[i]) if float(q[i] - q[0]) > margin else int(top[0])
             qk = np.full(K, np.nan, np.float32)
             vt = np.full(K, np.nan, np.float32)
             qk[top.numpy()] = q.numpy()
             pd_after = c.after[s + top].sum(dim=(1, 2)).numpy() / (L * W)
             vt[top.numpy()] = (q.numpy() - pd_after) * 10
-            maps = np.zeros((K, N_MAPS, L, W), np.uint8)
-            feats = np.zeros((K, N_FEATS), np.float32)
+            qf = np.full((K, c_.rollouts), np.nan, np.float16)
+            qf[top.numpy()] = qf_m.numpy()
+            maps = np.zeros((K, net.cfg.n_maps, L, W), np.uint8)
+            feats = np.zeros((K, net.cfg.n_feats), np.float32)
             maps[:n] = (inp.maps[s : s + n].numpy() * 255).round().astype(np.uint8)
             feats[:n] = inp.feats[s : s + n].numpy()
-            for f, v in zip(LABEL_FIELDS, (maps, feats, n, qk, pick, vt), strict=True):
+            for f, v in zip(LABEL_FIELDS, (maps, feats, n, qk, pick, vt, qf), strict=True):
                 out[f].append(v)
             n_dec += 1
             play = pick
@@ -221,9 +236,12 @@ def label_task(
 def _soft_targets(q: np.ndarray, choice: np.ndarray, cfg: ExpertConfig) -> np.ndarray:
     """``(S, K)`` target distributions over the candidates (0 where not searched)."""
     ok = np.isfinite(q)
-    z = np.where(ok, (q - np.nanmax(q, axis=1, keepdims=True)) / cfg.tau, -np.inf)
+    tau = cfg.tau_points / 100 if cfg.targets == "values" else cfg.tau
+    z = np.where(ok, (q - np.nanmax(q, axis=1, keepdims=True)) / tau, -np.inf)
     e = np.exp(z)
     soft = e / e.sum(axis=1, keepdims=True)
+    if cfg.targets == "values":
+        return soft.astype(np.float32)
     hard = np.zeros_like(soft)
     hard[np.arange(len(q)), choice] = 1
     return ((1 - cfg.soft) * hard + cfg.soft * soft).astype(np.float32)
@@ -239,7 +257,7 @@ def distil(net: AfterStateNet, opt, groups: list[dict], cfg: ExpertConfig, rng) 
             by_shape.setdefault(tuple(g["shape"]), []).append(g)
     data = []
     for gs in by_shape.values():
-        d = {f: np.concatenate([g[f] for g in gs]) for f in LABEL_FIELDS}
+        d = {f: np.concatenate([g[f] for g in gs]) for f in LABEL_FIELDS if f in gs[0]}
         d["target"] = _soft_targets(d["q"], d["choice"], cfg)
         data.append(d)
     losses = []
@@ -289,7 +307,10 @@ def _load_labels(path: Path) -> list[dict]:
     z = np.load(path)
     n = len({k.split("/")[0] for k in z.files})
     return [
-        {**{f: z[f"{i}/{f}"] for f in LABEL_FIELDS}, "shape": tuple(z[f"{i}/shape"])}
+        {
+            **{f: z[f"{i}/{f}"] for f in LABEL_FIELDS if f"{i}/{f}" in z.files},
+            "shape": tuple(z[f"{i}/shape"]),
+        }
         for i in range(n)
     ]
 
@@ -344,6 +365,8 @@ def train_expert(
     init = str(init or DEFAULT_AGENT)
     done = state["rounds_done"] if state else 0
     net, init_meta = load_agent(out / f"round-{done}" if done else init)
+    if net.cfg.inputs != cfg.inputs:
+        net = widen(net, cfg.inputs)
     torch.manual_seed(cfg.seed * 1000 + done)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     if done and (out / "optimizer.pt").exists():

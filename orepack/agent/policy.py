@@ -45,8 +45,9 @@ __all__ = ["AgentPolicy", "make_agent", "DEFAULT_AGENT", "search_values"]
 SEARCH_KINDS = ("rollout", "value")
 
 #: ``horizon="auto"``: playouts to the end of the episode on bins of at most AUTO_CELLS cells,
-#: cut after AUTO_HORIZON placements on larger ones (the 60x60 latency budget; docs/agent.md)
-AUTO_CELLS = 1024
+#: cut after AUTO_HORIZON placements on larger ones (the decision budget: with the compiled
+#: playouts a 60x60 search to the end takes 3x greedy-contact's decision; docs/agent.md)
+AUTO_CELLS = 4096
 AUTO_HORIZON = 6
 #: rollout search plays a candidate other than the network's choice only when its mean playout
 #: PD is higher by more than this (half a PD point; docs/agent.md has the screen behind it)
