@@ -86,7 +86,7 @@ CHECKPOINT_COST = POLICY_COSTS["agent"]
 """A checkpoint file of the user folder: charged as the dearest learned policy."""
 SEARCH_PER_CANDIDATE = PolicyCost(cell_bytes=700.0, ms=45.0, cell_us=5.5)
 """What the agent's decision-time search adds per searched candidate (rollouts to the
-horizon; measured with search 8 at 20x20 to 64x64 and, by the issue, 512x512)."""
+horizon; measured with search 8 at 20x20 to 64x64 and 512x512)."""
 
 
 def policy_cost(policy: str, search: int = 0) -> PolicyCost:

@@ -22,7 +22,7 @@ learners are trained with one fixed, recorded budget per library and reused for 
 
 Learners: every learner column is trained here with the profile's budget (cached under
 ``OUT/models/PROFILE/``, so a second run only evaluates); the embedded default checkpoints,
-trained by the learning issue with their own budget, get columns of their own when present.
+trained by the learning recipes with their own budget, get columns of their own when present.
 
 Profiles: ``full`` (the default: 100 episodes, the results in ``results/``), ``quick``
 (``--quick``: a smoke test of every table and figure in a few minutes; its learners are

@@ -115,7 +115,7 @@ class SimStep:
 def summarize(episodes: list[list[SimStep]], meta: dict[str, Any] | None = None) -> dict[str, Any]:
     """The contract numbers of ``orepack sim --json`` over episodes (lists of steps).
 
-    ``perceived_bin_accuracy`` is the worst step (the issue asks for >= 98 % after *every*
+    ``perceived_bin_accuracy`` is the worst step (the target is >= 98 % after *every*
     step); ``placement_error_cells_max`` the worst placement; ``step_s_median`` and ``phase_s``
     are medians over all steps; ``pd`` is the mean final density (``pd_list`` per episode);
     ``irregular_ores`` counts the irregular ores the referee accepted. ``meta`` (what was
