@@ -1,7 +1,11 @@
 """The lab's shared objects: catalog, sessions, leaderboard and the Viser view, created in the
 FastAPI lifespan (``app/main.py``: :meth:`Lab.start`, then the view) and stopped there
 (:meth:`Lab.stop`). Every session (REST, game board, Viser tab) is built by
-:meth:`Lab.build_session`."""
+:meth:`Lab.build_session`.
+
+Why this file is long: :class:`Lab` is the one owner of the lab's shared objects and their life
+cycle (start, build a session, stop), so every router and the Viser view reach them through it;
+the logic stays in the library and in :mod:`app.sessions`."""
 
 from __future__ import annotations
 

@@ -32,6 +32,10 @@ and a stepping thread waits for its board with the GIL released.
 * The CPU time a call took in its worker is added to the calling thread's count
   (:func:`remote_cpu`), so the cost-based scheduling of large bins (``app/deps.blocking``)
   sees it.
+
+Why this file is long: the worker processes, their pipe protocol and the proxies the lab calls
+(a board, a background job, an analysis) are the two ends of one protocol; split, the message
+format would live in two places.
 """
 
 from __future__ import annotations

@@ -4,6 +4,10 @@ network addresses when the lab is full (a newcomer's slot comes from the address
 most), evicted when idle or least recently used, sparing the games people are playing. Room
 is reserved before anything is built (:meth:`SessionStore.reserve`), so a refusal costs
 nothing.
+
+Why this file is long: the caps, the fair shares between addresses, the eviction and the
+reservations all decide over the one table of sessions under one lock; apart, each would need
+that table and that lock.
 """
 
 from __future__ import annotations

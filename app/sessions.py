@@ -5,6 +5,10 @@ A session's state shows the *pending* decision: after every change the policy de
 current ore, and a step without an action applies exactly that decision. So the
 probabilities, value, scores and highlighted action the lab shows are the ones that will be
 played, computed on the NFM and mask that are shown with them.
+
+Why this file is long: a session and a game carry the board's pending decision and its JSON
+(the state every page and the Viser view draw); a game is two boards on one ore stream, so they
+share those helpers.
 """
 
 from __future__ import annotations

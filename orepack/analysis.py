@@ -19,6 +19,11 @@ average: docs/lab.md). Accuracy of a move (:func:`move_accuracy`): the Lichess f
 ``103.1668 exp(-0.04354 d) - 3.1669`` clipped to 0..100 with ``d = 20 x loss`` (a loss of
 1 PD point reads as 20 win-percentage points); the game's accuracy is the mean over its
 moves.
+
+Why this file is long: the analysis is one object, :class:`GameAnalysis` (the replay of the
+record, the search at every move, the grades, the accuracy and the JSON the lab shows), with
+its grading rules beside it; it imports nothing of the web, so the lab's workers and the tests
+call it alone.
 """
 
 from __future__ import annotations

@@ -4,6 +4,10 @@ verbs: ``orepack --help``; the README shows each in use).
 Each verb parses its options here and calls one library function; bad input (an
 :class:`~orepack.errors.OrepackError`, or an option value argparse refuses) prints one line
 naming what is wrong and exits with 2.
+
+Why this file is long: it is the one parser of every verb (lab, evaluate, train, reproduce,
+perceive, sim, import-esicup), each option's help and type check in one place, so that
+``orepack --help`` and the docs agree; the verbs' work is in the library, one call each.
 """
 
 from __future__ import annotations

@@ -4,6 +4,9 @@ inspector; the 3D bin is drawn by :class:`app.view.scene.BinScene`.
 
 Callbacks are thin: read the widget, call one :class:`~app.lab.Lab` or
 :class:`~app.sessions.Session` method (which calls the library), redraw.
+
+Why this file is long: one Viser tab's widgets, their callbacks and redraws share the tab's
+handles and state (:class:`ClientView`); each callback stays a few lines.
 """
 
 from __future__ import annotations

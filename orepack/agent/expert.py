@@ -28,6 +28,11 @@ Label generation is the cost; :func:`label_task` is a plain function of picklabl
 a round's tasks run in this process or as Ray tasks (``ray=ADDRESS``; :mod:`orepack.distributed`).
 Seeds: task seeds and episode streams from ``TRAIN_SEEDS`` (:mod:`orepack.generate`), never the
 screens' or the reported numbers'.
+
+Why this file is long: the recipe is one loop: label generation (:func:`label_task`),
+distillation (:func:`distil`) and the resumable rounds with their files (:func:`train_expert`),
+which share :class:`ExpertConfig` and the label format (:data:`LABEL_FIELDS`); what it shares
+with the other recipes is in :mod:`.recipe`.
 """
 
 from __future__ import annotations

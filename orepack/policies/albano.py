@@ -25,6 +25,10 @@ switches the rest of the search to beam width 1 (greedy) so that a plan always c
 search: at each decision the current ore must go first (any allowed action), the search then
 continues over the pool, and the policy plays the first action of the best plan. It knows the
 pool but not the coming sequence.
+
+Why this file is long: the search (:class:`AlbanoSearch`, the beam batched with its exact waste
+bound), the offline planner and the online and sequence policies that re-run it share the
+search's state and its waste computation.
 """
 
 from __future__ import annotations

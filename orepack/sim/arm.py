@@ -8,6 +8,9 @@ careful moves are the last centimetres of a descent.
 
 IK runs on a *twin*: a second PyBullet client with the same robot whose joints may be set
 freely, so the iterative IK can be refined from a seed without disturbing the simulated arm.
+
+Why this file is long: :class:`Arm` is one robot: its IK twin, joint-space motion, grasp and
+camera share the PyBullet bodies and the arm's state, which split apart they would pass around.
 """
 
 from __future__ import annotations

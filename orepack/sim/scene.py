@@ -14,6 +14,9 @@ the cell edge is the library's unit, shrunk where needed so that the longer side
 at most ``max_bin_extent`` (0.45 m; 22.5 mm cells for 20 x 20). The marker is scaled with it,
 so perception, which only uses the ratio of the unit to the marker side, sees the same image
 as at full scale.
+
+Why this file is long: every body of the scene (the bin, the pads with their marker, the ores)
+is built from the one layout and scale above, which each of them reads.
 """
 
 from __future__ import annotations

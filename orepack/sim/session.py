@@ -28,6 +28,9 @@ rotation that gives the same rotated matrix, so both place the same shape at the
 The parts live in files of their own: :mod:`.camera` (views, perception, retakes),
 :mod:`.motion` (pick and place), :mod:`.checks` (the placement check), :mod:`.summary`
 (``SimStep`` and ``summarize``), :mod:`.config` (``SimConfig``, ``SimError``).
+
+Why this file is long: :class:`SimSession` is the one loop above, its four steps in order with
+the referee beside them; the parts that stand alone already live in the files named above.
 """
 
 from __future__ import annotations
