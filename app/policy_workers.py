@@ -69,17 +69,18 @@ def remote_cpu() -> float:
 
 def _serve(conn, torch_threads: int, nice: int = 0) -> None:
     """A worker's loop: ``(op, bid, args, drops)`` in, ``(ok, value, cpu_s)`` out. ``nice``:
-    the process's CPU priority is lowered by that much first (a background worker)."""
+    the process's CPU priority is lowered by that much first, before its imports (a
+    background worker: its start-up takes no CPU from the lab either)."""
     import os
 
+    if nice:
+        os.nice(nice)
     import torch
 
     from orepack.policies import make_policy
 
     from .boards import Board
 
-    if nice:
-        os.nice(nice)
     torch.set_num_threads(torch_threads)
     boards: dict[int, Board] = {}
     while True:

@@ -11,7 +11,7 @@ Runs against a lab it starts on free loopback ports (default) or against ``--url
     .venv/bin/python benchmarks/bench_lab_load.py --mixed --no-large-limiter   # as before
     .venv/bin/python benchmarks/bench_lab_load.py --analyses 10 --policy agent --clients 4
     .venv/bin/python benchmarks/bench_lab_load.py --analyses 10 --policy agent --clients 4 \
-        --analysis-modes background,in-process --rounds 2      # paired, a fresh lab each
+        --analysis-modes background,in-process,none --rounds 3   # paired, a fresh lab each
 
 ``--mixed`` runs the small clients twice on the same lab: alone, then while ``--big-clients``
 clients step ``--big-bin`` sessions as fast as they can; it reports the small clients'
@@ -24,7 +24,8 @@ then runs the clients twice on the same lab: alone, then right after asking for 
 analyses (one runs, the others queue); it reports the clients' latency both times, their
 ratio and how many moves were analysed meanwhile. ``--analysis-modes`` starts one lab per
 mode (``background``: a process of its own at nice 19, the default with policy workers;
-``in-process``: on the lab's stepping threads), ``--rounds`` times, so every pair of numbers
+``in-process``: on the lab's stepping threads; ``none``: the same two runs with no analysis
+asked for, the pair's own noise), ``--rounds`` times, so every pair of numbers
 comes from one lab minutes apart and the modes alternate on a machine whose load changes.
 
 Every loop is bounded (``--steps`` per client, a request timeout); nothing here asserts.
@@ -156,6 +157,17 @@ def big_loop(base: str, idx: int, bin: str, policy: str, stop: threading.Event, 
     out[idx] = {"steps": n, "codes": codes}
 
 
+def paired(alone: dict, busy: dict, names: tuple[str, str]) -> dict:
+    """The clients' latency alone and beside other work (``names``), and their ratios."""
+    keys = ("step_ms_p50", "step_ms_p95", "step_ms_p99", "http_5xx", "steps_per_s")
+    return {
+        names[0]: {k: alone[k] for k in keys},
+        names[1]: {k: busy[k] for k in keys},
+        "p50_ratio": round(busy["step_ms_p50"] / alone["step_ms_p50"], 2),
+        "p99_ratio": round(busy["step_ms_p99"] / alone["step_ms_p99"], 2),
+    }
+
+
 def run_mixed(base: str, a: argparse.Namespace, pid: int | None) -> dict:
     """The small clients alone, then beside ``a.big_clients`` big-bin steppers."""
     alone = run(base, a.clients, a.steps, a.policy, pid)
@@ -171,12 +183,7 @@ def run_mixed(base: str, a: argparse.Namespace, pid: int | None) -> dict:
     stop.set()
     for t in big:
         t.join(timeout=600)
-    keys = ("step_ms_p50", "step_ms_p95", "step_ms_p99", "http_5xx", "steps_per_s")
-    return {
-        "small_alone": {k: alone[k] for k in keys},
-        "small_with_big": {k: mixed[k] for k in keys},
-        "p50_ratio": round(mixed["step_ms_p50"] / alone["step_ms_p50"], 2),
-        "p99_ratio": round(mixed["step_ms_p99"] / alone["step_ms_p99"], 2),
+    return paired(alone, mixed, ("small_alone", "small_with_big")) | {
         "big": {"clients": a.big_clients, "bin": a.big_bin, "policy": a.big_policy}
         | {"steps": sum(o.get("steps", 0) for o in out.values())}
         | {"errors": [o["error"] for o in out.values() if "error" in o][:2]},
@@ -214,22 +221,19 @@ def analysed_moves(base: str, ids: list[str]) -> int:
     return n
 
 
-def run_analyses(base: str, a: argparse.Namespace, pid: int | None) -> dict:
-    """The clients alone, then while ``a.analyses`` finished games are analysed."""
+def run_analyses(base: str, a: argparse.Namespace, pid: int | None, ask: bool = True) -> dict:
+    """The clients alone, then while ``a.analyses`` finished games are analysed (``ask``
+    False: the same runs with no analysis asked for, the pair's noise on this machine)."""
     ids = [finished_game(base, i, a.analysis_instance) for i in range(a.analyses)]
     alone = run(base, a.clients, a.steps, a.policy, pid)
-    analysed0 = analysed_moves(base, ids)  # asks for all of them: one runs, the rest queue
+    # asking starts them all: one runs, the rest queue
+    analysed0 = analysed_moves(base, ids) if ask else 0
     time.sleep(a.analysis_warmup)
     with_ = run(base, a.clients, a.steps, a.policy, pid)
-    keys = ("step_ms_p50", "step_ms_p95", "step_ms_p99", "http_5xx", "steps_per_s")
-    return {
-        "alone": {k: alone[k] for k in keys},
-        "with_analyses": {k: with_[k] for k in keys},
-        "p50_ratio": round(with_["step_ms_p50"] / alone["step_ms_p50"], 2),
-        "p99_ratio": round(with_["step_ms_p99"] / alone["step_ms_p99"], 2),
+    return paired(alone, with_, ("alone", "with_analyses")) | {
         "analyses": a.analyses,
         "analysis_instance": a.analysis_instance,
-        "moves_analysed_while_measured": analysed_moves(base, ids) - analysed0,
+        "moves_analysed_while_measured": analysed_moves(base, ids) - analysed0 if ask else 0,
     }
 
 
@@ -414,7 +418,9 @@ def main() -> int:
     return 0
 
 
-MODES = {"background": "true", "in-process": "false"}
+MODES = {"background": "true", "in-process": "false", "none": "true"}
+"""``--analysis-modes``: OREPACK_LAB_ANALYSIS_BACKGROUND of each (``none``: no analysis
+asked for, a control)."""
 
 
 def paired_analyses(a: argparse.Namespace) -> int:
@@ -430,7 +436,7 @@ def paired_analyses(a: argparse.Namespace) -> int:
             with tempfile.TemporaryDirectory() as data:
                 proc, base, _ = start_lab(data, {"OREPACK_LAB_ANALYSIS_BACKGROUND": MODES[m]})
                 try:
-                    res = run_analyses(base, a, proc.pid)
+                    res = run_analyses(base, a, proc.pid, ask=m != "none")
                 finally:
                     proc.send_signal(signal.SIGINT)
                     try:
