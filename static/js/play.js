@@ -28,7 +28,7 @@ async function init() {
   const params = new URLSearchParams(location.search);
   $("player").value = localStorage.getItem("orepack.player") || "";
   $("seed").value = params.get("seed") || randomSeed();
-  if (params.get("study")) await setupStudy(params.get("study"), params.get("player"));
+  if (params.get("study")) await setupStudy(params.get("study"), params.get("player"), params.get("practice") === "1");
   try {
     const [libs, pols, info] = await Promise.all([
       api("GET", "/api/libraries"), api("GET", "/api/policies"), api("GET", "/api/lab"),
@@ -121,14 +121,22 @@ function fillInstances(want) {
 }
 
 // a study sets the game: only the player's name is asked for
-async function setupStudy(id, player) {
+// (practice: the creator's practice game on the study's setup, not counted)
+async function setupStudy(id, player, practice) {
   if (player) $("player").value = player;
   for (const f of ["library", "instance", "mode", "policy", "search", "seed"]) $(f).closest("label").classList.add("hidden");
-  $("start").textContent = "Play your next seed";
+  $("start").textContent = practice ? "Start a practice game" : "Play your next seed";
   try {
     const s = await api("GET", `/api/studies/${encodeURIComponent(id)}`);
-    study = { id: s.id, name: s.name, seeds: s.n_seeds };
-    $("setup-msg").innerHTML = `<div class="msg info">Study <a href="/study/${encodeURIComponent(s.id)}">${escapeHtml(s.name)}</a>: ${s.n_seeds} seeds in a fixed order against ${escapeHtml(s.label)} (${escapeHtml(s.library)} ${escapeHtml(s.instance || "all ores")}, ${s.mode}).</div>`;
+    study = { id: s.id, name: s.name, seeds: s.n_seeds, practice };
+    if (s.me && !practice) { $("player").value = s.me.player; $("player").readOnly = true; } // one participant per browser
+    const order = s.counterbalance ? "in your order" : "in a fixed order";
+    const link = `<a href="/study/${encodeURIComponent(s.id)}">${escapeHtml(s.name)}</a>`;
+    $("setup-msg").innerHTML = `<div class="msg info">${practice ? "Practice game (not counted) of study" : "Study"} ${link}: ${s.n_seeds} seeds ${order} against ${escapeHtml(s.label)} (${escapeHtml(s.library)} ${escapeHtml(s.instance || "all ores")}, ${s.mode}).</div>`;
+    // no start button for who cannot start: the creator (practice only) or a participant done
+    const why = practice ? null : s.seeds != null ? `You created ${link}: you know its seeds, so your games are not counted; open a practice game from its page.`
+      : s.me && s.me.complete ? `You have played every seed of ${link}: its page has your completion code.` : null;
+    if (why) { $("start").classList.add("hidden"); $("setup-msg").insertAdjacentHTML("beforeend", `<div class="msg ok">${why}</div>`); }
   } catch (e) {
     $("setup-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
   }
@@ -138,7 +146,7 @@ async function start() {
   const player = $("player").value.trim() || "anonymous";
   localStorage.setItem("orepack.player", player);
   const seed = parseInt($("seed").value, 10);
-  const body = study ? { player, study: study.id } : {
+  const body = study ? { player, study: study.id, ...(study.practice ? { practice: true } : {}) } : {
     player,
     library: $("library").value,
     instance: $("instance").value || null,
@@ -151,7 +159,7 @@ async function start() {
   if (!study) $("setup-msg").innerHTML = "";
   try {
     game = await api("POST", "/api/games", body);
-    if (study && game.study) study.index = game.study.seed_index;
+    if (study && game.study) study.index = game.study.position; // the place in this participant's order
   } catch (e) {
     $("setup-msg").innerHTML = `<div class="msg err">${escapeHtml(e.message)}</div>`;
     return;
@@ -281,12 +289,14 @@ function showEnd() {
   const h = game.human.pd, a = game.agent.pd;
   const verdict = h > a + 1e-9 ? "You beat the agent!" : h < a - 1e-9 ? "The agent wins this one." : "A tie.";
   // under the board, not over it: the final board stays in sight
+  const lastSeed = study && !study.practice && study.index + 1 >= study.seeds; // then the completion page
   const over = $("h-over");
   over.innerHTML = `<div class="verdict">${verdict}</div>
     <div class="mono">you ${pct(h)} · agent ${pct(a)}</div>
-    <div class="row">${study && study.index + 1 >= study.seeds ? "" : `<button class="btn primary" id="again">${study ? "Next seed" : "Play again"}</button>`}
+    <div class="row">${lastSeed ? "" : `<button class="btn primary" id="again">${study ? (study.practice ? "Practice again" : "Next seed") : "Play again"}</button>`}
     <a class="btn" id="replay" href="/replay/${encodeURIComponent(game.id)}">Replay with analysis</a>
-    ${study ? `<a class="btn" href="/study/${encodeURIComponent(study.id)}">Study results</a>` : `<a class="btn" href="/leaderboard">Leaderboard</a>`}</div>`;
+    ${study ? `<a class="btn${lastSeed ? " primary" : ""}" id="study-next" href="/study/${encodeURIComponent(study.id)}">${lastSeed ? "Finish: your completion code" : "Study results"}</a>` : `<a class="btn" href="/leaderboard">Leaderboard</a>`}</div>`;
+  if (lastSeed) $("start").classList.add("hidden"); // nothing left to play in this study
   const first = over.hidden;
   over.hidden = false;
   if (first && !inView(over)) over.scrollIntoView({ block: "nearest" });
