@@ -200,3 +200,22 @@ def test_label_signal_measures_on_synthetic_labels():
     assert abs(noisy["point"]["rel_all"]) < 0.2
     lo, hi = noisy["ci"]["gain:search-A"]
     assert lo < 0 < hi  # picking on one half of noise gains nothing on the other
+
+
+def test_the_cli_and_the_lab_offer_the_dead_cell_policies(tmp_path, capsys):
+    import json
+
+    from app.catalog import Catalog
+    from app.store import UserLibrary
+    from orepack.cli import main
+
+    args = ["evaluate", "--library", "library1", "--instance", "S-5-3", "--episodes", "1"]
+    assert main([*args, "--policy", "dead-contact", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["policy"] == "dead-contact" and 0 < out["pd_mean"] <= 1
+    cat = Catalog(UserLibrary(tmp_path / "user.json"), tmp_path / "checkpoints")
+    cat.probe_policies()
+    for name in ("dead-contact", "expectimax-dead"):
+        info = cat.policies[name]
+        assert info.available and info.modes == ["op1s", "op2s"] and info.kind == "heuristic"
+        assert cat.resolve_policy(name) == name
