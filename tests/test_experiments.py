@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 
 import pytest
 import torch
@@ -62,11 +63,21 @@ def test_batched_rollout_plays_the_same_episodes_as_evaluate(name, mode):
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("repro")
     logs: list[str] = []
-    res = ex.reproduce("tiny", out, log=logs.append, progress=lambda i, n: TICKS.append((i, n)))
+    # one thread here too (a module fixture is set up before the autouse one): two threads
+    # on loaded cores made this run ten times slower
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        res = ex.reproduce(
+            "tiny", out, log=logs.append, progress=lambda i, n, s: TICKS.append((i, n, s))
+        )
+    finally:
+        torch.set_num_threads(n)
     return out, res, logs
 
 
-TICKS: list[tuple[int, int]] = []  # the tiny run's progress calls (cells done, cells in all)
+# the tiny run's progress calls (cells done, cells in all, predicted seconds left)
+TICKS: list[tuple[int, int, float | None]] = []
 
 
 def test_progress_counts_every_cell_once(tiny_run):
@@ -76,7 +87,60 @@ def test_progress_counts_every_cell_once(tiny_run):
         + len(prof.ablations) * len(prof.tables["table1"])
         + len(prof.methods)
     )
-    assert TICKS == [(i, n) for i in range(n + 1)]
+    assert [t[:2] for t in TICKS] == [(i, n) for i in range(n + 1)]
+    # a fresh folder: no estimate until a cell is computed and a learner trained (the 4th
+    # cell trains the first), then one after every cell, down to nothing left
+    known = [t[2] is not None for t in TICKS]
+    assert not known[0] and known == sorted(known) and known.index(True) <= 4
+    assert TICKS[-1][2] == 0.0
+
+
+def test_eta_comes_from_measured_cell_costs():
+    from orepack.experiments.costs import CellCosts, PlannedCell
+
+    plan = [
+        PlannedCell("a", "heuristic", 100.0),
+        PlannedCell("a", "heuristic", 300.0),
+        PlannedCell("b", "heuristic", 200.0),
+        PlannedCell("b", "heuristic", 200.0, cached=True),
+        PlannedCell("c", "learned", 50.0, trains="c-net", train_steps=1000),
+        PlannedCell("c", "learned", 50.0, trains="c-net", train_steps=1000),
+    ]
+    costs = CellCosts(plan)
+    assert costs.seconds_left(0) is None  # nothing measured yet
+    costs.cell("a", 100.0, 2.0)  # 0.02 s per unit
+    assert costs.rate("a") == costs.rate("b") == pytest.approx(0.02)  # b: its kind's rate
+    assert costs.seconds_left(1) is None  # the learner's steps are not measured yet
+    costs.training(500, 5.0)  # 0.01 s per step
+    # a: 300 units, b: 200 (the cached one free), c: 100 at every method's mean, trained once
+    assert costs.seconds_left(1) == pytest.approx(6.0 + 4.0 + 2.0 + 10.0)
+    costs.cell("b", 200.0, 8.0)  # b measured: 0.04 s per unit
+    assert costs.seconds_left(2) == pytest.approx(8.0 + 100 * 10.0 / 300 + 10.0)
+    costs.training(1000, 10.0, name="c-net")  # trained in this run: spent
+    # c: no learned method measured, so the pooled rate of the others (10 s / 300 units)
+    assert costs.seconds_left(4) == pytest.approx(100 * 10.0 / 300)
+    costs.cell("t", 1.0, 30.0, kind="planner")  # a planner's unit is a solve: not pooled in
+    assert costs.seconds_left(4) == pytest.approx(100 * 10.0 / 300)
+    assert costs.seconds_left(len(plan)) == 0.0
+
+
+def test_the_plan_knows_the_cached_cells_and_what_they_cost(tiny_run):
+    out, _, _ = tiny_run
+    h = ex.Harness(ex.PROFILES["tiny"], out, log=lambda m: None)
+    plan = h.plan()
+    assert len(plan) == h.planned_cells()
+    cells = [c for c in plan if c.kind != "timing"]
+    assert all(c.cached and not c.trains for c in cells)  # the run left them all in the cache
+    docs = [json.loads(p.read_text()) for p in (out / "cache").rglob("*.json")]
+    assert docs and all(d["seconds"] >= 0 for d in docs)
+    toledo = [d for d in docs if d["key"]["what"] == "toledo"]
+    assert h.costs.rate("toledo") == pytest.approx(
+        sum(d["seconds"] for d in toledo) / len(toledo), rel=1e-6
+    )
+    # only the decision times are still to measure, at their own measured rate
+    timing = [c for c in plan if c.kind == "timing"]
+    left = h.costs.seconds_left(0)
+    assert left == pytest.approx(sum(h.costs.rate(c.method) * c.units for c in timing))
 
 
 def test_tiny_run_writes_every_output_with_the_contract_keys(tiny_run):
@@ -133,10 +197,14 @@ def test_second_run_reuses_models_and_cells_through_the_cli(tiny_run, monkeypatc
     out, res, _ = tiny_run
     monkeypatch.setenv("OREPACK_REPRO_PROFILE", "tiny")
     assert ex.cli_reproduce(argparse.Namespace(quick=True, out=str(out))) == 0
-    assert "tiny profile" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "tiny profile" in printed.out
     again = json.loads((out / "results.json").read_text())
     assert again["table1"] == res["table1"] and again["ablation"] == res["ablation"]
-    assert "training " not in capsys.readouterr().err
+    assert "training " not in printed.err
+    # every line's ETA is a measured one (the cache's recorded costs), from the first line on
+    heads = re.findall(r"^\[(\d+)/(\d+)(, ETA [^\]]+)?\]", printed.err, re.M)
+    assert heads and all(eta and eta != ", ETA ?" for d, n, eta in heads if int(d) < int(n))
 
 
 def test_cached_only_computes_nothing_and_lists_the_missing_cells(tiny_run, tmp_path):

@@ -32,7 +32,7 @@ def reproduce(
     profile: Profile | str = "full",
     out: str | Path = "results",
     log: Callable[[str], None] | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int, float | None], None] | None = None,
     ray: str | None = None,
     cached_only: bool = False,
 ) -> dict:
@@ -42,7 +42,9 @@ def reproduce(
         profile: a :class:`Profile` or the name of one (``full``, ``quick``, ``tiny``).
         out: the output folder (its ``cache/`` makes a rerun resume).
         log: where the per-cell lines go (default: stderr).
-        progress: called with (cells done, cells in all) after each cell.
+        progress: called with (cells done, cells in all, predicted seconds left) after each
+            cell; the prediction comes from measured cell costs
+            (:mod:`orepack.experiments.costs`), None until something is measured.
         ray: compute the missing cells and learners as Ray tasks first
             (orepack/experiments/distributed.py): ``local`` (a Ray instance for this call),
             ``auto`` or ``ray://host:port``. The results are those of the local run.
@@ -122,20 +124,24 @@ def _jsonable(o: Any) -> Any:
     return o
 
 
+def _eta(seconds: float | None) -> str:
+    """``ETA 12 min`` / ``ETA 40 s`` (``ETA ?`` before anything is measured)."""
+    if seconds is None:
+        return "ETA ?"
+    return f"ETA {seconds / 60:.0f} min" if seconds >= 60 else f"ETA {seconds:.0f} s"
+
+
 class _LogProgress:
     """Per-cell log lines prefixed with ``[done/all, ETA]`` (stderr is not a terminal)."""
 
     def __init__(self) -> None:
-        self.done, self.total, self.t0 = 0, 0, time.perf_counter()
+        self.done, self.total, self.left = 0, 0, None
 
-    def update(self, done: int, total: int) -> None:
-        self.done, self.total = done, total
+    def update(self, done: int, total: int, left: float | None = None) -> None:
+        self.done, self.total, self.left = done, total, left
 
     def log(self, message: str) -> None:
-        left = ""
-        if 0 < self.done < self.total:
-            s = (time.perf_counter() - self.t0) / self.done * (self.total - self.done)
-            left = f", ETA {s / 60:.0f} min" if s >= 60 else f", ETA {s:.0f} s"
+        left = f", {_eta(self.left)}" if self.done < self.total else ""
         print(f"[{self.done}/{self.total}{left}] {message}", file=sys.stderr, flush=True)
 
 
@@ -159,7 +165,6 @@ def cli_reproduce(args: argparse.Namespace) -> int:
             Progress,
             TextColumn,
             TimeElapsedColumn,
-            TimeRemainingColumn,
         )
 
         with Progress(
@@ -168,15 +173,14 @@ def cli_reproduce(args: argparse.Namespace) -> int:
             MofNCompleteColumn(),
             TextColumn("cells"),
             TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
+            TextColumn("{task.fields[eta]}"),
         ) as bar:
-            task = bar.add_task("cells", total=None)
+            task = bar.add_task("cells", total=None, eta=_eta(None))
             res = reproduce(
                 name,
                 out,
                 log=lambda m: bar.console.print(m, markup=False, highlight=False),
-                progress=lambda i, n: bar.update(task, completed=i, total=n),
+                progress=lambda i, n, s: bar.update(task, completed=i, total=n, eta=_eta(s)),
                 ray=ray,
                 cached_only=cached_only,
             )

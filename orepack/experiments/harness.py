@@ -25,6 +25,7 @@ import numpy as np
 from .._jsonio import write_atomic
 from ..errors import OrepackError
 from ..ores import load_instances
+from .costs import CellCosts, PlannedCell
 from .profiles import (
     ABLATIONS,
     METHODS,
@@ -62,14 +63,17 @@ class Harness:
         profile: Profile,
         out: Path,
         log: Callable[[str], None] | None = None,
-        progress: Callable[[int, int], None] | None = None,
+        progress: Callable[[int, int, float | None], None] | None = None,
         cached_only: bool = False,
     ):
         self.p = profile
         self.cached_only = cached_only  # build the tables from cached cells, compute none
         self.missing: dict[str, list[str]] = {}  # method -> instances not cached (cached_only)
-        self.progress = progress  # (cells done, cells in all) after each cell
+        # (cells done, cells in all, predicted seconds left or None) after each cell
+        self.progress = progress
         self._done = self._total = 0
+        self.costs = CellCosts([])
+        self._cost: float | None = None  # the seconds the cell in progress computed for
         self.out = Path(out)
         self.cache = self.out / "cache" / profile.name
         self.models = self.out / "models" / profile.name
@@ -88,8 +92,10 @@ class Harness:
         if value is None and self.cached_only:
             raise Missing(key.get("method", key.get("what", "cell")))
         if value is None:
+            t0 = time.perf_counter()
             value = compute()
-            self.write_cell(key, value)
+            self._cost = time.perf_counter() - t0
+            self.write_cell(key, value, self._cost)
         return value
 
     def keyed(self, key: dict) -> dict:
@@ -111,11 +117,15 @@ class Harness:
                 pass
         return None
 
-    def write_cell(self, key: dict, value: dict) -> None:
-        """Cache a cell (written beside and renamed: a killed run leaves no half file)."""
+    def write_cell(self, key: dict, value: dict, seconds: float | None = None) -> None:
+        """Cache a cell (written beside and renamed: a killed run leaves no half file), with
+        the seconds it took to compute (what later runs predict their time left from)."""
         path = self.cell_path(key)
         path.parent.mkdir(parents=True, exist_ok=True)
-        write_atomic(path, json.dumps({"key": self.keyed(key), "value": value}) + "\n")
+        doc: dict[str, Any] = {"key": self.keyed(key), "value": value}
+        if seconds is not None:
+            doc["seconds"] = round(seconds, 3)
+        write_atomic(path, json.dumps(doc) + "\n")
 
     # ------------------------------------------------------------------ learners
     def train_learner(
@@ -155,7 +165,9 @@ class Harness:
             self.log(f"training {name} for {self.p.train_steps[library]} steps (seed 0) ...")
             t0 = time.perf_counter()
             self.train_learner(algo, mode, library, net, self.models)
-            self.log(f"  trained {name} in {time.perf_counter() - t0:.0f} s")
+            dt = time.perf_counter() - t0
+            self.costs.training(self.p.train_steps[library], dt, name)
+            self.log(f"  trained {name} in {dt:.0f} s")
         meta = json.loads(path.read_text())
         self.train_log.append(
             {
@@ -373,18 +385,110 @@ class Harness:
         variants = sum(1 for v in ABLATIONS if p.ablations is None or v in p.ablations)
         return tables + variants * len(p.tables.get("table1", [])) + len(self.methods)
 
+    def plan(self) -> list[PlannedCell]:
+        """The run's cells in the order :meth:`run` computes them (as :meth:`planned_cells`
+        counts them), each with its work, whether the cache holds it (a cell of this code,
+        method, instance and episodes) and the learner it trains first; :attr:`costs` starts
+        again from it and from the costs recorded in the cache."""
+        p = self.p
+        self.costs = CellCosts([])
+        have = self._cache_index()
+        units = self._cells_of
+        out: list[PlannedCell] = []
+
+        def learner(algo: str, mode: str, lib: str, net: dict | None) -> dict:
+            name = checkpoint_name(algo, mode, lib, net)
+            if self.cached_only or (self.models / f"{name}.json").exists():
+                return {}
+            return {"trains": name, "train_steps": p.train_steps[lib]}
+
+        for table, iids in p.tables.items():
+            for iid in iids:
+                for m in self.methods:
+                    if m.kind == "planner":
+                        u, cached = 1.0, (m.key, iid, None) in have
+                    else:
+                        n = self.episodes_for(m, iid)
+                        u, cached = n * units(iid), (m.key, iid, n) in have
+                    extra = (
+                        learner(m.algo or m.key, m.mode, TRAIN_LIBRARY[table], None)
+                        if m.kind == "learned"
+                        else {}
+                    )
+                    cached = (cached and not extra) or self.cached_only
+                    out.append(PlannedCell(m.key, m.kind, u, cached, **extra))
+        for variant, net in ABLATIONS.items():
+            if p.ablations is not None and variant not in p.ablations:
+                continue
+            extra = learner("mwrl", "op1s", "library1", net or None)
+            for iid in p.tables.get("table1", []):
+                key = (f"mwrl-{variant}", iid, p.episodes)
+                cached = (key in have and not extra) or self.cached_only
+                out.append(PlannedCell(key[0], "learned", p.episodes * units(iid), cached, **extra))
+                extra = {}
+        for m in self.methods:
+            n = sum(
+                self.episodes_for(m, i, p.timing_episodes) * units(i) for i in p.timing_instances
+            )
+            out.append(
+                PlannedCell(f"{m.key} (decision time)", "timing", 0 if m.kind == "planner" else n)
+            )
+        self.costs.plan = out
+        return out
+
+    def _cells_of(self, iid: str) -> int:
+        L, W = self.instances[iid].bin
+        return L * W
+
+    def _cache_index(self) -> set[tuple[str, str, int | None]]:
+        """``(method, instance, episodes)`` of the cells cached under this code (planners:
+        episodes None); the seconds recorded with any cached cell go to :attr:`costs`."""
+        kinds = {m.key: m.kind for m in METHODS}
+        have: set[tuple[str, str, int | None]] = set()
+        for path in sorted((self.cache / "cells").glob("*.json")):
+            try:
+                doc = json.loads(path.read_text())
+                key = doc["key"]
+                iid = key["instance"]
+                method = key.get("method", key.get("what"))
+            except (OSError, json.JSONDecodeError, KeyError, TypeError):
+                continue
+            planner = key.get("what") in ("toledo", "albano")
+            episodes = None if planner else key.get("episodes")
+            if key.get("code") == self.code:
+                have.add((method, iid, episodes))
+            if "seconds" in doc and iid in self.instances:
+                u = 1.0 if planner else float(episodes or 0) * self._cells_of(iid)
+                self.costs.cell(method, u, float(doc["seconds"]), kinds.get(method, "learned"))
+        for path in sorted(self.models.glob("*.json")):
+            try:
+                meta = json.loads(path.read_text())
+                self.costs.training(
+                    int(meta.get("steps") or 0), float(meta.get("wall_time_s") or 0)
+                )
+            except (OSError, json.JSONDecodeError, TypeError, ValueError):
+                continue
+        return have
+
     def _tick(self) -> None:
+        plan = self.costs.plan
+        if self._cost is not None and self._done < len(plan):
+            c = plan[self._done]
+            self.costs.cell(c.method, c.units, self._cost)
+        self._cost = None
         self._done += 1
         if self.progress is not None:
-            self.progress(self._done, self._total)
+            self.progress(self._done, self._total, self.costs.seconds_left(self._done))
 
     # ------------------------------------------------------------------ the run
     def run(self) -> dict:
         t_start = time.perf_counter()
         p = self.p
         self._done, self._total = 0, self.planned_cells()
+        self.plan()
+        self._cost = None
         if self.progress is not None:
-            self.progress(0, self._total)
+            self.progress(0, self._total, self.costs.seconds_left(0))
         results: dict[str, Any] = {
             "profile": asdict(p),
             "paper": PAPER,
@@ -431,6 +535,7 @@ class Harness:
         results["decision_ms"], results["decision_ms_large"] = {}, {}
         earlier = self.earlier_times() if self.cached_only else ({}, {})
         for m in self.methods:
+            t0 = time.perf_counter()
             try:
                 small = earlier[0].get(m.key)
                 if small is None:
@@ -440,6 +545,8 @@ class Harness:
                     large = self.decision_ms(m, p.timing_instances[1])
             except Missing:  # cached_only: a learner that was never trained
                 small = large = None
+            if m.kind != "planner" and not (m.key in earlier[0] and m.key in earlier[1]):
+                self._cost = time.perf_counter() - t0
             self._tick()
             if m.kind == "planner":
                 # a planner decides a whole instance at once: its time per instance
