@@ -1,5 +1,4 @@
 import json
-import re
 import subprocess
 import sys
 
@@ -313,13 +312,21 @@ def test_reproduce_log_lines_say_how_far_the_run_is(capsys):
     from orepack.experiments.cli import _LogProgress
 
     p = _LogProgress()
-    p.update(0, 40)
+    p.update(0, 40, None)  # nothing measured yet
     p.log("training mwrl-library1-op1s ...")
-    p.update(10, 40)
+    p.update(10, 40, 42.4)  # the harness's prediction from measured cell costs
     p.log("table1 S-5-1 bottom-left: 0.8")
-    first, second = capsys.readouterr().err.splitlines()
-    assert first == "[0/40] training mwrl-library1-op1s ..."
-    assert re.match(r"\[10/40, ETA \d+ s\] table1 S-5-1 bottom-left: 0\.8$", second)
+    p.update(12, 40, 610.0)
+    p.log("table1 S-5-1 random: 0.7")
+    p.update(40, 40, 0.0)
+    p.log("ablation full: 0.8")
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == [
+        "[0/40, ETA ?] training mwrl-library1-op1s ...",
+        "[10/40, ETA 42 s] table1 S-5-1 bottom-left: 0.8",
+        "[12/40, ETA 10 min] table1 S-5-1 random: 0.7",
+        "[40/40] ablation full: 0.8",
+    ]
 
 
 def test_sim_expected_steps_is_the_bin_over_the_mean_ore_capped():
