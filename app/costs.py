@@ -84,9 +84,13 @@ POLICY_COSTS: dict[str, PolicyCost] = {
 }
 CHECKPOINT_COST = POLICY_COSTS["agent"]
 """A checkpoint file of the user folder: charged as the dearest learned policy."""
-SEARCH_PER_CANDIDATE = PolicyCost(cell_bytes=700.0, ms=45.0, cell_us=5.5)
-"""What the agent's decision-time search adds per searched candidate (rollouts to the
-horizon; measured with search 8 at 20x20 to 64x64 and 512x512)."""
+SEARCH_PER_CANDIDATE = PolicyCost(cell_bytes=700.0, ms=1.0, cell_us=4.5)
+"""What the agent's decision-time search adds per searched candidate (8 futures played out
+by the compiled engine, to the end up to 4 096 cells, 6 placements beyond): measured with
+search 8 on S-20-1's small ores, the longest playouts (``benchmarks/bench_policy_cost.py
+--policy agent --search 8``: 0.75 / 4.4 / 17.5 ms a candidate at 20x20 / 40x40 / 64x64,
+0.3 at 96x96 where the playouts stop after 6 placements), rounded up to a line in the
+cells. The torch engine's playouts before it cost 45 ms + 5.5 us a cell."""
 
 
 def policy_cost(policy: str, search: int = 0) -> PolicyCost:

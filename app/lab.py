@@ -176,9 +176,21 @@ class Lab:
             return "orepack.sim has no SimSession yet"
         return None
 
+    def default_search(self, policy: str | None, mode: str, size: tuple[int, int]) -> int:
+        """The search a create that leaves it out gets: ``settings.default_search`` for the
+        agent (``policy``, or the default player when None) where its decision with that
+        search fits ``settings.default_search_ms`` on a bin of ``size`` by :mod:`app.costs`
+        (by the model, bins up to 3 600 cells: library 2's 60x60 included), else 0 (and 0
+        for any other policy, which has no search)."""
+        s = self.settings
+        if (policy or self.default_policy(mode)) != "agent" or not s.default_search:
+            return 0
+        ms = costs.policy_cost("agent", s.default_search).decision_ms(*size)
+        return s.default_search if ms <= s.default_search_ms else 0
+
     def default_policy(self, mode: str) -> str:
-        """The embedded after-state agent (the strongest player, docs/agent.md) when it loads,
-        then the paper's learners, else the best search heuristic."""
+        """The embedded after-state agent when it loads (with its search where it fits,
+        :meth:`default_search`), then the paper's learners, else the best search heuristic."""
         prefs = (
             ("agent", "mwrl", "ppo", "expectimax-contact", "greedy-contact")
             if mode == "op1s"
@@ -199,6 +211,8 @@ class Lab:
             "simulator": self.simulator_status() is None,
             "simulator_reason": self.simulator_status(),
             "default_policy": {m: self.default_policy(m) for m in ("op1s", "op2s")},
+            # a create without "search" plays the agent with this search where it fits
+            "default_search": {"search": s.default_search, "budget_ms": s.default_search_ms},
             "limits": {
                 "max_upload_bytes": s.max_upload_bytes,
                 "max_image_side": s.max_image_side,
@@ -242,7 +256,7 @@ class Lab:
         bin: Any,
         mode: str,
         policy: str | None,
-        search: int = 0,
+        search: int | None = 0,
         game: bool = False,
     ) -> Setup:
         """A setup resolved and charged, nothing built (microseconds): the routes plan before
@@ -252,7 +266,8 @@ class Lab:
             library, instance, bin: what is packed (see :meth:`resolve`).
             mode: ``op1s`` or ``op2s``.
             policy: a policy name, a checkpoint file, ``human``, or None for the default.
-            search: the agent's decision-time search over its top N candidates (0: none).
+            search: the agent's decision-time search over its top N candidates (0: none;
+                None: the lab's default, :meth:`default_search`).
             game: a game (a human board beside the policy's) instead of one session.
 
         Raises:
@@ -263,6 +278,8 @@ class Lab:
         if game and (policy or self.default_policy(mode)) == HUMAN:
             raise OrepackError("the agent of a game needs a policy, not 'human'")
         lib, iid, size = self.resolve(library, instance, None if game else bin)
+        if search is None:
+            search = self.default_search(policy, mode, size)
         what = f"a {size[0]}x{size[1]} {'game' if game else 'session'}"
         boards = [(HUMAN, 0), (policy, search)] if game else [(policy, search)]
         cost = self.charge(boards, mode, size, what)

@@ -82,6 +82,12 @@ def _serve(conn, torch_threads: int, nice: int = 0) -> None:
     from .boards import Board
 
     torch.set_num_threads(torch_threads)
+    # the compiled playouts of the agent's search (the lab's default player): loaded from
+    # numba's disk cache now (0.3 s; the first process on a machine compiles, 3 s), not on
+    # a player's first move
+    from orepack.fastplay import warm_up
+
+    warm_up()
     boards: dict[int, Board] = {}
     while True:
         try:

@@ -167,7 +167,12 @@ class SessionCreate(_Body):
         "the lab's default",
     )
     seed: Seed | None = Field(None, description="seed of the ore stream; random when null")
-    search: Search = 0
+    search: Search | None = Field(
+        None,
+        description="the policy 'agent' only: decision-time rollout search over its top N "
+        "candidates (0: none); null or left out: the lab's default, the agent's search where "
+        "its decision fits the budget (GET /api/lab: default_search), else none",
+    )
 
 
 class StepRequest(_Body):
@@ -190,7 +195,11 @@ class GameCreate(_Body):
     mode: Literal["op1s", "op2s"] = "op1s"
     seed: Seed | None = None
     policy: str | None = Field(None, max_length=120, json_schema_extra={"pattern": POLICY_PATTERN})
-    search: Search = 0
+    search: Search | None = Field(
+        None,
+        description="the agent's search (0: none); null or left out: the lab's default (the "
+        "agent's search where it fits the decision budget)",
+    )
     player: Player = "player"
     study: None = Field(None, description="null or left out (a study's game: StudyGameCreate)")
 

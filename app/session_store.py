@@ -319,8 +319,7 @@ class SessionStore:
             LabFull: nothing may go (429).
         """
         cap = (
-            f"the lab was at its cap of {self.max_total} sessions and games or at its memory "
-            "budget"
+            f"the lab was at its cap of {self.max_total} sessions and games or at its memory budget"
         )
         keys = list(self._items)
         k = self._pick(keys, _finished)

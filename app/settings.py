@@ -143,6 +143,13 @@ class LabSettings(BaseSettings):
     session, a photo), charged by :mod:`app.costs` before any work starts: a setup over it
     is refused with 413 naming the bins that fit. The model rounds every measured cost up,
     so no request grows the lab by more than 1.5 GB."""
+    default_search: int = Field(4, ge=0, le=8)
+    """The agent's decision-time search when a create leaves ``search`` out (null): the
+    lab's default player is the strongest that fits the decision budget, the agent with this
+    search wherever its decision by :mod:`app.costs` fits ``default_search_ms``, without it
+    elsewhere. 0: never by default."""
+    default_search_ms: float = Field(100.0, gt=0)
+    """The decision budget of the default search (CPU ms by :mod:`app.costs`)."""
     max_decision_s: float = Field(3.0, gt=0)
     """Most CPU time one decision of a session may take by :mod:`app.costs` (a 512x512
     lookahead decision would take minutes); over it a setup is refused with 413."""

@@ -326,7 +326,8 @@ def test_agent_with_search_in_sessions_and_games(client):
     assert st["policy"] == "agent + search 2" and st["search"] == 2
     held = client.app.state.lab.sessions.get(out["id"], A["X-Orepack-Client"])
     assert held.policy.search == 2 and "search_q" in held.pending.extra
-    sid = client.post("/api/sessions", json={"policy": "agent", "seed": 1}, headers=A).json()["id"]
+    body = {"policy": "agent", "seed": 1, "search": 0}
+    sid = client.post("/api/sessions", json=body, headers=A).json()["id"]
     plain = client.get(f"/api/sessions/{sid}", headers=A).json()["state"]
     assert plain["policy"] == "agent" and plain["search"] == 0
     r = client.post(
@@ -336,6 +337,36 @@ def test_agent_with_search_in_sessions_and_games(client):
     assert r.json()["agent"]["policy"] == "agent + search 2"
     r = client.post("/api/games", json={"policy": "greedy-reward", "search": 2}, headers=A)
     assert r.status_code == 422
+
+
+def test_the_default_opponent_searches_where_it_fits_the_budget(client):
+    """Left out (or null), ``search`` is the lab's default: the default agent with its search
+    of top 4 wherever that decision fits the budget by app/costs.py (library 1's 20x20 and
+    library 2's 60x60), without it on a bin where it does not (120x120); the session JSON,
+    the game's agent board and a study name the opponent with its search; an explicit 0
+    stays 0, and other policies never search."""
+    info = client.get("/api/lab").json()
+    assert info["default_search"] == {"search": 4, "budget_ms": 100.0}
+    assert info["default_policy"]["op1s"] == "agent"
+    out = client.post("/api/sessions", json={"seed": 1}, headers=A).json()
+    st = out["state"]
+    assert st["policy"] == "agent + search 4" and st["search"] == 4
+    held = client.app.state.lab.sessions.get(out["id"], A["X-Orepack-Client"])
+    assert held.policy.search == 4 and "search_q" in held.pending.extra  # it does search
+    body = {"library": "library2", "instance": "E2", "seed": 1, "search": None}
+    st = client.post("/api/sessions", json=body, headers=A).json()["state"]
+    assert st["search"] == 4 and len(st["bin"]) == 60 == len(st["bin"][0])
+    st = client.post("/api/sessions", json={"bin": "120x120", "seed": 1}, headers=A).json()
+    assert st["state"]["search"] == 0 and st["state"]["policy"] == "agent"
+    st = client.post("/api/sessions", json={"policy": "greedy-reward"}, headers=A).json()
+    assert st["state"]["search"] == 0
+    g = client.post("/api/games", json={"seed": 3, "player": "bo"}, headers=A)
+    assert g.status_code == 201, g.text
+    assert g.json()["agent"]["policy"] == "agent + search 4" and g.json()["human"]["search"] == 0
+    g = client.post("/api/games", json={"seed": 3, "player": "bo", "search": 0}, headers=A)
+    assert g.json()["agent"]["policy"] == "agent"
+    s = client.post("/api/studies", json={"name": "def", "seeds": [1, 2]}, headers=B).json()
+    assert s["search"] == 4 and s["label"] == "agent + search 4"
 
 
 def test_game_same_stream_and_refusals(client):

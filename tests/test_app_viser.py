@@ -200,7 +200,8 @@ def test_a_tab_session_is_charged_and_a_costly_setup_refused(view):
 
     store = view.lab.sessions
     s = view.session
-    assert store.used_bytes == costs.session_cost(s.policy_name, *s.bin).bytes
+    assert s.search == 4  # the tab starts on the lab's default: the agent with its search
+    assert store.used_bytes == costs.session_cost(s.policy_name, *s.bin, s.search).bytes
     view.g_mode.value = "op2s"
     view._on_mode()
     before, used = view.session, store.used_bytes

@@ -143,7 +143,8 @@ def test_the_lab_sets_torch_threads_once_and_a_step_costs_the_decision(tmp_path)
             t.start()
             t.join()
             assert seen == [c.app.state.lab.settings.torch_threads] == [1]
-            r = c.post("/api/sessions", json={"instance": "S-20-1", "seed": 0}, headers=A)
+            body = {"instance": "S-20-1", "seed": 0, "search": 0}  # the agent alone
+            r = c.post("/api/sessions", json=body, headers=A)
             assert r.status_code == 201 and r.json()["state"]["policy"] == "agent"
             sid = r.json()["id"]
             s = c.app.state.lab.sessions.get(sid, A["X-Orepack-Client"])

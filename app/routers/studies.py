@@ -52,7 +52,11 @@ class StudyCreate(BaseModel):
         json_schema_extra={"pattern": POLICY_PATTERN},
         description="null: the lab's default",
     )
-    search: Search = 0
+    search: Search | None = Field(
+        None,
+        description="the agent's search (0: none); null or left out: the lab's default (the "
+        "agent's search where it fits the decision budget), recorded with the study",
+    )
     instructions: str = Field(
         "",
         max_length=MAX_INSTRUCTIONS,
@@ -113,9 +117,10 @@ async def create_study(body: StudyCreate, lab: LabDep, client: ClientDep) -> Res
     policy = body.policy or lab.default_policy(body.mode)
     if policy == HUMAN:
         raise OrepackError("the agent of a study needs a policy, not 'human'")
+    search = lab.default_search(policy, body.mode, size) if body.search is None else body.search
 
     def work() -> Response:
-        lab.catalog.make(policy, lib, body.mode, size, body.search, iid)  # refuses what cannot play
+        lab.catalog.make(policy, lib, body.mode, size, search, iid)  # refuses what cannot play
         s = st.create_study(
             body.name,
             client_owner(client),
@@ -124,7 +129,7 @@ async def create_study(body: StudyCreate, lab: LabDep, client: ClientDep) -> Res
             body.mode,
             list(body.seeds),
             policy,
-            body.search,
+            search,
             body.instructions,
             body.counterbalance,
         )

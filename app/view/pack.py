@@ -34,7 +34,9 @@ __all__ = ["ClientView", "ALL_ORES"]
 log = logging.getLogger("orepack.lab")
 
 ALL_ORES = "(all ores)"
-SEARCH_CHOICES = ("off", "top 4")  # the agent's --search 0 / 4
+#: the agent's search: the lab's default (top 4 where the decision fits its budget), 0, 4
+SEARCH_CHOICES = ("auto", "off", "top 4")
+SEARCH_OF = {"auto": None, "off": 0, "top 4": 4}
 
 
 class ClientView:
@@ -80,7 +82,8 @@ class ClientView:
                     SEARCH_CHOICES,
                     initial_value=SEARCH_CHOICES[0],
                     hint="the agent only: decision-time rollout search over its top N "
-                    "candidates (docs/agent.md)",
+                    "candidates (docs/agent.md); auto: the lab's default, top 4 wherever the "
+                    "decision fits its budget",
                     disabled=self.g_policy.value != "agent",
                 )
                 self.g_rescan = gui.add_button(
@@ -195,7 +198,7 @@ class ClientView:
         inst = self.g_instance.value
         agent = self.g_policy.value == "agent"
         self.g_search.disabled = not agent  # the search is the agent's own
-        search = SEARCH_CHOICES.index(self.g_search.value) * 4 if agent else 0
+        search = SEARCH_OF[self.g_search.value] if agent else 0
         try:
             # charged and held against the lab's budget like a REST session (app/costs.py)
             setup = self.lab.plan(

@@ -84,11 +84,14 @@ function fillPolicies(pols, defs) {
   syncSearch();
 }
 
-// search is the agent's own (the API refuses it for the other policies)
+// search is the agent's own (the API refuses it for the other policies); "auto" (empty: the
+// lab's default, the agent's search where it fits the decision budget) comes back with the agent
+let searchForced = false;
 function syncSearch() {
   const agent = $("policy").value === "agent";
   $("search").disabled = !agent;
-  if (!agent) $("search").value = "0";
+  if (!agent) { if ($("search").value !== "0") searchForced = true; $("search").value = "0"; }
+  else if (searchForced) { $("search").value = ""; searchForced = false; }
 }
 
 function fillLibraries(want) {
@@ -152,7 +155,7 @@ async function start() {
     instance: $("instance").value || null,
     mode: $("mode").value,
     policy: $("policy").value || null,
-    search: parseInt($("search").value, 10) || 0,
+    search: $("search").value === "" ? null : parseInt($("search").value, 10),
     seed: Number.isFinite(seed) && seed >= 0 ? seed : randomSeed(),
   };
   $("start").disabled = true;

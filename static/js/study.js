@@ -160,10 +160,12 @@ async function createForm() {
     $("c-policy").value = info.default_policy[mode];
     syncSearch();
   };
+  let searchForced = false; // "auto" comes back with the agent
   const syncSearch = () => {
     const agent = $("c-policy").value === "agent";
     $("c-search").disabled = !agent;
-    if (!agent) $("c-search").value = "0";
+    if (!agent) { if ($("c-search").value !== "0") searchForced = true; $("c-search").value = "0"; }
+    else if (searchForced) { $("c-search").value = ""; searchForced = false; }
   };
   // the same defaults as /play: library1, instance S-5-1
   if (libs.some((l) => l.name === "library1")) $("c-library").value = "library1";
@@ -180,7 +182,7 @@ async function createForm() {
       instance: $("c-instance").value || null,
       mode: $("c-mode").value,
       policy: $("c-policy").value || null,
-      search: parseInt($("c-search").value, 10) || 0,
+      search: $("c-search").value === "" ? null : parseInt($("c-search").value, 10),
       seeds,
       instructions: $("c-instructions").value,
       counterbalance: $("c-counter").checked,
