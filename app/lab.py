@@ -323,29 +323,18 @@ class Lab:
         return costs.check(named, *size, s.max_request_bytes, s.max_decision_s, what)
 
     def new_session(
-        self,
-        owner: str,
-        library: str,
-        instance: str | None,
-        bin: str | None,
-        mode: str,
-        policy: str | None,
-        seed: int | None,
-        search: int = 0,
-        address: str | None = None,
-        setup: Setup | None = None,
+        self, owner: str, setup: Setup, seed: int | None, address: str | None = None
     ) -> Session:
-        """Build a session and hold it for ``owner`` (from network ``address``). It is
-        charged by :mod:`app.costs` and its room (a slot and its memory) is reserved before
-        anything is built, so a refusal costs nothing. ``setup``: this setup's
-        :meth:`plan`, made already.
+        """Build the session of a :meth:`plan` and hold it for ``owner`` (from network
+        ``address``). It is charged by :mod:`app.costs` (the plan's cost) and its room (a
+        slot and its memory) is reserved before anything is built, so a refusal costs
+        nothing.
 
         Raises:
             LabFull: no room can be made (429; :class:`app.session_store.SessionStore`).
             TooLarge: this setup costs more than one request may, or more than the whole
                 budget (413).
         """
-        setup = setup or self.plan(library, instance, bin, mode, policy, search)
         with self.sessions.reserve(owner, setup.cost.bytes, setup.what, address) as r:
             s = self._build(owner, setup, seed)
             r.hold(s)
@@ -373,25 +362,19 @@ class Lab:
         self,
         owner: str,
         player: str,
-        library: str,
-        instance: str | None,
-        mode: str,
-        policy: str | None,
+        setup: Setup,
         seed: int | None,
-        search: int = 0,
         address: str | None = None,
         seed_shown: bool | None = None,
-        setup: Setup | None = None,
     ) -> Game:
-        """Build a game (a human and an agent board on the same ore stream) and hold it.
-        ``seed_shown``: whether the players may see the seed before the end (default: when
-        they chose it; a study's seed is the experimenter's and stays hidden). ``setup``:
-        this game's :meth:`plan` (``game=True``), made already.
+        """Build the game of a :meth:`plan` (``game=True``): a human and an agent board on the
+        same ore stream, held for ``owner``. ``seed_shown``: whether the players may see the
+        seed before the end (default: when they chose it; a study's seed is the
+        experimenter's and stays hidden).
 
         Raises:
             LabFull, TooLarge: as :meth:`new_session`.
         """
-        setup = setup or self.plan(library, instance, None, mode, policy, search, game=True)
         chosen = seed is not None if seed_shown is None else seed_shown
         seed = secrets.randbelow(2**31) if seed is None else int(seed)
         with self.sessions.reserve(owner, setup.cost.bytes, setup.what, address) as r:

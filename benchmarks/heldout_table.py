@@ -49,7 +49,7 @@ from orepack.generate import TaskSpace, generated_task, heldout_tasks  # noqa: E
 from orepack.ores import Library, load_instances, load_library  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
 
-SETS = ("library2", "esicup", "generalization", "generated", "screen")
+SETS = ("library1", "library2", "esicup", "generalization", "generated", "screen")
 SCREEN_TASKS = 5_000
 
 
@@ -58,6 +58,8 @@ def set_tasks(
 ) -> list[tuple[str, Library | str, str | None, tuple | None]]:
     """``(label, library, instance, bin)`` of each task of a set."""
     insts = load_instances().values()
+    if name == "library1":  # (trained on: for screens on screen seeds and the reported table)
+        return [(i.id, "library1", i.id, None) for i in insts if i.library == "library1"]
     if name == "library2":
         return [(i.id, "library2", i.id, None) for i in insts if i.library == "library2"]
     if name == "generalization":

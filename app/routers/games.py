@@ -37,18 +37,7 @@ async def create_game(
     setup = lab.plan(body.library, body.instance, None, body.mode, body.policy, body.search, True)
 
     def work() -> Response:
-        g = lab.new_game(
-            client,
-            body.player,
-            body.library,
-            body.instance,
-            body.mode,
-            body.policy,
-            body.seed,
-            body.search,
-            address=address,
-            setup=setup,
-        )
+        g = lab.new_game(client, body.player, setup, body.seed, address)
         with g.lock:
             return fast_json(g.state(), 201)
 

@@ -32,18 +32,7 @@ async def create_session(
     setup = lab.plan(body.library, body.instance, body.bin, body.mode, body.policy, body.search)
 
     def work() -> Response:
-        s = lab.new_session(
-            client,
-            body.library,
-            body.instance,
-            body.bin,
-            body.mode,
-            body.policy,
-            body.seed,
-            body.search,
-            address=address,
-            setup=setup,
-        )
+        s = lab.new_session(client, setup, body.seed, address)
         with s.lock:
             return _out(s, status_code=201)
 

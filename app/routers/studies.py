@@ -296,18 +296,8 @@ async def create_study_game(
                     f"{body.player!r} has played all {len(s.seeds)} seeds of study {s.name!r}"
                 )
             idx = order[pos]
-            g = lab.new_game(
-                client,
-                body.player,
-                s.library,
-                s.instance,
-                s.mode,
-                s.policy,
-                s.seeds[idx],
-                s.search,
-                address=address,
-                seed_shown=False,  # the experimenter's seed: the stream follows from it
-            )
+            # the experimenter's seed stays hidden: the stream follows from it
+            g = lab.new_game(client, body.player, _setup(lab, s), s.seeds[idx], address, False)
             g.study = s.id
             st.add_study_game(s.id, body.player, idx, g.id, pos)
             if g.recorded:  # over at its start: recorded before it was tied to the study
@@ -317,6 +307,11 @@ async def create_study_game(
                 return fast_json(g.state() | {"study": info}, 201)
 
     return await blocking(lab, work, bin_size=size)
+
+
+def _setup(lab: Any, s: Any) -> Any:
+    """The planned (resolved and charged) game setup of study ``s``."""
+    return lab.plan(s.library, s.instance, None, s.mode, s.policy, s.search, game=True)
 
 
 def _study_info(s: Any, seed_index: int, position: int) -> dict[str, Any]:
@@ -348,17 +343,7 @@ async def _practice_game(
         seed = secrets.randbelow(2**31)
 
     def work() -> Response:
-        g = lab.new_game(
-            client,
-            body.player,
-            s.library,
-            s.instance,
-            s.mode,
-            s.policy,
-            seed,
-            s.search,
-            address=address,
-        )
+        g = lab.new_game(client, body.player, _setup(lab, s), seed, address)
         info = {"id": s.id, "name": s.name, "practice": True, "seeds": len(s.seeds)}
         with g.lock:
             return fast_json(g.state() | {"study": info}, 201)

@@ -79,8 +79,10 @@ class ExpertConfig:
     targets: str = "values"
     """``values``: the policy target is ``softmax(q / tau_points)`` over the searched
     candidates, q their mean final PDs, no pull toward the network's own choice, and the move
-    played is the best q; ``choice``: the earlier target, the search's choice kept to the
-    network's unless better by ``margin``, mixed with ``softmax(q / tau)`` by ``soft``"""
+    played is the best q; ``regression``: the logits, centred within their state, regressed
+    on the centred q in PD points (squared error; the move played as for ``values``);
+    ``choice``: the earlier target, the search's choice kept to the network's unless better by
+    ``margin``, mixed with ``softmax(q / tau)`` by ``soft``"""
     tau_points: float = 0.05
     """``targets="values"``: the softmax temperature in PD points"""
     inputs: str = "v2"
@@ -241,15 +243,30 @@ def label_task(
 def _soft_targets(q: np.ndarray, choice: np.ndarray, cfg: ExpertConfig) -> np.ndarray:
     """``(S, K)`` target distributions over the candidates (0 where not searched)."""
     ok = np.isfinite(q)
-    tau = cfg.tau_points / 100 if cfg.targets == "values" else cfg.tau
+    tau = cfg.tau_points / 100 if cfg.targets != "choice" else cfg.tau
     z = np.where(ok, (q - np.nanmax(q, axis=1, keepdims=True)) / tau, -np.inf)
     e = np.exp(z)
     soft = e / e.sum(axis=1, keepdims=True)
-    if cfg.targets == "values":
+    if cfg.targets != "choice":
         return soft.astype(np.float32)
     hard = np.zeros_like(soft)
     hard[np.arange(len(q)), choice] = 1
     return ((1 - cfg.soft) * hard + cfg.soft * soft).astype(np.float32)
+
+
+def _centred_mse(
+    logits: torch.Tensor, target: torch.Tensor, ok: torch.Tensor, env: torch.Tensor, n: int
+) -> torch.Tensor:
+    """Squared error of ``logits`` against ``target`` (PD points), each centred on its
+    state's mean over the candidates where ``ok`` (the searched ones): only the differences
+    between a state's candidates are fitted."""
+    w = ok.double()
+    t = torch.where(ok, target, torch.zeros_like(target))
+    cnt = torch.zeros(n, dtype=torch.float64).index_add_(0, env, w).clamp(min=1)
+    lm = torch.zeros(n, dtype=torch.float64).index_add_(0, env, logits.double() * w) / cnt
+    tm = torch.zeros(n, dtype=torch.float64).index_add_(0, env, t * w) / cnt
+    err = (logits.double() - lm[env]) - (t - tm[env])
+    return ((err**2) * w).sum() / w.sum().clamp(min=1)
 
 
 def distil(net: AfterStateNet, opt, groups: list[dict], cfg: ExpertConfig, rng) -> dict:
@@ -286,7 +303,12 @@ def distil(net: AfterStateNet, opt, groups: list[dict], cfg: ExpertConfig, rng) 
             envt = torch.from_numpy(env)
             logits, value = net(maps, feats, envt, len(idx))
             logp = segment_log_softmax(logits, envt, len(idx))
-            loss_pi = -(tgt * logp).sum() / len(idx)
+            if cfg.targets == "regression":
+                qt = torch.from_numpy(d["q"][idx[env], slot]).double()
+                ok = torch.isfinite(qt)
+                loss_pi = _centred_mse(logits, 100 * qt, ok, envt, len(idx))
+            else:
+                loss_pi = -(tgt * logp).sum() / len(idx)
             loss_v = masked_mse(value, vt)
             fit_step(net, opt, loss_pi + cfg.value_coef * loss_v)
             losses.append((loss_pi.item(), loss_v.item()))
