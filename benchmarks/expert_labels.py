@@ -94,6 +94,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--soft", type=float, default=ExpertConfig.soft, help="share of the soft target (0: hard)"
     )
+    ap.add_argument(
+        "--targets",
+        default=ExpertConfig.targets,
+        choices=("values", "regression", "choice"),
+        help="the policy target (orepack.agent.expert.ExpertConfig.targets)",
+    )
+    ap.add_argument("--tau-points", type=float, default=ExpertConfig.tau_points)
+    ap.add_argument("--inputs", default=None, help="widen the network to this input set first (v2)")
+    ap.add_argument("--seed", type=int, default=1, help="the minibatches' shuffle")
     ap.add_argument("--every", type=int, default=2, help="report every N epochs")
     ap.add_argument(
         "--train-share", type=float, default=1.0, help="distil only this share of the states"
@@ -113,7 +122,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{len(files)} rounds, {int(sum(len(g['count']) for g in groups))} states; best - "
         f"second q: median {np.median(gp):.2f} points, over 0.5 at {np.mean(gp > 0.5):.0%}"
     )
-    train, val = split(groups, a.val, 0)
+    train, val = split(groups, a.val, 0) if a.val > 0 else (groups, [])
     if a.train_share < 1:
         train = split(train, a.train_share, 2)[1]
     n_train = sum(len(g["count"]) for g in train)
@@ -126,8 +135,15 @@ def main(argv: list[str] | None = None) -> int:
         meta = {"modes": ["op1s", "op2s"], "env": {"library": "generated+library1"}}
     else:
         net, meta = load_agent(a.init or DEFAULT_AGENT)
+    if a.inputs and net.cfg.inputs != a.inputs:
+        from orepack.agent.net import widen
+
+        net = widen(net, a.inputs)
 
     def report(prefix: str) -> None:
+        if not val:
+            print(f"{prefix}(no states held out)", flush=True)
+            return
         ag, rg = agreement(net, val)
         tag, trg = agreement(net, seen)
         print(
@@ -138,15 +154,30 @@ def main(argv: list[str] | None = None) -> int:
 
     report("")
     if a.epochs:
-        cfg = ExpertConfig(epochs=1, lr=a.lr, soft=a.soft)
+        cfg = ExpertConfig(
+            epochs=1, lr=a.lr, soft=a.soft, targets=a.targets, tau_points=a.tau_points
+        )
         opt = torch.optim.Adam(net.parameters(), lr=a.lr)
         for e in range(a.epochs):
             t = time.time()
-            loss = distil(net, opt, train, cfg, np.random.default_rng([1, e]))
+            loss = distil(net, opt, train, cfg, np.random.default_rng([a.seed, e]))
             if (e + 1) % a.every == 0 or e == a.epochs - 1:
                 report(f"epoch {e + 1} ({time.time() - t:.0f} s): loss_pi {loss['loss_pi']:.3f}, ")
         if a.out:
-            meta = {**meta, "train": {"recipe": "offline-distil", "run": a.run, "lr": a.lr}}
+            meta = {
+                **meta,
+                "train": {
+                    "recipe": "offline-distil",
+                    "run": a.run,
+                    "lr": a.lr,
+                    "epochs": a.epochs,
+                    "targets": a.targets,
+                    "tau_points": a.tau_points,
+                    "inputs": net.cfg.inputs,
+                    "val": a.val,
+                    "seed": a.seed,
+                },
+            }
             save_agent(a.out, net, meta)
     return 0
 

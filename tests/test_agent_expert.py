@@ -16,6 +16,7 @@ from orepack.agent.expert import (
     label_task,
     train_expert,
 )
+from orepack.agent.net import AgentConfig
 from orepack.agent.policy import DEFAULT_AGENT
 from orepack.errors import OrepackError
 from orepack.generate import train_seed
@@ -39,11 +40,16 @@ def labels(net):
     return label_task(net.state_dict(), net.cfg.to_json(), ref, [train_seed(0, 1, 0, 0)], cfg)
 
 
-def test_labels_are_the_search_over_the_top_candidates(labels):
+def test_labels_are_the_search_over_the_top_candidates(net, labels):
     S = len(labels["count"])
     assert S == labels["decisions"] > 5 and len(labels["pd"]) == 1
     L, W = labels["shape"]
-    assert labels["maps"].shape == (S, 12, 4, L, W) and labels["maps"].dtype == np.uint8
+    assert labels["maps"].shape == (S, 12, net.cfg.n_maps, L, W)
+    assert labels["maps"].dtype == np.uint8 and labels["feats"].shape[-1] == net.cfg.n_feats
+    # each future's final PD is kept: q is their mean
+    qf = labels["qf"].astype(np.float64)
+    assert qf.shape == (S, 12, 2)
+    np.testing.assert_allclose(qf.mean(axis=2), labels["q"], atol=2e-3)  # NaN: not searched
     for q, vt, n, ch in zip(
         labels["q"], labels["vt"], labels["count"], labels["choice"], strict=True
     ):
@@ -71,7 +77,7 @@ def test_distil_fits_the_search_labels(labels):
     from orepack.agent.net import AfterStateNet
 
     torch.manual_seed(0)
-    fresh = AfterStateNet()
+    fresh = AfterStateNet(AgentConfig(inputs="v2"))
     cfg = ExpertConfig(epochs=1, batch=16)
     opt = torch.optim.Adam(fresh.parameters(), lr=3e-3)
     rng = np.random.default_rng(0)
@@ -83,6 +89,38 @@ def test_distil_fits_the_search_labels(labels):
     h = float(-(t * np.log(np.where(t > 0, t, 1))).sum(axis=1).mean())
     assert last["loss_pi"] - h < 0.6 * (first["loss_pi"] - h)
     assert last["loss_v"] < first["loss_v"]
+
+
+@pytest.mark.parametrize("targets", ["regression", "choice"])
+def test_distil_fits_value_regression_and_choice_targets(labels, targets):
+    """``regression``: the centred logits approach the centred mean PDs (points); ``choice``:
+    the earlier target (the search's choice with the soft mix) still trains."""
+    from orepack.agent.net import AfterStateNet
+
+    torch.manual_seed(0)
+    fresh = AfterStateNet(AgentConfig(inputs="v2"))
+    cfg = ExpertConfig(epochs=1, batch=16, targets=targets)
+    opt = torch.optim.Adam(fresh.parameters(), lr=3e-3)
+    rng = np.random.default_rng(0)
+    first = distil(fresh, opt, [labels], cfg, rng)
+    for _ in range(40):
+        last = distil(fresh, opt, [labels], cfg, rng)
+    assert last["loss_pi"] < 0.8 * first["loss_pi"]
+
+
+def test_a_v1_init_is_widened_to_the_runs_inputs(tmp_path):
+    """Expert iteration from a v1 checkpoint plays and saves v2 networks whose first labels
+    are the v1 network's choices (the widened network scores as the narrow one)."""
+    from orepack.agent.checkpoint import save_agent
+    from orepack.agent.net import AfterStateNet
+
+    torch.manual_seed(2)
+    v1 = AfterStateNet(AgentConfig(channels=4, hidden=16))
+    save_agent(tmp_path / "v1", v1, {"modes": ["op1s", "op2s"]})
+    tiny = ExpertConfig(**{**asdict(TINY), "search": 2, "rollouts": 1, "max_cells": 120})
+    r = train_expert(tiny, tmp_path / "run", init=tmp_path / "v1", log=lambda m: None)
+    net, _ = load_agent(r["path"])
+    assert net.cfg.inputs == "v2" and net.cfg.channels == 4
 
 
 def test_train_expert_resumes_and_refuses_another_config(tmp_path):

@@ -479,6 +479,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--init", default=None, help="round-0 agent (default: the embedded one)")
     ap.add_argument("--ray", nargs="?", const="local", default=None)
     add_config_args(ap, ExpertConfig)
+    ap.add_argument(
+        "--targets", default=ExpertConfig.targets, choices=("values", "regression", "choice")
+    )
+    ap.add_argument("--inputs", default=ExpertConfig.inputs, choices=("v1", "v2"))
     a = ap.parse_args(argv)
     cfg = ExpertConfig(**config_kwargs(a, ExpertConfig))
     r = train_expert(cfg, a.out, init=a.init, ray=a.ray, log=lambda s: print(s, flush=True))
