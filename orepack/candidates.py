@@ -577,6 +577,8 @@ class Coverage:
     # (C, L, W) bool: covered by a landing-row position (the deepest fitting row of each
     # rotation and column: the placements the env would make now); None unless asked for
     landing: torch.Tensor | None = None
+    # (B,) float: the dead cells of each bin before its placements (after_coverage only)
+    before: torch.Tensor | None = None
 
     @property
     def dead_count(self) -> torch.Tensor:
@@ -695,7 +697,7 @@ def after_coverage(
     K, s = kern.shape[0], kern.shape[-1]
     if C == 0:
         z = torch.zeros(0, L, W, dtype=torch.bool)
-        return Coverage(z, z, z if landing else None)
+        return Coverage(z, z, z if landing else None, torch.zeros(B))
     fit_b = fit_maps(bins, bank, ores)  # (B, K, L, W)
     n_b = spread(fit_b, bank, ores)  # (B, L, W)
     P = 2 * s + 1
@@ -733,7 +735,10 @@ def after_coverage(
             fa = fa[:, : L * W].view(cc, L, W, K).permute(0, 3, 1, 2)
             lan.append(spread(_landing_only(fa), bank, ores) > 0.5)
     covered = torch.cat(cov)
-    return Coverage(covered, (c.after < 0.5) & ~covered, torch.cat(lan) if landing else None)
+    dead_b = ((bins < 0.5) & (n_b < 0.5)).flatten(1).sum(dim=1).float()
+    return Coverage(
+        covered, (c.after < 0.5) & ~covered, torch.cat(lan) if landing else None, dead_b
+    )
 
 
 def dead_penalised(

@@ -36,7 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..candidates import Candidates, OreBank, after_coverage, after_terms, coverage, expand
+from ..candidates import Candidates, OreBank, after_coverage, after_terms, expand
 
 __all__ = [
     "AgentConfig",
@@ -171,7 +171,7 @@ def build_inputs(
     maps = [c.after, c.cells, fmap, kmap]
     if inputs == "v2":
         cov = after_coverage(bins, c, bank, pool)
-        dead0 = coverage(bins, bank, pool).dead_count  # (B,) the bins' own dead cells
+        dead0 = cov.before  # (B,) the bins' own dead cells
         dead = cov.dead_count
         killed = dead - dead0[c.env]
         least = -_segment_max(-killed, c.env, B)[c.env]
