@@ -160,7 +160,7 @@ def test_killed_worker_stops_cleanly_and_keeps_the_checkpoint(cluster, tmp_path)
     assert killed
     after = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.suffix != ".part"}
     assert after == before  # checkpoint, log and curve of the earlier run as they were
-    assert (tmp_path / "m.csv.part").exists()  # the failed run's own log, beside them
+    assert not (tmp_path / "m.csv.part").exists()  # the failed run leaves no half log
 
 
 # ---------------------------------------------------------------------------- reproduce
@@ -180,7 +180,7 @@ def _tiny_profile():
     )
 
 
-_TIMING = ("solve_s", "search_s", "wall_time_s", "decision_ms", "decision_ms_large")
+_TIMING = ("solve_s", "search_s", "wall_time_s", "decision_ms", "decision_ms_large", "seconds")
 
 
 def _untimed(o):
