@@ -32,6 +32,22 @@ CHEAP = {  # a cheap analysis: the lab's own settings are timed in tests/test_an
 }
 
 
+def local_only(outside: list[str]):
+    """A Playwright route handler that lets the lab's own requests (and data/blob URLs)
+    through and aborts anything else, noting its address in ``outside``."""
+
+    def route(r):
+        url = r.request.url
+        host = url.split("/")[2] if "://" in url else ""
+        if host.startswith("127.0.0.1:") or url.startswith(("data:", "blob:")):
+            r.continue_()
+        else:
+            outside.append(url)
+            r.abort()
+
+    return route
+
+
 def start_lab(data: Path) -> tuple[subprocess.Popen, str]:
     port, vport = free_port(), free_port()
     proc = subprocess.Popen(
@@ -76,17 +92,7 @@ def offline(tmp_path):
         b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         ctx = b.new_context(viewport={"width": 1400, "height": 950})
         outside: list[str] = []
-
-        def route(r):
-            url = r.request.url
-            host = url.split("/")[2] if "://" in url else ""
-            if host.startswith("127.0.0.1:") or url.startswith(("data:", "blob:")):
-                r.continue_()
-            else:
-                outside.append(url)
-                r.abort()
-
-        ctx.route("**/*", route)
+        ctx.route("**/*", local_only(outside))
         page = ctx.new_page()
         page.set_default_timeout(60_000)
         errors: list[str] = []
@@ -250,15 +256,7 @@ class Person:
         )
         self.errors: list[str] = []
         self.outside: list[str] = []
-
-        def route(r):
-            url = r.request.url
-            host = url.split("/")[2] if "://" in url else ""
-            if host.startswith("127.0.0.1:") or url.startswith(("data:", "blob:")):
-                r.continue_()
-            else:
-                self.outside.append(url)
-                r.abort()
+        route = local_only(self.outside)
 
         self.ctx.route("**/*", route)
         self.page = self.ctx.new_page()
