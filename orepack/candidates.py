@@ -411,6 +411,9 @@ class AfterTerms:
     fit_count: torch.Tensor
     rotations: torch.Tensor  # (n,) distinct rotations of each ore
     map_ores: tuple[int, ...] = ()
+    # (B, K, L, W) bool: where each rotation fits on the bins before the placements (what
+    # after_coverage starts from: handed over, it is not correlated twice)
+    fit_bins: torch.Tensor | None = None
 
     def fitmap(self, j: int | None = None) -> torch.Tensor:
         """``(C, L, W)`` share of the rotations (of ore position ``j``, one of ``map_ores``, or
@@ -545,9 +548,10 @@ def after_terms(
         else:
             fc = torch.zeros(cc, 0, 0, 0)
         outs.append((best.clamp(min=0).round(), best >= 0, fc))
+    fb = fit_b.permute(0, 3, 1, 2)
     if len(outs) == 1:
-        return AfterTerms(*outs[0], rots, map_ores)
-    return AfterTerms(*(torch.cat([o[j] for o in outs]) for j in range(3)), rots, map_ores)
+        return AfterTerms(*outs[0], rots, map_ores, fb)
+    return AfterTerms(*(torch.cat([o[j] for o in outs]) for j in range(3)), rots, map_ores, fb)
 
 
 # ---------------------------------------------------------------------------- coverage
@@ -678,6 +682,7 @@ def after_coverage(
     ores: tuple[int, ...],
     landing: bool = False,
     chunk: int = 64,
+    fit_b: torch.Tensor | None = None,
 ) -> Coverage:
     """:func:`coverage` of the after-states of candidates ``c`` of ``bins (B, L, W)``,
     computed incrementally: equal to ``coverage(c.after, ...)`` (tested).
@@ -698,7 +703,8 @@ def after_coverage(
     if C == 0:
         z = torch.zeros(0, L, W, dtype=torch.bool)
         return Coverage(z, z, z if landing else None, torch.zeros(B))
-    fit_b = fit_maps(bins, bank, ores)  # (B, K, L, W)
+    # (B, K, L, W); given by after_terms of the same ores (AfterTerms.fit_bins) when it ran
+    fit_b = fit_maps(bins, bank, ores) if fit_b is None else fit_b
     n_b = spread(fit_b, bank, ores)  # (B, L, W)
     P = 2 * s + 1
     ar = torch.arange(P)

@@ -170,7 +170,7 @@ def build_inputs(
     )
     maps = [c.after, c.cells, fmap, kmap]
     if inputs == "v2":
-        cov = after_coverage(bins, c, bank, pool)
+        cov = after_coverage(bins, c, bank, pool, fit_b=t.fit_bins)
         dead0 = cov.before  # (B,) the bins' own dead cells
         dead = cov.dead_count
         killed = dead - dead0[c.env]
