@@ -155,7 +155,7 @@ def walled(b, E):
 
 
 @nb.njit(cache=True)
-def run(bins, streams, horizon, lookahead, top_k, pool_test, hw, ncells, rows, border, unique):
+def run(bins, streams, horizon, lookahead, top_k, hw, ncells, rows, border, unique):
     R, L, W = bins.shape
     T = streams.shape[1]
     N = hw.shape[0]
@@ -212,21 +212,22 @@ def run(bins, streams, horizon, lookahead, top_k, pool_test, hw, ncells, rows, b
                         if nk < K:
                             nk += 1
             if (not lookahead and best_a < 0) or (lookahead and nk == 0):
-                # the ore fits nowhere: set aside (the bin only fills: it never fits again)
+                # the ore fits nowhere: set aside (the bin only fills: it never fits again);
+                # and every other pool ore that fits nowhere now (the same moves as marking
+                # each when its turn comes, fewer steps)
                 unfit[j] = True
                 n_unfit += 1
-                if pool_test:
-                    for jj in range(N):
-                        if unfit[jj]:
-                            continue
-                        ok = False
-                        for k in range(4):
-                            if any_fit(E, up, L, W, rows[jj, k], hw[jj, k, 0], hw[jj, k, 1]):
-                                ok = True
-                                break
-                        if not ok:
-                            unfit[jj] = True
-                            n_unfit += 1
+                for jj in range(N):
+                    if unfit[jj]:
+                        continue
+                    ok = False
+                    for k in range(4):
+                        if any_fit(E, up, L, W, rows[jj, k], hw[jj, k, 0], hw[jj, k, 1]):
+                            ok = True
+                            break
+                    if not ok:
+                        unfit[jj] = True
+                        n_unfit += 1
                 continue
             if lookahead:
                 p2 = pos + 1

@@ -6,23 +6,24 @@ ore's landing rows, the contact edges of each landing placement, one argmax), an
 far more on dispatching its small operators than on the arithmetic (``benchmarks/bench_playouts.py``
 measures both engines side by side). Here a step is:
 
-* **landing rows by scanning up from the floor**: for each distinct rotation and column, the
-  deepest row at which the rotation does not overlap, found by testing rows bottom-up with an
-  early exit at the first occupied cell (the rows of the ore's cells are tested bottom row
-  first, where a bin that fills from the floor overlaps first). This equals the overlap-count
-  definition of :func:`orepack.nfm.landing_from_counts` (a row is feasible iff no ore cell
-  overlaps an occupied or outside cell).
-* **contact edges from the ore's border list**: the edges in contact of a placement are the sum,
-  over the cells that border the ore, of how many ore edges touch that cell times whether the
-  cell is occupied or outside the bin (:attr:`orepack.nfm.KernelBank.edges`), the same number
-  as the torch engine's correlation of the neighbour-count map with the ore.
+* **the bin as 64-bit rows** with a wall around it, each ore row a bit mask;
+* **landing rows by scanning up from the floor with jumps**: for each distinct rotation and
+  column, the deepest row at which no ore row overlaps (the ore's bottom row tested first);
+  at an overlap the scan jumps to the row where the overlapping cell's column has its nearest
+  free cell above (a per-column table refreshed in the placed ore's columns only). This equals
+  the overlap-count definition of :func:`orepack.nfm.landing_from_counts` (a row is feasible
+  iff no ore cell overlaps an occupied or outside cell);
+* **contact edges from the ore's border masks**: the sum, over the cells that border the ore,
+  of how many ore edges touch that cell (:attr:`orepack.nfm.KernelBank.edges`, as masks of
+  weight 1..4) times whether the cell is occupied or a wall (popcounts): the same number as
+  the torch engine's correlation of the neighbour-count map with the ore.
 * greedy-contact's key (edges, then bottom-left) or lookahead-contact's (edges now + the next
   ore's best edges on the after-state over the top-K placements), the keys of
   :func:`orepack.playouts.keys_from_contact` and :func:`orepack.playouts.lookahead_contact_actions`.
 
 The kernel is compiled on first use and cached on disk (numba's ``cache=True``: beside this
 file, or in the user's cache folder when the package folder is read-only), so only the very first
-process on a machine pays the compile (measured by the benchmark: ``compile_s``).
+process on a machine pays the compile (:func:`warm_up` times it; the benchmark prints it).
 """
 
 from __future__ import annotations
@@ -43,13 +44,13 @@ class PoolTables:
     unique-rotation flags.
 
     Raises:
-        ValueError: an ore box wider than :data:`MAX_WIDTH` (``supports`` tells beforehand).
+        ValueError: kernels wider than :data:`MAX_WIDTH` (``Rollouts`` plays those on torch).
     """
 
     def __init__(self, kernels: np.ndarray, edges: np.ndarray, unique: np.ndarray):
         # kernels (N, 4, s, s), edges (N, 4, s+2, s+2), unique (N, 4)
         N, _, s, _ = kernels.shape
-        if not self.supports(kernels):
+        if s > MAX_WIDTH:
             raise ValueError(f"ores wider than {MAX_WIDTH} cells need the torch engine")
         self.N = N
         self.hw = np.zeros((N, 4, 2), np.int64)
@@ -74,11 +75,6 @@ class PoolTables:
                         )
         self.unique = np.ascontiguousarray(unique, dtype=np.bool_)
 
-    @staticmethod
-    def supports(kernels: np.ndarray) -> bool:
-        """Whether every ore box of ``kernels (N, 4, s, s)`` fits the kernel's words."""
-        return kernels.shape[-1] <= MAX_WIDTH
-
 
 def _kernel():
     from ._fastplay_kernel import run
@@ -93,14 +89,11 @@ def run_playouts(
     horizon: int | None,
     lookahead: bool,
     top_k: int,
-    pool_test: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Final filled cells ``(R,)`` and placements ``(R,)`` of R playouts from ``after (R, L, W)`` (0/1), playout
-    ``r`` drawing pool positions in order from ``streams[r]``; see :class:`PoolTables` and the
-    module docstring for the rules. ``pool_test``: when an ore fits nowhere, test the whole
-    pool at once (marks every ore that no longer fits; the same moves either way, since the
-    bin only fills)."""
-    b = np.ascontiguousarray(after, dtype=np.uint8).copy()
+    """Final filled cells ``(R,)`` and placements ``(R,)`` of R playouts from ``after (R, L,
+    W)`` (0/1; read only), playout ``r`` drawing pool positions in order from ``streams[r]``;
+    see :class:`PoolTables` and the module docstring for the rules."""
+    b = np.ascontiguousarray(after, dtype=np.uint8)
     base = b.reshape(b.shape[0], -1).sum(axis=1).astype(np.int64)
     s = np.ascontiguousarray(streams, dtype=np.int64)
     add, steps = _kernel()(
@@ -109,7 +102,6 @@ def run_playouts(
         -1 if horizon is None else int(horizon),
         bool(lookahead),
         int(top_k),
-        bool(pool_test),
         tables.hw,
         tables.ncells,
         tables.rows,

@@ -21,11 +21,8 @@ import torch
 import torch.nn.functional as F
 
 from .candidates import OreBank, _planes, bl_key, correlate, neighbours
+from .fastplay import MAX_WIDTH  # (numba itself loads with the first compiled playout)
 from .nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
-
-#: ore boxes up to this side play on the compiled engine (:data:`orepack.fastplay.MAX_WIDTH`;
-#: kept here so the import of numba waits for the first playout)
-MAX_WIDTH = 62
 
 __all__ = ["Rollouts", "greedy_contact_actions", "sample_streams"]
 
