@@ -777,7 +777,8 @@ def dead_penalised(
         return out, dead
     if weight == 0:
         return score.double().clone(), dead
-    d0 = spread(fit_maps(bins, bank, ores), bank, ores) < 0.5
+    fit_b = fit_maps(bins, bank, ores)  # once: every round's after_coverage starts from it
+    d0 = spread(fit_b, bank, ores) < 0.5
     d0 = (d0 & (bins < 0.5)).flatten(1).sum(dim=1).double()  # (B,) the bins' dead cells
     bound = score.double() - float(weight) * d0[c.env]
     # candidates in order of bin, then bound (best first): rank r within its bin
@@ -798,7 +799,7 @@ def dead_penalised(
             r0 += batch
             continue
         idx = todo.nonzero()[:, 0]
-        n = after_coverage(bins, c.take(idx), bank, ores).dead_count
+        n = after_coverage(bins, c.take(idx), bank, ores, fit_b=fit_b).dead_count
         dead[idx] = n
         out[idx] = score.double()[idx] - float(weight) * n.double()
         done[idx] = True
