@@ -42,8 +42,7 @@ from orepack.experiments.provenance import code_hash  # noqa: E402
 from orepack.generate import SCREEN_SEEDS, seed_range_of  # noqa: E402
 from orepack.ores import load_instances  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
-from orepack.policies.heuristics import DeadContact  # noqa: E402
-from orepack.policies.search import ExpectimaxDead  # noqa: E402
+from orepack.policies.search import DeadContact, ExpectimaxDead  # noqa: E402
 
 #: the dead-cell policy, the policy it extends
 EXTENDS = {"dead-contact": "greedy-contact", "expectimax-dead": "expectimax-contact"}

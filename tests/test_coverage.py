@@ -19,8 +19,7 @@ from orepack.candidates import (
 )
 from orepack.env import OrePackEnv
 from orepack.policies import POLICY_NAMES, make_policy
-from orepack.policies.heuristics import DeadContact
-from orepack.policies.search import ExpectimaxDead
+from orepack.policies.search import DeadContact, ExpectimaxDead
 
 
 def brute(after: np.ndarray, mats: list[np.ndarray]):

@@ -37,8 +37,8 @@ HEURISTICS: dict[str, Callable[..., Policy]] = {
     "lookahead": Lookahead,
 }
 LEARNED = ("mwrl", "ppo")
-#: search baselines over after-states (orepack/policies/search.py) and the dead-cell
-#: heuristics (dead-contact: heuristics.py; expectimax-dead: search.py); they need the pool
+#: search baselines over after-states and the dead-cell heuristics (orepack/policies/search.py);
+#: they need the pool
 SEARCH = ("lookahead-contact", "expectimax-contact", "dead-contact", "expectimax-dead")
 #: the after-state agent (orepack/agent/)
 AGENT = ("agent",)
@@ -82,11 +82,9 @@ def make_policy(
     if name in HEURISTICS:
         pol = HEURISTICS[name](reward=reward)
     elif name in SEARCH:
-        from .heuristics import DeadContact
         from .search import POLICIES as _search
 
-        cls = DeadContact if name == DeadContact.name else _search[name]
-        pol = cls(library=library, instance=instance, bin=bin, reward=reward)
+        pol = _search[name](library=library, instance=instance, bin=bin, reward=reward)
     elif name in AGENT or agent_file is not None:
         from ..agent.policy import make_agent
 

@@ -1,5 +1,6 @@
-"""Heuristic policies: random (masked), bottom-left, greedy-contact, greedy-reward, lookahead,
-and dead-contact (greedy-contact minus a weight per dead cell of the after-state).
+"""Heuristic policies: random (masked), bottom-left, greedy-contact, greedy-reward, lookahead.
+(dead-contact, greedy-contact less a weight per dead cell, needs the pool: it is one of the
+search baselines of :mod:`orepack.policies.search`.)
 
 Every heuristic scores all 4W actions at once from the observation (the NFM gives the landing
 rows; the reward terms of :mod:`orepack.reward` give contact, gaps, height) and takes the
@@ -24,7 +25,6 @@ from ..nfm import (
 )
 from ..reward import RewardConfig, all_candidates, combine, placement_terms
 from .base import Decision, decision, masked_argmax
-from .search import DeadPenalty, _ContactSearch
 
 __all__ = [
     "RandomPolicy",
@@ -32,7 +32,6 @@ __all__ = [
     "GreedyContact",
     "GreedyReward",
     "Lookahead",
-    "DeadContact",
     "OreScorer",
 ]
 
@@ -218,26 +217,3 @@ class Lookahead(_Heuristic):
                 total[a] = r[a] + self.gamma * self._best_next(bins, ore, nxt, landing, a)
         bl = self.scorer.bottom_left_key(landing)
         return total.numpy().astype(np.float64) + 1e-9 * bl / max(1, bl.max())
-
-
-class DeadContact(DeadPenalty, _ContactSearch):
-    """greedy-contact's edges in contact minus ``weight`` per dead cell of the after-state (an
-    empty cell that no position where some rotation of some pool ore fits covers: no ore can
-    ever fill it); ties bottom-left. Weight 0 is greedy-contact.
-
-    It needs the pool (the instance's, or the library's), as the search baselines do. Every
-    feasible placement is a candidate; the dead cells are counted only for those that can
-    still be chosen (their edges, less the bin's own dead cells, reach the best penalised
-    score found: :func:`orepack.candidates.dead_penalised`); the others score ``-inf``.
-    """
-
-    name = "dead-contact"
-    #: screened on screen seeds (docs/heuristics.md, "Dead cells")
-    weight = 1.0
-
-    def __init__(self, library=None, instance=None, bin=None, reward=None, top_k=None, weight=None):
-        super().__init__(library, instance, bin, reward, top_k)
-        self._init_weight(weight)
-
-    def next_term(self, bins, c, info):
-        return torch.zeros(len(c))

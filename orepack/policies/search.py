@@ -26,7 +26,14 @@ from ..candidates import Candidates, after_terms, dead_penalised, expand, observ
 from ..ores import Library
 from .base import Decision, decision
 
-__all__ = ["LookaheadContact", "ExpectimaxContact", "ExpectimaxDead", "POLICIES", "pool_bank"]
+__all__ = [
+    "LookaheadContact",
+    "ExpectimaxContact",
+    "DeadContact",
+    "ExpectimaxDead",
+    "POLICIES",
+    "pool_bank",
+]
 
 
 class _ContactSearch:
@@ -103,9 +110,11 @@ class DeadPenalty:
     no position where a pool ore fits covers: never fillable; :func:`dead_penalised`, which
     scores only the candidates that can still be chosen)."""
 
+    #: screened on screen seeds (docs/heuristics.md, "Dead cells")
     weight = 1.0
 
-    def _init_weight(self, weight: float | None) -> None:
+    def __init__(self, library=None, instance=None, bin=None, reward=None, top_k=None, weight=None):
+        super().__init__(library, instance, bin, reward, top_k)
         if weight is not None:
             self.weight = float(weight)
         self.pool = tuple(self.bank.pool)
@@ -114,20 +123,32 @@ class DeadPenalty:
         return dead_penalised(bins, c, self.bank, self.pool, score, self.weight)[0]
 
 
+class DeadContact(DeadPenalty, _ContactSearch):
+    """greedy-contact's edges in contact minus ``weight`` per dead cell of the after-state (an
+    empty cell that no position where some rotation of some pool ore fits covers: no ore can
+    ever fill it); ties bottom-left. Weight 0 is greedy-contact.
+
+    It needs the pool (the instance's, or the library's), as the other search baselines do.
+    Every feasible placement is a candidate; the dead cells are counted only for those that
+    can still be chosen (their edges, less the bin's own dead cells, reach the best penalised
+    score found: :func:`orepack.candidates.dead_penalised`); the others score ``-inf``.
+    """
+
+    name = "dead-contact"
+
+    def next_term(self, bins, c, info):
+        return torch.zeros(len(c))
+
+
 class ExpectimaxDead(DeadPenalty, ExpectimaxContact):
     """expectimax-contact's score minus ``weight`` per dead cell of the after-state."""
 
     name = "expectimax-dead"
-    #: screened on screen seeds (docs/heuristics.md, "Dead cells")
-    weight = 1.0
-
-    def __init__(self, library=None, instance=None, bin=None, reward=None, top_k=None, weight=None):
-        super().__init__(library, instance, bin, reward, top_k)
-        self._init_weight(weight)
 
 
 POLICIES = {
     "lookahead-contact": LookaheadContact,
     "expectimax-contact": ExpectimaxContact,
+    "dead-contact": DeadContact,
     "expectimax-dead": ExpectimaxDead,
 }
