@@ -61,8 +61,7 @@ from orepack.generate import TaskSpace, heldout_tasks, seed_range_of  # noqa: E4
 from orepack.ores import load_instances  # noqa: E402
 from orepack.playouts import Rollouts, sample_streams  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
-from orepack.policies.heuristics import DeadContact  # noqa: E402
-from orepack.policies.search import ExpectimaxDead  # noqa: E402
+from orepack.policies.search import DeadContact, ExpectimaxDead  # noqa: E402
 
 TOP_K = 12  # the candidates of a state: the agent's and expectimax-contact's
 SETS = ("library1", "generated", "screen", "library2", "esicup", "generalization")
