@@ -94,8 +94,8 @@ def _serve(conn, torch_threads: int, nice: int = 0) -> None:
             msg = conn.recv()
         except (EOFError, OSError):
             return
-        if msg is None:
-            return
+        if msg is None:  # the lab stops: no interpreter teardown (torch's takes 0.4-1 s)
+            os._exit(0)
         op, bid, args, drops = msg
         for d in drops:
             boards.pop(d, None)
@@ -242,6 +242,15 @@ class _Worker:
         with self.send_lock:
             self._stop(wait)
 
+    def ask_stop(self) -> None:
+        """Tell the process to end without waiting for it (:meth:`PolicyPool.close` asks all,
+        then waits for each, so they end together)."""
+        with self.send_lock:
+            try:
+                self.conn.send(None)
+            except Exception:
+                pass
+
     def _stop(self, wait: float) -> None:
         try:
             self.conn.send(None)
@@ -332,6 +341,8 @@ class PolicyPool:
         return value
 
     def close(self) -> None:
+        for w in self.workers:
+            w.ask_stop()
         for w in self.workers:
             w.stop()
 

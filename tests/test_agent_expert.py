@@ -109,8 +109,8 @@ def test_distil_fits_value_regression_and_choice_targets(labels, targets):
 
 
 def test_a_v1_init_is_widened_to_the_runs_inputs(tmp_path):
-    """Expert iteration from a v1 checkpoint plays and saves v2 networks whose first labels
-    are the v1 network's choices (the widened network scores as the narrow one)."""
+    """Expert iteration from a v1 checkpoint plays, distils and saves a v2 network of the
+    same size (``widen``; that it scores as the narrow one is tests/test_agent.py's)."""
     from orepack.agent.checkpoint import save_agent
     from orepack.agent.net import AfterStateNet
 

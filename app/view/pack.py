@@ -35,8 +35,8 @@ log = logging.getLogger("orepack.lab")
 
 ALL_ORES = "(all ores)"
 #: the agent's search: the lab's default (top 4 where the decision fits its budget), 0, 4
-SEARCH_CHOICES = ("auto", "off", "top 4")
 SEARCH_OF = {"auto": None, "off": 0, "top 4": 4}
+SEARCH_CHOICES = tuple(SEARCH_OF)
 
 
 class ClientView:
