@@ -53,7 +53,7 @@ N_MAPS = 4
 N_FEATS = 14
 #: the input sets: (maps, features) of each. "v1": the maps and features above; "v2": + the
 #: coverage and dead-cell maps and the three dead-cell features
-INPUTS = {"v1": (4, 14), "v2": (6, 17)}
+INPUTS = {"v1": (N_MAPS, N_FEATS), "v2": (N_MAPS + 2, N_FEATS + 3)}
 
 
 @dataclass(frozen=True)
