@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from orepack.agent.checkpoint import load_agent, save_agent  # noqa: E402
-from orepack.agent.expert import LABEL_FIELDS, ExpertConfig, _load_labels, distil  # noqa: E402
+from orepack.agent.expert import LABEL_FIELDS, ExpertConfig, distil, run_labels  # noqa: E402
 from orepack.agent.policy import DEFAULT_AGENT  # noqa: E402
 
 
@@ -101,7 +101,11 @@ def main(argv: list[str] | None = None) -> int:
         help="the policy target (orepack.agent.expert.ExpertConfig.targets)",
     )
     ap.add_argument("--tau-points", type=float, default=ExpertConfig.tau_points)
-    ap.add_argument("--inputs", default=None, help="widen the network to this input set first (v2)")
+    ap.add_argument(
+        "--inputs",
+        default=None,
+        help="widen the network to this input set first (v2, v3); the labels are read in it",
+    )
     ap.add_argument("--seed", type=int, default=1, help="the minibatches' shuffle")
     ap.add_argument("--every", type=int, default=2, help="report every N epochs")
     ap.add_argument(
@@ -110,23 +114,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="save the distilled network here")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    files = [
-        p
-        for run in map(Path, a.run)
-        for p in sorted(run.glob("labels-*.npz"), key=lambda p: int(p.stem.split("-")[1]))
-    ]
-    groups = [g for f in files for g in _load_labels(f)]
-    groups = [g for g in groups if len(g["count"])]
-    gp = gaps(groups)
-    print(
-        f"{len(files)} rounds, {int(sum(len(g['count']) for g in groups))} states; best - "
-        f"second q: median {np.median(gp):.2f} points, over 0.5 at {np.mean(gp > 0.5):.0%}"
-    )
-    train, val = split(groups, a.val, 0) if a.val > 0 else (groups, [])
-    if a.train_share < 1:
-        train = split(train, a.train_share, 2)[1]
-    n_train = sum(len(g["count"]) for g in train)
-    seen = split(train, min(1.0, 2000 / max(n_train, 1)), 1)[1]  # <= ~2000 of them, to report
     if a.fresh:
         from orepack.agent.net import AfterStateNet, AgentConfig
 
@@ -139,6 +126,20 @@ def main(argv: list[str] | None = None) -> int:
         from orepack.agent.net import widen
 
         net = widen(net, a.inputs)
+    files = [p for run in map(Path, a.run) for p in run.glob("labels-*.npz")]
+    # the labels in the network's input set (a v2 run's cells killed re-expressed for v3)
+    groups = [g for run in a.run for g in run_labels(run, net.cfg.inputs)]
+    groups = [g for g in groups if len(g["count"])]
+    gp = gaps(groups)
+    print(
+        f"{len(files)} rounds, {int(sum(len(g['count']) for g in groups))} states; best - "
+        f"second q: median {np.median(gp):.2f} points, over 0.5 at {np.mean(gp > 0.5):.0%}"
+    )
+    train, val = split(groups, a.val, 0) if a.val > 0 else (groups, [])
+    if a.train_share < 1:
+        train = split(train, a.train_share, 2)[1]
+    n_train = sum(len(g["count"]) for g in train)
+    seen = split(train, min(1.0, 2000 / max(n_train, 1)), 1)[1]  # <= ~2000 of them, to report
 
     def report(prefix: str) -> None:
         if not val:

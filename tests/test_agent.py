@@ -91,6 +91,28 @@ def test_v2_inputs_add_the_pools_coverage_and_dead_cells():
         assert float(v2.feats[i, N_FEATS + 2]) == pytest.approx(d.sum() / (L * W) * 4)
 
 
+def test_v3_counts_the_cells_killed_in_the_pools_mean_ore_area():
+    """v3 = v2 with the two cells-killed features in ores' worth of cells (the pool's mean ore
+    area) instead of eighths; a v2 network widened to v3 keeps every weight."""
+    e, bank = engine_state(steps=14)
+    args = (e.bins, bank, e.cur.clamp(min=0), e.nxt, e.landing(), e.action_masks(), 12)
+    v2, v3 = build_inputs(*args, inputs="v2"), build_inputs(*args, inputs="v3")
+    area = float(np.mean([bank._mats[j].sum() for j in bank.pool]))
+    torch.testing.assert_close(v3.maps, v2.maps)
+    torch.testing.assert_close(v3.feats[:, :N_FEATS], v2.feats[:, :N_FEATS])
+    torch.testing.assert_close(v3.feats[:, N_FEATS + 2], v2.feats[:, N_FEATS + 2])
+    torch.testing.assert_close(
+        v3.feats[:, N_FEATS : N_FEATS + 2] * area, v2.feats[:, N_FEATS : N_FEATS + 2] * 8
+    )
+    assert (v2.feats[:, N_FEATS] != 0).any()  # the check above compares something
+    torch.manual_seed(1)
+    net = AfterStateNet(AgentConfig(channels=4, hidden=16, inputs="v2"))
+    w3 = widen(net, "v3")
+    assert w3.cfg.inputs == "v3"
+    for k, v in net.state_dict().items():
+        torch.testing.assert_close(w3.state_dict()[k], v)
+
+
 def test_a_widened_network_scores_as_the_narrow_one():
     torch.manual_seed(3)
     net = AfterStateNet(AgentConfig(channels=4, hidden=16, top_k=6)).eval()

@@ -123,6 +123,28 @@ def test_a_v1_init_is_widened_to_the_runs_inputs(tmp_path):
     assert net.cfg.inputs == "v2" and net.cfg.channels == 4
 
 
+def test_a_v2_runs_labels_read_as_v3_count_the_cells_killed_in_ore_areas(tmp_path):
+    """run_labels re-expresses a v2 run's cells-killed features in v3's unit, from each task's
+    pool (the run's state.json names its tasks): the same as labelling with a v3 network."""
+    from orepack.agent.expert import pool_mean_area, run_labels
+
+    tiny = ExpertConfig(**{**asdict(TINY), "search": 2, "rollouts": 1, "max_cells": 120})
+    train_expert(tiny, tmp_path, log=lambda m: None)
+    raw, v3 = run_labels(tmp_path), run_labels(tmp_path, "v3")
+    refs = tiny.tasks(1)
+    assert len(raw) == len(v3) == len(refs)
+    for ref, a, b in zip(refs, raw, v3, strict=True):
+        area = pool_mean_area(ref, tiny.task_space())
+        np.testing.assert_allclose(
+            b["feats"][..., -3:-1] * area, a["feats"][..., -3:-1] * 8, rtol=1e-5
+        )
+        np.testing.assert_array_equal(b["feats"][..., :-3], a["feats"][..., :-3])
+        np.testing.assert_array_equal(b["q"], a["q"])
+    assert any(np.abs(g["feats"][..., -3]).sum() > 0 for g in raw)
+    with pytest.raises(ValueError, match="cannot be read"):
+        run_labels(tmp_path, "v1")
+
+
 def test_train_expert_resumes_and_refuses_another_config(tmp_path):
     logs = []
     tiny = ExpertConfig(**{**asdict(TINY), "search": 2, "rollouts": 1, "max_cells": 120})

@@ -322,3 +322,13 @@ def test_agent_search_columns_play_the_search_and_have_their_own_cells(tmp_path)
     )
     assert shared["pd"] == fresh["pd"]
     assert cell["pd"] == fresh["pd"]
+
+
+def test_cached_only_on_an_empty_folder_writes_the_tables_and_figures(tmp_path):
+    # nothing cached yet (a new folder, or a code change since the last run): the figures'
+    # axes have no cell to scale to, and the command still writes everything
+    res = ex.reproduce("tiny", tmp_path, log=lambda m: None, cached_only=True)
+    assert res["table1"] and all(v == {} for v in res["table1"].values())
+    assert not list((tmp_path / "cache").rglob("*.json"))
+    for f in ("table1.md", "fig7_ablation.png", "fig8_overall_pd.png", "results.json"):
+        assert (tmp_path / f).exists(), f

@@ -53,7 +53,7 @@ from ..generate import TRAIN_SEEDS, TaskSpace, generated_task, train_seed
 from ..playouts import Rollouts, sample_streams
 from ..vector import PackEngine
 from .checkpoint import load_agent, save_agent
-from .net import AfterStateNet, segment_log_softmax, widen
+from .net import INPUTS, AfterStateNet, segment_log_softmax, widen
 from .recipe import add_config_args, config_kwargs, fit_step, masked_mse, mean_losses, observe
 
 __all__ = ["ExpertConfig", "label_task", "train_expert", "task_of", "LABEL_FIELDS"]
@@ -140,6 +140,46 @@ def task_of(ref: tuple[str, Any], space: TaskSpace):
         return "library1", v, None
     t = generated_task(int(v), space)
     return t.library, None, t.bin
+
+
+def pool_mean_area(ref: tuple[str, Any], space: TaskSpace) -> float:
+    """The mean cells of the ores of task ``ref``'s pool."""
+    from ..ores import resolve_instance
+
+    lib, inst, _ = task_of(ref, space)
+    _, pool, _, _ = resolve_instance(lib, inst)
+    return float(np.mean([np.asarray(o.matrix).sum() for o in pool]))
+
+
+def run_labels(run: str | Path, inputs: str | None = None) -> list[dict]:
+    """Every labelled state group of the expert-iteration run folder ``run``, round by round.
+
+    With ``inputs`` (an input set of the same maps and features as the run's, v2 or v3 of
+    :data:`~orepack.agent.net.INPUTS`), the cells-killed features are re-expressed in that
+    set's unit (:data:`~orepack.agent.net.KILLED_UNIT`), from each task's pool (the run's
+    ``state.json`` names its tasks), so that labels of a v2 run distil into a v3 network.
+    """
+    from .net import KILLED_UNIT
+
+    run = Path(run)
+    files = sorted(run.glob("labels-*.npz"), key=lambda p: int(p.stem.split("-")[1]))
+    state = json.loads((run / "state.json").read_text())
+    cfg = ExpertConfig(**state["config"])
+    src = cfg.inputs
+    if inputs not in (None, src) and (src not in KILLED_UNIT or inputs not in KILLED_UNIT):
+        raise ValueError(f"labels of input set {src} cannot be read as {inputs}")
+    out = []
+    for f in files:
+        rnd = int(f.stem.split("-")[1])
+        refs = cfg.tasks(rnd)
+        for ref, g in zip(refs, _load_labels(f), strict=True):
+            if inputs not in (None, src) and len(g["count"]):
+                area = pool_mean_area(ref, cfg.task_space())
+                unit = {k: area if v == "area" else v for k, v in KILLED_UNIT.items()}
+                g["feats"] = g["feats"].copy()
+                g["feats"][..., -3:-1] *= unit[src] / unit[inputs]
+            out.append(g)
+    return out
 
 
 def _segments(count: torch.Tensor) -> list[tuple[int, int]]:
@@ -482,7 +522,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--targets", default=ExpertConfig.targets, choices=("values", "regression", "choice")
     )
-    ap.add_argument("--inputs", default=ExpertConfig.inputs, choices=("v1", "v2"))
+    ap.add_argument("--inputs", default=ExpertConfig.inputs, choices=tuple(INPUTS))
+    ap.add_argument(
+        "--space",
+        type=json.loads,
+        default={},
+        help="TaskSpace overrides of the generated tasks, JSON ('{\"bin_max\": 60}')",
+    )
     a = ap.parse_args(argv)
     cfg = ExpertConfig(**config_kwargs(a, ExpertConfig))
     r = train_expert(cfg, a.out, init=a.init, ray=a.ray, log=lambda s: print(s, flush=True))

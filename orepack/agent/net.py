@@ -8,11 +8,12 @@ bottom-left; K = ``AgentConfig.top_k``, 12, as expectimax-contact), and for each
   the pool's ore rotations that fit with their corner at each cell of the after-state (the
   pool's no-fit matrices on the after-state, pooled); the same for the known next ore (OP-2s;
   zeros when the next ore is not known);
-* with ``inputs="v2"`` (:data:`INPUTS`) two more maps, what the pool can still fill
+* with ``inputs="v2"`` or ``"v3"`` (:data:`INPUTS`) two more maps, what the pool can still fill
   (:func:`orepack.candidates.after_coverage`): the cells that some fitting position of some
   rotation of some pool ore covers, and the **dead** cells (empty and covered by none: never
   fillable); and three more features: the cells the placement kills (dead after minus dead
   before), the same relative to the bin's best candidate, and the after-state's dead share;
+  v2 counts the cells killed over 8, v3 in the pool's mean ore area (:data:`KILLED_UNIT`);
 * ``N_FEATS`` cheap features a conv learns slowly: the current ore's edges in contact (share
   of its perimeter and count), enclosed one-cell holes, landing height, its area; the pool's
   mean best next-ore contact on the after-state and the share of pool ores that still fit; a
@@ -52,8 +53,13 @@ __all__ = [
 N_MAPS = 4
 N_FEATS = 14
 #: the input sets: (maps, features) of each. "v1": the maps and features above; "v2": + the
-#: coverage and dead-cell maps and the three dead-cell features
-INPUTS = {"v1": (N_MAPS, N_FEATS), "v2": (N_MAPS + 2, N_FEATS + 3)}
+#: coverage and dead-cell maps and the three dead-cell features, the cells killed over 8;
+#: "v3": the same inputs, the cells killed counted in the pool's mean ore area (ores' worth of
+#: cells: the same scale on a 20x20 bin of 4-cell ores and a 60x60 bin of 130-cell ones)
+INPUTS = {"v1": (N_MAPS, N_FEATS), "v2": (N_MAPS + 2, N_FEATS + 3), "v3": (N_MAPS + 2, N_FEATS + 3)}
+
+#: what the cells killed are divided by in each input set (the pool's mean ore area: "area")
+KILLED_UNIT = {"v2": 8.0, "v3": "area"}
 
 
 @dataclass(frozen=True)
@@ -169,13 +175,16 @@ def build_inputs(
         dim=1,
     )
     maps = [c.after, c.cells, fmap, kmap]
-    if inputs == "v2":
+    if inputs in KILLED_UNIT:
         cov = after_coverage(bins, c, bank, pool, fit_b=t.fit_bins)
         dead0 = cov.before  # (B,) the bins' own dead cells
         dead = cov.dead_count
         killed = dead - dead0[c.env]
         least = -_segment_max(-killed, c.env, B)[c.env]
-        extra = [killed / 8, (killed - least) / 8, dead / (L * W) * 4]
+        unit = KILLED_UNIT[inputs]
+        if unit == "area":
+            unit = float(bank.bank.areas[list(pool)].float().mean()) if pool else 1.0
+        extra = [killed / unit, (killed - least) / unit, dead / (L * W) * 4]
         feats = torch.cat([feats, torch.stack(extra, dim=1)], dim=1)
         maps += [cov.covered.float(), cov.dead.float()]
     maps = torch.stack(maps, dim=1)
@@ -234,7 +243,8 @@ class AfterStateNet(nn.Module):
 def widen(net: AfterStateNet, inputs: str = "v2") -> AfterStateNet:
     """A network of the input set ``inputs`` that scores every candidate as ``net`` does: its
     weights copied, those of the new maps and features zero (a warm start for learning what
-    the new inputs add)."""
+    the new inputs add). From v2 to v3 (the same inputs, the cells killed in another unit)
+    every weight is copied: the scores agree where the pool's mean ore area is 8 cells."""
     cfg = AgentConfig(**{**net.cfg.to_json(), "inputs": inputs})
     out = AfterStateNet(cfg)
     sd = net.state_dict()

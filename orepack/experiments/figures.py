@@ -63,7 +63,7 @@ def write_figures(results: dict, out: Path) -> list[Path]:
         color=["tab:blue", "tab:orange", "tab:green", "tab:red"][: len(ab)],
         capsize=4,
     )
-    lo = min(c["mean"] for c in ab.values())
+    lo = min((c["mean"] for c in ab.values()), default=0.9)  # none yet: --cached-only
     ax.set_ylim(max(0.0, lo - 0.1), 1.0)
     ax.set_ylabel("mean PD, table 1 instances")
     ax.set_title("Fig. 7 — ablation (MWRL, OP-1s)" + tag)
@@ -85,7 +85,7 @@ def write_figures(results: dict, out: Path) -> list[Path]:
             for k in keys
         ],
     )
-    ax.set_ylim(max(0.0, min(ov[k]["mean"] for k in keys) - 0.1), 1.0)
+    ax.set_ylim(max(0.0, min((ov[k]["mean"] for k in keys), default=0.9) - 0.1), 1.0)
     ax.set_ylabel("average PD, tables 1–3")
     ax.set_title(
         "Fig. 8 — overall average packing density (grey: offline planners, olive: "

@@ -26,7 +26,8 @@ PACKAGE = Path(__file__).resolve().parent.parent
 CODE = (
     "nfm.py", "reward.py", "vector.py", "types.py", "env.py", "rollout.py", "evaluate.py",
     "ores.py", "esicup.py", "generate.py", "candidates.py", "playouts.py", "nn.py",
-    "checkpoints.py", "agent/net.py", "agent/policy.py", "agent/checkpoint.py", "policies",
+    "checkpoints.py", "fastplay.py", "_fastplay_kernel.py", "agent/net.py", "agent/policy.py",
+    "agent/checkpoint.py", "policies",
     "experiments/rollouts.py", "experiments/statistics.py", "sample_libraries",
 )  # fmt: skip
 
