@@ -377,6 +377,14 @@ def build_parser() -> argparse.ArgumentParser:
         "missing ones are listed in the tables); earlier decision times are kept, new "
         "methods' measured",
     )
+    sp.add_argument(
+        "--methods",
+        nargs="+",
+        metavar="KEY",
+        default=None,
+        help="only these columns (their keys, e.g. dead-contact expectimax-dead), no ablation "
+        "variants; the other columns' cells stay cached for a later whole run",
+    )
     _add_ray(sp)
 
     sp = add(

@@ -332,3 +332,18 @@ def test_cached_only_on_an_empty_folder_writes_the_tables_and_figures(tmp_path):
     assert not list((tmp_path / "cache").rglob("*.json"))
     for f in ("table1.md", "fig7_ablation.png", "fig8_overall_pd.png", "results.json"):
         assert (tmp_path / f).exists(), f
+
+
+def test_reproduce_methods_runs_only_those_columns(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv("OREPACK_REPRO_PROFILE", "tiny")
+    args = ["reproduce", "--out", str(tmp_path), "--methods", "greedy-contact", "dead-contact"]
+    assert main(args) == 0
+    res = json.loads((tmp_path / "results.json").read_text())
+    cols = {k for row in res["table1"].values() for k in row}
+    assert cols == {"greedy-contact", "dead-contact"}
+    run = json.loads((tmp_path / "run.json").read_text())
+    assert res["ablation"] == {} and "--methods greedy-contact dead-contact" in run["command"]
+    assert "dead-contact" in (tmp_path / "table1.md").read_text()
+    assert main(["reproduce", "--out", str(tmp_path), "--methods", "dead-kontact"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown dead-kontact" in err and "expectimax-dead" in err

@@ -12,6 +12,7 @@ import platform
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from .._jsonio import write_atomic
 from ..errors import OrepackError
 from .figures import board_figure, write_figures
 from .harness import Harness
-from .profiles import PROFILES, Profile
+from .profiles import METHODS, PROFILES, Profile
 from .tables import write_tables
 
 __all__ = ["reproduce", "rewrite", "cli_reproduce"]
@@ -77,6 +78,7 @@ def reproduce(
         + (" --quick" if prof.name == "quick" else "")
         + ("" if ray is None else " --ray" + (f" {ray}" if ray not in ("", "local") else ""))
         + (" --cached-only" if cached_only else "")
+        + (" --methods " + " ".join(prof.methods) if prof.methods is not None else "")
         + f" --out {out}",
         "profile": prof.name,
         "wall_time_s": round(time.perf_counter() - t0, 1),
@@ -146,10 +148,18 @@ class _LogProgress:
 
 
 def cli_reproduce(args: argparse.Namespace) -> int:
-    """``orepack reproduce [--quick] [--out results/] [--ray [ADDRESS]]``."""
+    """``orepack reproduce [--quick] [--out results/] [--ray [ADDRESS]] [--methods KEY ...]``."""
     name = os.environ.get("OREPACK_REPRO_PROFILE") or ("quick" if args.quick else "full")
     if name not in PROFILES:
         raise OrepackError(f"OREPACK_REPRO_PROFILE={name!r}: use one of {', '.join(PROFILES)}")
+    prof = PROFILES[name]
+    methods = getattr(args, "methods", None)
+    if methods:  # only these columns, no ablation variants
+        known = [m.key for m in METHODS]
+        bad = [m for m in methods if m not in known]
+        if bad:
+            raise OrepackError(f"--methods: unknown {', '.join(bad)}; known: {', '.join(known)}")
+        prof = replace(prof, methods=tuple(dict.fromkeys(methods)), ablations=())
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise OrepackError(f"--out {out} exists and is not a folder")
@@ -177,7 +187,7 @@ def cli_reproduce(args: argparse.Namespace) -> int:
         ) as bar:
             task = bar.add_task("cells", total=None, eta=_eta(None))
             res = reproduce(
-                name,
+                prof,
                 out,
                 log=lambda m: bar.console.print(m, markup=False, highlight=False),
                 progress=lambda i, n, s: bar.update(task, completed=i, total=n, eta=_eta(s)),
@@ -187,7 +197,7 @@ def cli_reproduce(args: argparse.Namespace) -> int:
     else:  # a log: each line says how far the run is
         state = _LogProgress()
         res = reproduce(
-            name, out, log=state.log, progress=state.update, ray=ray, cached_only=cached_only
+            prof, out, log=state.log, progress=state.update, ray=ray, cached_only=cached_only
         )
     print(
         f"wrote {out}/results.json, tables and figures ({name} profile, "
