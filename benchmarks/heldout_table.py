@@ -5,6 +5,9 @@ Sets (``--sets``; docs/agent.md says which sets are held out and why):
 * ``library2``: E1 40x60, E2 60x60, E3 80x60; ``esicup``: the five ESICUP libraries;
   ``generalization``: E-1, E-2 (20x20); ``generated``: ``--tasks`` tasks generated from
   evaluation seeds (``orepack.generate.heldout_tasks``: 500 000..);
+* ``large``: ``--tasks`` tasks generated from other evaluation seeds (``heldout_tasks(n,
+  start=1000)``) in bins of 40-80 cells a side with ores of a quarter to 2/5 of the shorter
+  side (:data:`LARGE`: library 2's scale, never trained or screened on);
 * ``screen``: tasks generated from screen seeds (5 000..), episodes from seed 0: the set to
   choose settings on, never reported as a result.
 
@@ -49,7 +52,9 @@ from orepack.generate import TaskSpace, generated_task, heldout_tasks  # noqa: E
 from orepack.ores import Library, load_instances, load_library  # noqa: E402
 from orepack.policies import make_policy  # noqa: E402
 
-SETS = ("library1", "library2", "esicup", "generalization", "generated", "screen")
+SETS = ("library1", "library2", "esicup", "generalization", "generated", "large", "screen")
+#: the ``large`` set's task space: library 2's bins and ore sizes
+LARGE = TaskSpace(bin_min=40, bin_max=80, max_cells=6400, scale=(2.5, 4.0))
 SCREEN_TASKS = 5_000
 
 
@@ -70,6 +75,8 @@ def set_tasks(
         return [(i.id, i.library, i.id, None) for i in insts if i.library.startswith("esicup_")]
     if name == "generated":
         return [(t.describe(), t.library, None, t.bin) for t in heldout_tasks(n_tasks)]
+    if name == "large":
+        return [(t.describe(), t.library, None, t.bin) for t in heldout_tasks(n_tasks, 1000, LARGE)]
     if name == "screen":
         sp = TaskSpace(max_cells=max_cells) if max_cells else None
         ts = [generated_task(SCREEN_TASKS + i, sp, name=f"screen{i}") for i in range(n_tasks)]
