@@ -97,6 +97,22 @@ def parse_spec(spec: str) -> tuple[str, str, dict[str, str]]:
     return name, mode, dict(kv.split("=", 1) for kv in opt.split(",") if "=" in kv)
 
 
+def cache_key(spec: str, ck: dict, code: str, task: str, seeds: str) -> str:
+    """What can change a policy's PDs on a task: the spec without its checkpoint path (every
+    other option kept, sorted), the checkpoint's tensor hash (agents only: a heuristic's key
+    does not move when the embedded model does), the code, the task and the seeds. ``ck``
+    memoises the tensor hashes by path."""
+    name, mode, opts = parse_spec(spec)
+    ckpt = opts.pop("ckpt", None)
+    weights = "-"
+    if name == "agent":
+        if ckpt not in ck:
+            ck[ckpt] = ckpt_hash(ckpt)
+        weights = ck[ckpt]
+    canon = f"{name}@{mode}:" + ",".join(f"{k}={v}" for k, v in sorted(opts.items()))
+    return "|".join([canon, weights, code, task, seeds])
+
+
 def make(spec: str, library, instance, bin_):
     name, mode, opts = parse_spec(spec)
     if name == "agent":
@@ -161,18 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         for label, lib, inst, bin_ in tasks:
             pds = {}
             for spec in a.policies:
-                ckpt = parse_spec(spec)[2].get("ckpt")
-                if ckpt not in ck:
-                    ck[ckpt] = ckpt_hash(ckpt)
-                key = "|".join(
-                    [
-                        spec.split(":ckpt=")[0],
-                        ck[ckpt],
-                        code,
-                        task_key(lib, inst, bin_),
-                        f"{seed}+{a.episodes}",
-                    ]
-                )
+                key = cache_key(spec, ck, code, task_key(lib, inst, bin_), f"{seed}+{a.episodes}")
                 f = cache_dir / (hashlib.sha256(key.encode()).hexdigest()[:24] + ".json")
                 if f.exists():
                     pds[spec] = json.loads(f.read_text())["pd"]

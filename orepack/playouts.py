@@ -8,8 +8,10 @@ ore that fits nowhere is set aside and the next one of the stream comes. All R r
 one batch, so each step is one batched decision of the base policy.
 
 The base policy is greedy-contact (most ore edges in contact with walls or placed ores, ties
-bottom-left), or lookahead-contact with the playout's own next ore (over the top 8
-placements by edges), computed for all R bins at once. Common random numbers: candidate ``i`` and
+bottom-left), lookahead-contact with the playout's own next ore (over the top 8
+placements by edges), or dead-contact (greedy-contact minus one edge per dead cell of the
+after-state, :class:`orepack.policies.search.DeadContact`; the torch engine only, several
+times a greedy-contact step), computed for all R bins at once. Common random numbers: candidate ``i`` and
 candidate ``j`` are played on the same M streams, so the difference of their mean final PDs
 carries no stream noise beyond what the base policy's reaction to it adds.
 """
@@ -20,7 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .candidates import OreBank, _planes, bl_key, correlate, neighbours
+from .candidates import OreBank, _planes, bl_key, correlate, dead_penalised, expand, neighbours
 from .fastplay import MAX_WIDTH  # (numba itself loads with the first compiled playout)
 from .nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
 
@@ -173,7 +175,32 @@ def lookahead_contact_actions(
     return top.gather(1, score.argmax(dim=1, keepdim=True))[:, 0]
 
 
-BASES = ("greedy-contact", "lookahead-contact")
+def dead_contact_actions(
+    bins: torch.Tensor,
+    ore: torch.Tensor,
+    bank: OreBank,
+    landing: torch.Tensor,
+    mask: torch.Tensor,
+    weight: float,
+) -> torch.Tensor:
+    """dead-contact's action for each of B bins (``ore (B,)`` bank indices): every feasible
+    placement's edges in contact minus ``weight`` per dead cell of its after-state (the
+    pool's, :func:`orepack.candidates.dead_penalised`), ties bottom-left, the first on equal
+    scores, as :class:`orepack.policies.search.DeadContact` decides."""
+    B, L, W = bins.shape
+    c = expand(bins, bank, ore, landing, mask)
+    tie = c.bl.double() / float(4 * W * L + 1)
+    s = dead_penalised(bins, c, bank, tuple(bank.pool), c.edges.double() + 1e-6 * tie, weight)[0]
+    best = torch.full((B,), -torch.inf, dtype=torch.float64).scatter_reduce(
+        0, c.env, s, reduce="amax"
+    )
+    first = torch.where(s == best[c.env], torch.arange(len(c)), len(c))
+    pick = torch.full((B,), len(c), dtype=torch.long).scatter_reduce(0, c.env, first, reduce="amin")
+    return c.action[pick]
+
+
+#: the playouts' base policies (dead-contact: the torch engine only)
+BASES = ("greedy-contact", "lookahead-contact", "dead-contact")
 #: the playout engines: compiled (:mod:`orepack.fastplay`, the default) and batched torch (the
 #: reference it is tested against)
 ENGINES = ("numba", "torch")
@@ -193,18 +220,30 @@ def sample_streams(
 class Rollouts:
     """Batched playouts from after-states on given ore streams.
 
-    ``base``: the policy that plays them, greedy-contact or lookahead-contact (the next ore
-    of the playout's own stream known, over the top ``top_k`` placements by edges).
+    ``base``: the policy that plays them, greedy-contact, lookahead-contact (the next ore
+    of the playout's own stream known, over the top ``top_k`` placements by edges) or
+    dead-contact (its weight ``dead_weight``; always the torch engine: the compiled kernel
+    has no coverage).
     """
 
     def __init__(
-        self, bank: OreBank, base: str = "greedy-contact", top_k: int = 8, engine: str = "numba"
+        self,
+        bank: OreBank,
+        base: str = "greedy-contact",
+        top_k: int = 8,
+        engine: str = "numba",
+        dead_weight: float | None = None,
     ):
         if base not in BASES:
             raise ValueError(f"base must be one of {BASES}, not {base!r}")
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
         self.base, self.top_k, self.engine = base, top_k, engine
+        if dead_weight is None:
+            from .policies.search import DeadPenalty  # (its screened default weight)
+
+            dead_weight = DeadPenalty.weight
+        self.bank, self.dead_weight = bank, float(dead_weight)
         kb = bank.bank
         self.pool = torch.tensor(bank.pool, dtype=torch.long)
         self.N = len(bank.pool)
@@ -249,7 +288,7 @@ class Rollouts:
         big ores (FFTs) that test costs more than the steps it saves.
         """
         R, L, W = after.shape
-        if self.engine == "numba" and self.kb.size <= MAX_WIDTH:
+        if self.engine == "numba" and self.kb.size <= MAX_WIDTH and self.base != "dead-contact":
             from .fastplay import run_playouts
 
             filled, steps = run_playouts(
@@ -307,6 +346,8 @@ class Rollouts:
                     continue
             if self.base == "greedy-contact":
                 a = keys_from_contact(out[:, 1], land, mask)[1].argmax(dim=1)
+            elif self.base == "dead-contact":
+                a = dead_contact_actions(bins[idx], ore, self.bank, land, mask, self.dead_weight)
             else:
                 p2 = pos[idx] + 1
                 j2 = streams[idx, p2.clamp(max=T - 1)]

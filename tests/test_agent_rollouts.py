@@ -1,5 +1,5 @@
-"""Rollout search of the agent: the batched playouts (greedy-contact and lookahead-contact
-bases, ores set aside, end of episode) against a one-by-one loop over the same ore streams,
+"""Rollout search of the agent: the batched playouts (greedy-contact, lookahead-contact and
+dead-contact bases, ores set aside, end of episode) against a one-by-one loop over the same ore streams,
 and the search's Q values against those loops on the same sampled futures."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from orepack.errors import OrepackError
 from orepack.nfm import action_mask, landing_rows, no_fit_matrices, place
 from orepack.playouts import Rollouts, sample_streams
 from orepack.policies.heuristics import GreedyContact
-from orepack.policies.search import LookaheadContact
+from orepack.policies.search import DeadContact, LookaheadContact
 
 
 def loop_playout(after, stream, mats, base, horizon=None):
@@ -58,14 +58,17 @@ def start_state(instance, seed, steps):
 @pytest.mark.parametrize(
     "instance,base,horizon",
     [("S-5-1", "greedy-contact", None), ("S-5-3", "lookahead-contact", 8)]
-    + [("S-10-1", "greedy-contact", 5), ("S-10-2", "lookahead-contact", 10)],
+    + [("S-10-1", "greedy-contact", 5), ("S-10-2", "lookahead-contact", 10)]
+    + [("S-10-2", "dead-contact", None)],  # (the torch engine for both: no compiled coverage)
 )
 def test_batched_playouts_match_a_one_by_one_loop(instance, base, horizon, engine):
     _, obs, _ = start_state(instance, seed=3, steps=12)
     bank = pool_bank("library1", instance)
     mats = [bank._mats[j] for j in bank.pool]
     W = obs["bin"].shape[1]
-    ref = GreedyContact() if base == "greedy-contact" else LookaheadContact("library1", instance)
+    refs = {"greedy-contact": GreedyContact, "lookahead-contact": LookaheadContact}
+    refs["dead-contact"] = DeadContact
+    ref = GreedyContact() if base == "greedy-contact" else refs[base]("library1", instance)
     # all placements: lookahead-contact's own rule
     roll = Rollouts(bank, base, top_k=4 * W, engine=engine)
     streams = sample_streams(np.random.default_rng(5), len(mats), 3, 16)

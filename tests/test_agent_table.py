@@ -41,3 +41,22 @@ def test_more_episodes_play_only_the_missing_seeds(tmp_path):
     assert parts == whole
     # and a shorter request is served from the cache without playing
     assert t.main([*args, "--episodes", "1", "--cached-only"]) == 0
+
+
+def test_heldout_cache_keys_keep_the_search_options_and_leave_heuristics_off_the_model():
+    """benchmarks/heldout_table.py: ``ckpt=X,search=4`` and ``ckpt=X`` are two cells (the key
+    once cut the spec at ``:ckpt=`` and dropped what followed), option order does not matter,
+    and a heuristic's key carries no checkpoint hash (swapping the embedded model kept it)."""
+    spec = importlib.util.spec_from_file_location(
+        "heldout_table", ROOT / "benchmarks" / "heldout_table.py"
+    )
+    t = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(t)
+    ck = {"runs/x": "h-x", None: "h-default"}  # memoised tensor hashes: no file is read
+    key = lambda s: t.cache_key(s, ck, "code", "task", "0+5")  # noqa: E731
+    assert key("agent@op1s:ckpt=runs/x,search=4") != key("agent@op1s:ckpt=runs/x")
+    assert key("agent@op1s:ckpt=runs/x,search=4") == key("agent@op1s:search=4,ckpt=runs/x")
+    assert key("agent@op1s:ckpt=runs/x") != key("agent@op1s")
+    assert key("agent@op1s") == "agent@op1s:|h-default|code|task|0+5"
+    assert key("greedy-contact@op1s") == "greedy-contact@op1s:|-|code|task|0+5"
+    assert key("greedy-contact@op2s") != key("greedy-contact@op1s")
