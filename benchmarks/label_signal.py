@@ -25,7 +25,18 @@ episode are not independent):
 Scorers (``--scorers``): ``edges`` (greedy-contact), ``expectimax-contact`` (edges + the pool
 mean of the next ore's best edges), ``dead-share`` (minus the after-state's dead share),
 ``dead-contact`` / ``expectimax-dead`` (the heuristics' scores, their default weights),
-``agent`` (the embedded network's logits) or ``agent:PATH`` (another checkpoint's).
+``agent`` (the embedded network's logits) or ``agent:PATH`` (another checkpoint's); and
+inputs a network could be given: ``landing-dead-share`` (minus the share of empty cells no
+*landing-row* placement of a pool ore covers now: the coverage's second channel),
+``pool-fit`` (the share of the pool's distinct rotations that still fit somewhere: which of
+the pool's shapes the after-state leaves room for) and ``fit-positions`` (log 1 + the
+fitting corners over all pool rotations).
+
+``--probe``: does a scorer add to ``--versus``? A least-squares probe of the half-B values
+(centred, all candidates) on the versus scorer alone and on it plus each other scorer (and
+on all of them), fitted leave one task out; the correlation of its held-out predictions
+with half B, and the gain of each addition over the versus scorer alone (CIs: the same
+bootstrap over episodes, the predictions fixed). Screen features on the ``screen`` set.
 
     .venv/bin/python benchmarks/label_signal.py --sets library1 --instances S-5-3 S-10-2 \\
         --states 30 --futures 64
@@ -53,6 +64,7 @@ from orepack.candidates import (  # noqa: E402
     after_coverage,
     after_terms,
     expand,
+    fit_maps,
     observed,
     pool_bank,
 )
@@ -64,6 +76,8 @@ from orepack.policies import make_policy  # noqa: E402
 from orepack.policies.search import DeadContact, ExpectimaxDead  # noqa: E402
 
 TOP_K = 12  # the candidates of a state: the agent's and expectimax-contact's
+#: candidate inputs scored from scratch (``--scorers``; see the module docstring)
+EXTRA = ("landing-dead-share", "pool-fit", "fit-positions")
 SETS = ("library1", "generated", "screen", "library2", "esicup", "generalization")
 
 
@@ -103,6 +117,7 @@ class Scorers:
                 "dead-share",
                 "dead-contact",
                 "expectimax-dead",
+                *EXTRA,
             ):
                 raise SystemExit(f"label_signal: unknown scorer {n!r}")
 
@@ -118,6 +133,14 @@ class Scorers:
             "dead-contact": edges - DeadContact.weight * dead,
             "expectimax-dead": edges + nxt - ExpectimaxDead.weight * dead,
         }
+        if any(n in EXTRA for n in self.names):
+            cov = after_coverage(bins, c, self.bank, self.pool, landing=True)
+            base["landing-dead-share"] = -(
+                ((c.after < 0.5) & ~cov.landing).flatten(1).sum(dim=1).double() / (L * W)
+            )
+            fit = fit_maps(c.after, self.bank, self.pool)  # (C, K, L, W)
+            base["pool-fit"] = fit.flatten(2).any(dim=2).double().mean(dim=1)
+            base["fit-positions"] = torch.log1p(fit.flatten(1).sum(dim=1).double())
         # the bottom-left tie-break of the policies, so an argmax is the policy's pick
         tie = 1e-6 * c.bl.double() / float(4 * W * L + 1)
         out = {}
@@ -248,6 +271,91 @@ def analyse(states: list[dict], a) -> dict:
     return {"point": point, "ci": ci, "states": len(per_state), "episodes": len(episodes)}
 
 
+def probe(states: list[dict], a) -> dict:
+    """Leave-one-task-out least squares of the centred half-B values on the centred,
+    standardised scores of ``a.versus`` alone, with each other scorer, and with all; the
+    correlations of the held-out predictions with half B and their gains over the versus
+    scorer alone, with bootstrap CIs over episodes (the predictions fixed)."""
+    h = a.futures // 2
+    others = [n for n in a.scorers if n != a.versus]
+    sets = {a.versus: [a.versus], **{f"+ {n}": [a.versus, n] for n in others}}
+    if len(others) > 1:
+        sets["+ all"] = list(a.scorers)
+    y, task, ep, st, X = [], [], [], [], {n: [] for n in a.scorers}
+    for i, s in enumerate(states):
+        qb = s["q"][:, h:].mean(axis=1)
+        y.append(qb - qb.mean())
+        task += [s["task"]] * len(qb)
+        ep += [s["episode"]] * len(qb)
+        st += [i] * len(qb)
+        for n in a.scorers:
+            v = np.asarray(s["scores"][n], dtype=np.float64)
+            X[n].append(v - v.mean())
+    y = np.concatenate(y)
+    task, ep, st = np.array(task), np.array(ep), np.array(st)
+    starts = np.flatnonzero(np.r_[True, st[1:] != st[:-1]])  # each state's first candidate
+    Z = {}
+    for n in a.scorers:
+        v = np.concatenate(X[n])
+        Z[n] = (v - v.mean()) / (v.std() or 1.0)
+    preds = {}
+    for key, names in sets.items():
+        F = np.stack([Z[n] for n in names], axis=1)
+        p = np.zeros_like(y)
+        for t in np.unique(task):
+            tr = task != t
+            w = np.linalg.lstsq(F[tr], y[tr], rcond=None)[0]
+            p[~tr] = F[~tr] @ w
+        preds[key] = p
+
+    # each state's pick by each probe (its prediction's argmax), valued on half B against the
+    # versus scorer's own pick, PD points a decision
+    vs = np.array([int(np.argmax(s["scores"][a.versus])) for s in states])
+    value = {}
+    for k, p in preds.items():
+        pk = np.array([int(np.argmax(v)) for v in np.split(p, starts[1:])])
+        value[k] = 100 * np.array(
+            [y[starts[i] + pk[i]] - y[starts[i] + vs[i]] for i in range(len(vs))]
+        )
+
+    def measures(idx) -> dict:
+        r = {k: float(np.corrcoef(p[idx], y[idx])[0, 1]) for k, p in preds.items()}
+        r.update({f"gain {k}": r[k] - r[a.versus] for k in sets if k != a.versus})
+        si = np.flatnonzero(np.isin(np.arange(len(vs)), st[idx]))
+        w = np.bincount(st[idx], minlength=len(vs))[si] // np.maximum(
+            np.bincount(st, minlength=len(vs))[si], 1
+        )  # how often each state was drawn
+        r.update({f"pick {k}": float(np.average(v[si], weights=w)) for k, v in value.items()})
+        return r
+
+    episodes = np.unique(ep)
+    rows = {e: np.flatnonzero(ep == e) for e in episodes}
+    point = measures(np.arange(len(y)))
+    rng = np.random.default_rng(0x9E0B)
+    boots = []
+    for _ in range(a.bootstrap):
+        pick = rng.integers(len(episodes), size=len(episodes))
+        boots.append(measures(np.concatenate([rows[episodes[i]] for i in pick])))
+    ci = {k: tuple(np.percentile([b[k] for b in boots], [2.5, 97.5])) for k in point}
+    return {"point": point, "ci": ci, "sets": sets, "tasks": len(np.unique(task))}
+
+
+def probe_report(pr, a) -> list[str]:
+    lines = [
+        "",
+        f"Probe (least squares, leave one of {pr['tasks']} tasks out; all candidates):",
+        "",
+        "| probe inputs | correlation with half B | gain over the versus scorer alone | its pick"
+        f" over {a.versus}'s, PD points a decision |",
+        "|---|---|---|---|",
+    ]
+    for k in pr["sets"]:
+        g = "" if k == a.versus else fmt(pr, f"gain {k}", signed=True)
+        pick = "" if k == a.versus else fmt(pr, f"pick {k}", signed=True)
+        lines.append(f"| {k} | {fmt(pr, k)} | {g} | {pick} |")
+    return lines
+
+
 def fmt(res, key, scale="{:.2f}", signed=False) -> str:
     v, (lo, hi) = res["point"][key], res["ci"][key]
     f = ("{:+.3f}" if signed else scale).format
@@ -307,6 +415,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=10_000, help="first episode seed")
     ap.add_argument("--bootstrap", type=int, default=1000)
     ap.add_argument("--json", default=None, help="write the measures here")
+    ap.add_argument(
+        "--probe", action="store_true", help="does each scorer add to --versus? (see above)"
+    )
     a = ap.parse_args(argv)
     a.versus = a.versus or a.scorers[0]
     if a.versus not in a.scorers:
@@ -323,7 +434,11 @@ def main(argv: list[str] | None = None) -> int:
     if not states:
         raise SystemExit("label_signal: no state with two candidates or more")
     res = analyse(states, a)
-    print("\n".join(report(res, a)))
+    lines = report(res, a)
+    if a.probe:
+        res["probe"] = probe(states, a)
+        lines += probe_report(res["probe"], a)
+    print("\n".join(lines))
     print(f"\n({time.time() - t:.0f} s wall, {time.process_time() - c:.0f} s CPU)", file=sys.stderr)
     if a.json:
         Path(a.json).write_text(json.dumps({"args": vars(a), **res}, default=float, indent=1))
