@@ -178,7 +178,8 @@ def test_help_texts(capsys):
     assert "(default: 100)" in " ".join(ev.split())  # --episodes
     tr = " ".join(sub["train"].format_help().split())
     assert "--no-eval" in tr and "JSON block" in tr and "all eight" in tr
-    rp = " ".join(sub["reproduce"].format_help().split())
+    # (argparse's wrapping may break a line after a word's hyphen: "smoke-" / "test")
+    rp = " ".join(sub["reproduce"].format_help().split()).replace("- ", "-")
     assert "--quick" in rp and "smoke-test numbers" in rp and "4 episodes per cell" in rp
     pc = " ".join(sub["perceive"].format_help().split())
     assert "docs/figures/ore_photo.jpg" in pc and "stderr" in pc
