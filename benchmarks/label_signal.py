@@ -124,7 +124,9 @@ class Scorers:
     def __call__(self, obs, info, bins, c) -> dict[str, np.ndarray]:
         edges = c.edges.double()
         nxt = after_terms(bins, c, self.bank, self.pool, maps=False).best.mean(dim=1).double()
-        dead = after_coverage(bins, c, self.bank, self.pool).dead_count.double()
+        extra = any(n in EXTRA for n in self.names)  # (the landing-row map in the same pass)
+        cov = after_coverage(bins, c, self.bank, self.pool, landing=extra)
+        dead = cov.dead_count.double()
         L, W = bins.shape[-2:]
         base = {
             "edges": edges,
@@ -133,8 +135,7 @@ class Scorers:
             "dead-contact": edges - DeadContact.weight * dead,
             "expectimax-dead": edges + nxt - ExpectimaxDead.weight * dead,
         }
-        if any(n in EXTRA for n in self.names):
-            cov = after_coverage(bins, c, self.bank, self.pool, landing=True)
+        if extra:
             base["landing-dead-share"] = -(
                 ((c.after < 0.5) & ~cov.landing).flatten(1).sum(dim=1).double() / (L * W)
             )

@@ -747,6 +747,11 @@ def after_coverage(
     )
 
 
+#: the dead-cell penalty's weight, in contact edges per dead cell (screened on screen seeds:
+#: docs/heuristics.md, "Dead cells"): dead-contact's, expectimax-dead's and the playouts'
+DEAD_WEIGHT = 1.0
+
+
 def dead_penalised(
     bins: torch.Tensor,
     c: Candidates,

@@ -22,7 +22,16 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from .candidates import OreBank, _planes, bl_key, correlate, dead_penalised, expand, neighbours
+from .candidates import (
+    DEAD_WEIGHT,
+    OreBank,
+    _planes,
+    bl_key,
+    correlate,
+    dead_penalised,
+    expand,
+    neighbours,
+)
 from .fastplay import MAX_WIDTH  # (numba itself loads with the first compiled playout)
 from .nfm import landing_from_counts, mask_from_landing, overlap_counts, place_batched
 
@@ -232,17 +241,13 @@ class Rollouts:
         base: str = "greedy-contact",
         top_k: int = 8,
         engine: str = "numba",
-        dead_weight: float | None = None,
+        dead_weight: float = DEAD_WEIGHT,
     ):
         if base not in BASES:
             raise ValueError(f"base must be one of {BASES}, not {base!r}")
         if engine not in ENGINES:
             raise ValueError(f"engine must be one of {ENGINES}, not {engine!r}")
         self.base, self.top_k, self.engine = base, top_k, engine
-        if dead_weight is None:
-            from .policies.search import DeadPenalty  # (its screened default weight)
-
-            dead_weight = DeadPenalty.weight
         self.bank, self.dead_weight = bank, float(dead_weight)
         kb = bank.bank
         self.pool = torch.tensor(bank.pool, dtype=torch.long)

@@ -22,7 +22,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..candidates import Candidates, after_terms, dead_penalised, expand, observed, pool_bank
+from ..candidates import (
+    DEAD_WEIGHT,
+    Candidates,
+    after_terms,
+    dead_penalised,
+    expand,
+    observed,
+    pool_bank,
+)
 from ..ores import Library
 from .base import Decision, decision
 
@@ -110,8 +118,7 @@ class DeadPenalty:
     no position where a pool ore fits covers: never fillable; :func:`dead_penalised`, which
     scores only the candidates that can still be chosen)."""
 
-    #: screened on screen seeds (docs/heuristics.md, "Dead cells")
-    weight = 1.0
+    weight = DEAD_WEIGHT
 
     def __init__(self, library=None, instance=None, bin=None, reward=None, top_k=None, weight=None):
         super().__init__(library, instance, bin, reward, top_k)
