@@ -257,3 +257,30 @@ def test_the_software_rendering_notice_is_closed():
     src = Path(viser.__file__).parent / "client" / "src" / "BrowserWarning.tsx"
     if src.exists():  # the id the installed Viser's page uses for that notice
         assert f'"{SOFTWARE_NOTICE}"' in src.read_text()
+
+
+def test_the_notice_is_closed_again_after_the_tab_connects(monkeypatch):
+    """A busy machine's page can raise the notice after the connection's first messages: the
+    lab closes it again a little later, only while the tab is still connected."""
+    import time
+
+    from orepack_lab.view import server as srv
+
+    monkeypatch.setattr(srv, "NOTICE_RECLOSE_S", (0.05, 0.1))
+    sent: list = []
+    client = SimpleNamespace(
+        client_id=7,
+        _websock_connection=SimpleNamespace(queue_message=sent.append),
+        gui=SimpleNamespace(add_markdown=lambda *a, **k: None),
+    )
+    clients = {7: client}
+    lab = SimpleNamespace(settings=SimpleNamespace(viser_max_clients=0))  # full: no view
+    v = srv.LabViser(lab)
+    v.server = SimpleNamespace(get_clients=lambda: dict(clients))
+    v._connect(client)
+    time.sleep(0.5)
+    assert [m.uuid for m in sent] == [srv.SOFTWARE_NOTICE] * 3
+    clients.clear()  # the tab left: nothing more is sent to it
+    v._connect(client)
+    time.sleep(0.5)
+    assert len(sent) == 4

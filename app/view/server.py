@@ -21,6 +21,10 @@ log = logging.getLogger("orepack.lab")
 #: the id of the notice Viser's page shows by itself when the browser renders WebGL in
 #: software (no GPU): it stays until closed, over the top left of the 3D view
 SOFTWARE_NOTICE = "webgl-software-rendering"
+#: seconds after a tab connects at which the notice is closed again: the page raises it when
+#: its first component mounts, which on a busy machine can come after the connection's first
+#: messages (closing a notice that is not shown does nothing)
+NOTICE_RECLOSE_S = (1.0, 3.0, 8.0)
 
 
 def close_software_notice(client: Any) -> bool:
@@ -101,6 +105,10 @@ class LabViser:
 
     def _connect(self, client: Any) -> None:
         close_software_notice(client)
+        for t in NOTICE_RECLOSE_S:
+            timer = threading.Timer(t, self._reclose, args=(client.client_id, client))
+            timer.daemon = True
+            timer.start()
         with self._lock:
             full = len(self.views) >= self.lab.settings.viser_max_clients
         if full:
@@ -117,6 +125,10 @@ class LabViser:
             return
         with self._lock:
             self.views[client.client_id] = view
+
+    def _reclose(self, client_id: int, client: Any) -> None:
+        if self.server is not None and client_id in self.server.get_clients():
+            close_software_notice(client)
 
     def _disconnect(self, client: Any) -> None:
         with self._lock:
