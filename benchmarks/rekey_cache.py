@@ -15,6 +15,11 @@ cache instead of recomputing it:
    under its current key (the checkpoints' file hashes mapped to tensor hashes, the code
    hash added) and the old file removed.
 
+Cells of a checkpoint that has since been replaced (its key's hash is no longer the tensor hash
+of any checkpoint the cells can name: the agent retrained, say) are neither checked nor
+re-keyed: they stay under their old keys, unread, and ``orepack reproduce`` computes the new
+checkpoint's cells.
+
     .venv/bin/python benchmarks/rekey_cache.py --results results              # check only
     .venv/bin/python benchmarks/rekey_cache.py --results results --write      # and re-key
 
@@ -84,6 +89,20 @@ def main(argv: list[str] | None = None) -> int:
         if "hash" in k and k["hash"] in hashes:
             k["hash"] = hashes[k["hash"]]
         return {**k, "code": code}
+
+    current = set(hashes.values())
+    replaced = {
+        f
+        for f, c in stale.items()
+        if "hash" in c["key"] and new_key(c["key"])["hash"] not in current
+    }
+    if replaced:
+        methods = sorted({stale[f]["key"].get("method", stale[f]["key"]["what"]) for f in replaced})
+        print(
+            f"{len(replaced)} cells of replaced checkpoints ({', '.join(methods)}): left under "
+            "their old keys (orepack reproduce computes the current checkpoints' cells)"
+        )
+        stale = {f: c for f, c in stale.items() if f not in replaced}
 
     # 1. check: replay the first episodes of some cells with the current code
     prof = replace(PROFILES[a.profile], episodes=a.episodes)
