@@ -156,8 +156,10 @@ class Shared:
 
         self.prof = PROFILES["full"]
         self.h = Harness(self.prof, Path(folder), log=lambda m: None, cached_only=cached_only)
+        # the agent with its decision-time search is its own column (``agent@op1s:search=4``),
+        # not the agent's: the spec carries the search
         self.methods = {
-            f"{m.policy or m.key}@{m.mode}": m
+            f"{m.policy or m.key}@{m.mode}" + (f":search={m.search}" if m.search else ""): m
             for m in METHODS
             if m.kind in ("heuristic", "search", "agent")
         }

@@ -60,3 +60,16 @@ def test_heldout_cache_keys_keep_the_search_options_and_leave_heuristics_off_the
     assert key("agent@op1s") == "agent@op1s:|h-default|code|task|0+5"
     assert key("greedy-contact@op1s") == "greedy-contact@op1s:|-|code|task|0+5"
     assert key("greedy-contact@op2s") != key("greedy-contact@op1s")
+
+
+def test_the_reproduce_columns_are_read_by_their_own_spec(tmp_path):
+    """``--results``: ``agent@op1s`` is the agent's column and ``agent@op1s:search=4`` its
+    search's (both have policy ``agent`` and mode ``op1s``: the search once took both)."""
+    t = _table()
+    s = t.Shared(str(tmp_path), cached_only=True)
+    assert s.methods["agent@op1s"].key == "agent-op1s"
+    assert s.methods["agent@op2s"].key == "agent-op2s"
+    assert s.methods["agent@op1s:search=4"].key == "agent-search-op1s"
+    assert s.methods["agent@op2s:search=4"].key == "agent-search-op2s"
+    assert s.methods["dead-contact@op1s"].key == "dead-contact"
+    assert s.cell("agent@op1s", "S-5-1", None, 100, 10000) is None  # nothing cached: nothing read
