@@ -278,7 +278,10 @@ def test_the_notice_is_closed_again_after_the_tab_connects(monkeypatch):
     v = srv.LabViser(lab)
     v.server = SimpleNamespace(get_clients=lambda: dict(clients))
     v._connect(client)
-    time.sleep(0.5)
+    deadline = time.monotonic() + 10  # the timers fire at 0.05 and 0.1 s; a busy machine is late
+    while len(sent) < 3 and time.monotonic() < deadline:
+        time.sleep(0.02)
+    time.sleep(0.2)  # and nothing more comes
     assert [m.uuid for m in sent] == [srv.SOFTWARE_NOTICE] * 3
     clients.clear()  # the tab left: nothing more is sent to it
     v._connect(client)
